@@ -1,0 +1,7 @@
+//! `io-adapters`: everything of teleop-rt that may block or allocate.
+//!
+//! Nothing in this crate runs on the real-time path; each module says so.
+#![deny(missing_docs)]
+
+pub mod commands;
+pub mod robot_description;

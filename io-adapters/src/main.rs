@@ -1,0 +1,29 @@
+//! `teleop`: the teleop-rt command-line tool. Not real-time itself; the
+//! real-time core runs on its own thread inside the commands that need it.
+
+use clap::{Parser, Subcommand};
+use io_adapters::commands;
+
+#[derive(Parser)]
+#[command(name = "teleop", version, about = "Real-time VR teleoperation of a 7-DoF arm (Franka FR3 / Panda)")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Forward kinematics (and the tip Jacobian) of a configuration, as JSON.
+    Fk(commands::fk::FkArgs),
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Fk(a) => commands::fk::run(a),
+    };
+    if let Err(e) = result {
+        eprintln!("teleop: {}", e.message);
+        std::process::exit(e.code);
+    }
+}

@@ -1,0 +1,15 @@
+//! `rt-core`: the allocation-free real-time core of teleop-rt.
+//!
+//! This crate is `#![no_std]` and has no `alloc`: nothing in it can allocate,
+//! because it has no allocator. Every type has a fixed capacity chosen at
+//! compile time; every function documents its real-time contract.
+#![no_std]
+#![deny(missing_docs)]
+#![forbid(unsafe_op_in_unsafe_fn)]
+
+#[cfg(any(test, feature = "std"))]
+extern crate std;
+
+pub mod kinematics;
+pub mod math;
+pub mod model;
