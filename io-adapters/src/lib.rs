@@ -2,6 +2,7 @@
 //!
 //! Nothing in this crate runs on the real-time path; each module says so.
 #![deny(missing_docs)]
+#![allow(clippy::needless_range_loop)]
 
 pub mod commands;
 pub mod robot_description;

@@ -380,7 +380,10 @@ pub fn load_urdf_str(xml: &str, source: &str, opts: &LoadOptions) -> Result<Load
                 many => {
                     return Err(DescriptionError::Parse {
                         source: src.clone(),
-                        message: format!("the URDF has several root links ({}); choose one with --base", many.join(", ")),
+                        message: format!(
+                            "the URDF has several root links ({}); choose one with --base",
+                            many.join(", ")
+                        ),
                     })
                 }
             }
@@ -406,7 +409,11 @@ pub fn load_urdf_str(xml: &str, source: &str, opts: &LoadOptions) -> Result<Load
                 at = j.parent.link.as_str();
             }
             None => {
-                return Err(DescriptionError::NotAChain { source: src.clone(), base: root.to_string(), tip: opts.tip.clone() })
+                return Err(DescriptionError::NotAChain {
+                    source: src.clone(),
+                    base: root.to_string(),
+                    tip: opts.tip.clone(),
+                })
             }
         }
     }
@@ -486,7 +493,9 @@ pub fn load_urdf_str(xml: &str, source: &str, opts: &LoadOptions) -> Result<Load
             if !(*tolerance_m > 0.0 && tolerance_m.is_finite()) {
                 return Err(DescriptionError::Parse {
                     source: src.clone(),
-                    message: format!("sphere covering tolerance must be a positive number of metres, got {tolerance_m}"),
+                    message: format!(
+                        "sphere covering tolerance must be a positive number of metres, got {tolerance_m}"
+                    ),
                 });
             }
             for ln in &link_names {
@@ -559,7 +568,8 @@ pub fn read_sphere_file(path: &Path) -> Result<Vec<(usize, String, Vec3, f64)>, 
 
 /// Spheres `(centre in link frame, radius)` covering a link's primitive collision geometry.
 fn cover_link(link: &urdf_rs::Link, tol: f64, src: &str) -> Result<Vec<(Vec3, f64)>, DescriptionError> {
-    let bad = |message: String| DescriptionError::BadGeometry { source: src.to_string(), link: link.name.clone(), message };
+    let bad =
+        |message: String| DescriptionError::BadGeometry { source: src.to_string(), link: link.name.clone(), message };
     let geoms = &link.collision;
     if !geoms.is_empty() && geoms.iter().all(|c| matches!(c.geometry, urdf_rs::Geometry::Mesh { .. })) {
         return Err(DescriptionError::MeshOnlyLink { source: src.to_string(), link: link.name.clone() });
@@ -613,7 +623,9 @@ fn cover_link(link: &urdf_rs::Link, tol: f64, src: &str) -> Result<Vec<(Vec3, f6
             }
             urdf_rs::Geometry::Cylinder { radius, length } | urdf_rs::Geometry::Capsule { radius, length } => {
                 if !(*radius > 0.0 && radius.is_finite() && *length >= 0.0 && length.is_finite()) {
-                    return Err(bad(format!("cylinder/capsule needs radius > 0 and length >= 0, got {radius}, {length}")));
+                    return Err(bad(format!(
+                        "cylinder/capsule needs radius > 0 and length >= 0, got {radius}, {length}"
+                    )));
                 }
                 let axis = t.rot.column(2).into_owned();
                 let a = t.pos - axis * (length / 2.0);

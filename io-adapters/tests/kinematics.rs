@@ -525,11 +525,8 @@ fn sphere_coverings_cover_their_primitives_within_tolerance() {
         let mut bx = Vec::new();
         cover_box(&t, size, tol, &mut bx);
         for _ in 0..2000 {
-            let mut local = Vec3::new(
-                (rng.next() - 0.5) * size[0],
-                (rng.next() - 0.5) * size[1],
-                (rng.next() - 0.5) * size[2],
-            );
+            let mut local =
+                Vec3::new((rng.next() - 0.5) * size[0], (rng.next() - 0.5) * size[1], (rng.next() - 0.5) * size[2]);
             let axis = (rng.next() * 3.0) as usize % 3;
             local[axis] = size[axis] / 2.0 * if rng.next() < 0.5 { -1.0 } else { 1.0 };
             assert!(covered(&t.transform_point(&local), &bx), "box point not covered");

@@ -46,7 +46,16 @@ pub fn forward_kinematics(model: &RobotModel, q: &JointVector, out: &mut Kinemat
     for (i, joint) in model.joints().iter().enumerate() {
         let o = &joint.origin;
         let mut pn = p + r * o.pos;
-        let m = r * o.rot;
+        let m = match &joint.origin_perm {
+            Some(perm) => {
+                let mut m = r;
+                for c in 0..3 {
+                    m.set_column(c, &(r.column(perm.index[c] as usize) * perm.sign[c]));
+                }
+                m
+            }
+            None => r * o.rot,
+        };
         match joint.kind {
             JointKind::Revolute | JointKind::Continuous => {
                 let (s, c) = sincos(q[i]);

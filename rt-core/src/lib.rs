@@ -5,11 +5,19 @@
 //! compile time; every function documents its real-time contract.
 #![no_std]
 #![deny(missing_docs)]
+#![allow(clippy::needless_range_loop)]
 #![forbid(unsafe_op_in_unsafe_fn)]
 
 #[cfg(any(test, feature = "std"))]
 extern crate std;
 
+pub mod geometry;
 pub mod kinematics;
 pub mod math;
 pub mod model;
+pub mod obstacles;
+pub mod qp;
+pub mod shaping;
+pub mod slot;
+pub mod spsc;
+mod sync;

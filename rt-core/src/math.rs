@@ -5,6 +5,7 @@
 //! kept as matrices (not quaternions) on the hot path; quaternions appear
 //! only at the boundaries (`quaternion_xyzw`, scalar last).
 
+#![allow(clippy::excessive_precision)]
 use nalgebra::{Matrix3, Vector3};
 
 /// A 3-vector of `f64` (metres, or radians for rotation vectors).
@@ -87,10 +88,8 @@ impl Default for Transform {
 
 impl Transform {
     /// The identity transform.
-    pub const IDENTITY: Transform = Transform {
-        rot: Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
-        pos: Vector3::new(0.0, 0.0, 0.0),
-    };
+    pub const IDENTITY: Transform =
+        Transform { rot: Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), pos: Vector3::new(0.0, 0.0, 0.0) };
 
     /// Build from a rotation and a translation.
     pub const fn new(rot: Mat3, pos: Vec3) -> Self {
@@ -279,7 +278,7 @@ mod tests {
     #[test]
     fn log_inverts_axis_angle_near_zero_and_pi() {
         let axis = Vec3::new(0.3, -0.5, 0.8).normalize();
-        for &a in &[0.0, 1e-9, 1e-4, 0.5, 2.0, 3.0, 3.14, core::f64::consts::PI - 1e-7] {
+        for &a in &[0.0, 1e-9, 1e-4, 0.5, 2.0, 3.0, 3.1, core::f64::consts::PI - 1e-7] {
             let r = rot_from_axis_angle(&axis, a);
             let e = so3_log(&r);
             assert!((e - axis * a).norm() < 1e-7, "angle {a}: {e:?}");

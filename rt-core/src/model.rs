@@ -84,6 +84,58 @@ pub struct Joint {
     pub origin: Transform,
     /// Position, velocity, acceleration and jerk limits.
     pub limits: JointLimits,
+    /// `origin.rot` as a signed permutation when it is one (within 1e-12),
+    /// which lets forward kinematics pick columns instead of multiplying.
+    pub origin_perm: Option<SignedPermutation>,
+}
+
+/// A rotation whose column `k` is `sign[k]` times basis vector `index[k]`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SignedPermutation {
+    /// Which basis vector each column is.
+    pub index: [u8; 3],
+    /// Its sign (+1 or -1).
+    pub sign: [f64; 3],
+}
+
+impl SignedPermutation {
+    /// Detect a signed permutation; snaps entries within `1e-12` of 0 or +-1.
+    pub fn detect(r: &Mat3) -> Option<Self> {
+        let mut index = [0u8; 3];
+        let mut sign = [1.0; 3];
+        let mut used = [false; 3];
+        for c in 0..3 {
+            let mut found = None;
+            for row in 0..3 {
+                let v = r[(row, c)];
+                if (v.abs() - 1.0).abs() < 1e-12 {
+                    if found.is_some() {
+                        return None;
+                    }
+                    found = Some((row, if v > 0.0 { 1.0 } else { -1.0 }));
+                } else if v.abs() > 1e-12 {
+                    return None;
+                }
+            }
+            let (row, sg) = found?;
+            if used[row] {
+                return None;
+            }
+            used[row] = true;
+            index[c] = row as u8;
+            sign[c] = sg;
+        }
+        Some(Self { index, sign })
+    }
+
+    /// The exact matrix.
+    pub fn matrix(&self) -> Mat3 {
+        let mut m = Mat3::zeros();
+        for c in 0..3 {
+            m[(self.index[c] as usize, c)] = self.sign[c];
+        }
+        m
+    }
 }
 
 /// A collision sphere rigidly attached to one frame of the chain.
@@ -242,11 +294,7 @@ impl RobotModel {
 
     /// `frame_i_T_link` of the URDF link that frame `i` belongs to.
     pub fn link_offset(&self, frame: usize) -> Transform {
-        self.links()
-            .iter()
-            .find(|l| l.frame as usize == frame)
-            .map(|l| l.frame_t_link)
-            .unwrap_or(Transform::IDENTITY)
+        self.links().iter().find(|l| l.frame as usize == frame).map(|l| l.frame_t_link).unwrap_or(Transform::IDENTITY)
     }
 
     /// The collision spheres, ordered by frame.
@@ -292,7 +340,7 @@ impl RobotModel {
             .enumerate()
             .find(|(_, l)| l.name.as_str() == link_name)
             .ok_or_else(|| ModelError::UnknownLink { link: name(link_name).unwrap_or_default() })?;
-        if !(radius > 0.0) || !radius.is_finite() || !center_link.iter().all(|v| v.is_finite()) {
+        if radius.is_nan() || radius <= 0.0 || !radius.is_finite() || !center_link.iter().all(|v| v.is_finite()) {
             return Err(ModelError::BadSphere { link: entry.name.clone() });
         }
         if self.n_spheres >= MAX_SPHERES {
@@ -341,7 +389,13 @@ pub struct RobotModelBuilder {
 }
 
 fn filler_joint() -> Joint {
-    Joint { name: Name::new(), kind: JointKind::Revolute, origin: Transform::IDENTITY, limits: JointLimits::UNLIMITED }
+    Joint {
+        name: Name::new(),
+        kind: JointKind::Revolute,
+        origin: Transform::IDENTITY,
+        limits: JointLimits::UNLIMITED,
+        origin_perm: None,
+    }
 }
 
 /// A rotation `A` with `A * z = axis` (axis unit), identity for `+z`.
@@ -469,8 +523,17 @@ impl RobotModelBuilder {
         }
         // joint frame = (end link) * origin * A, moving about its own z.
         let a = rotation_taking_z_to(&axis);
-        let joint_origin = self.end_link.mul(&origin).mul(&Transform::new(a, Vec3::zeros()));
-        self.model.joints[self.model.dof] = Joint { name: jname, kind, origin: joint_origin, limits };
+        let mut joint_origin = self.end_link.mul(&origin).mul(&Transform::new(a, Vec3::zeros()));
+        let origin_perm = SignedPermutation::detect(&joint_origin.rot);
+        if let Some(p) = &origin_perm {
+            joint_origin.rot = p.matrix();
+        }
+        for v in joint_origin.pos.iter_mut() {
+            if v.abs() < 1e-15 {
+                *v = 0.0;
+            }
+        }
+        self.model.joints[self.model.dof] = Joint { name: jname, kind, origin: joint_origin, limits, origin_perm };
         self.model.dof += 1;
         self.end_frame = self.model.dof as u8;
         // child link = joint frame * A^T

@@ -17,7 +17,13 @@ pub struct FkArgs {
     #[command(flatten)]
     robot: RobotArgs,
     /// Joint values in radians (metres for prismatic joints), chain order, comma-separated.
-    #[arg(long, value_name = "Q1,Q2,...", allow_hyphen_values = true, required_unless_present = "q_file", conflicts_with = "q_file")]
+    #[arg(
+        long,
+        value_name = "Q1,Q2,...",
+        allow_hyphen_values = true,
+        required_unless_present = "q_file",
+        conflicts_with = "q_file"
+    )]
     q: Option<String>,
     /// A file with one comma-separated configuration per line.
     #[arg(long, value_name = "FILE")]

@@ -1,0 +1,283 @@
+//! Small dense convex QPs over the joint step, fixed size ([`MAX_JOINTS`]):
+//! `min 0.5 x^T H x + g^T x` subject to `lb <= x <= ub` and `c_i^T x >= d_i`.
+//!
+//! * Box constraints only: a primal active-set method, exact in at most
+//!   `2 * MAX_JOINTS` passes.
+//! * With inequality rows: Hildreth's dual coordinate ascent (box bounds as
+//!   rows too), a bounded number of sweeps, then a final clamp to the box so
+//!   the box always holds exactly.
+//!
+//! Wait-free, bounded work (O(rows * sweeps * n)), no allocation.
+
+use crate::model::MAX_JOINTS;
+use nalgebra::{Cholesky, SMatrix, SVector};
+
+/// A joint-space vector as a nalgebra column.
+pub type VecN = SVector<f64, MAX_JOINTS>;
+/// A joint-space square matrix.
+pub type MatN = SMatrix<f64, MAX_JOINTS, MAX_JOINTS>;
+
+/// Most inequality rows one QP takes (besides the box).
+pub const MAX_ROWS: usize = 48;
+
+/// One inequality row `c^T x >= d`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Row {
+    /// Coefficients.
+    pub c: VecN,
+    /// Right-hand side.
+    pub d: f64,
+}
+
+/// How the QP ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum QpStatus {
+    /// All constraints hold (rows within `1e-9`).
+    Solved,
+    /// The sweep budget ran out; the box holds, rows may be violated slightly.
+    SweepBudget,
+    /// `H` is not positive definite or an input is not finite; `x` is zero.
+    Failed,
+}
+
+/// Solve the QP; writes the step into `x`. `sweeps` bounds Hildreth's passes.
+pub fn solve(h: &MatN, g: &VecN, lb: &VecN, ub: &VecN, rows: &[Row], sweeps: usize, x: &mut VecN) -> QpStatus {
+    x.fill(0.0);
+    let Some(chol) = Cholesky::new(*h) else {
+        return QpStatus::Failed;
+    };
+    if !g.iter().all(|v| v.is_finite()) {
+        return QpStatus::Failed;
+    }
+    if rows.is_empty() {
+        return solve_box(h, g, lb, ub, x);
+    }
+    let hinv = chol.inverse();
+    let x0 = -(hinv * g);
+    *x = x0;
+    // Rows: the box (2 per joint) and the given rows, as (c, d, u = H^-1 c, c^T u).
+    let n_rows = rows.len().min(MAX_ROWS);
+    let mut lam_box = [[0.0f64; 2]; MAX_JOINTS];
+    let mut lam = [0.0f64; MAX_ROWS];
+    let mut u = [VecN::zeros(); MAX_ROWS];
+    let mut m = [0.0f64; MAX_ROWS];
+    for k in 0..n_rows {
+        u[k] = hinv * rows[k].c;
+        m[k] = rows[k].c.dot(&u[k]).max(1e-300);
+    }
+    let mut status = QpStatus::SweepBudget;
+    for _ in 0..sweeps {
+        let mut worst = 0.0f64;
+        let mut moved = 0.0f64;
+        for j in 0..MAX_JOINTS {
+            let hjj = hinv[(j, j)].max(1e-300);
+            // x_j >= lb_j
+            let w = (lb[j] - x[j]) / hjj;
+            let new = (lam_box[j][0] + w).max(0.0);
+            let delta = new - lam_box[j][0];
+            if delta != 0.0 {
+                *x += hinv.column(j) * delta;
+                lam_box[j][0] = new;
+                moved = moved.max((delta * hjj).abs());
+            }
+            worst = worst.max(lb[j] - x[j]);
+            // -x_j >= -ub_j
+            let w = (x[j] - ub[j]) / hjj;
+            let new = (lam_box[j][1] + w).max(0.0);
+            let delta = new - lam_box[j][1];
+            if delta != 0.0 {
+                *x -= hinv.column(j) * delta;
+                lam_box[j][1] = new;
+                moved = moved.max((delta * hjj).abs());
+            }
+            worst = worst.max(x[j] - ub[j]);
+        }
+        for k in 0..n_rows {
+            let r = &rows[k];
+            let w = (r.d - r.c.dot(x)) / m[k];
+            let new = (lam[k] + w).max(0.0);
+            let delta = new - lam[k];
+            if delta != 0.0 {
+                *x += u[k] * delta;
+                lam[k] = new;
+                moved = moved.max((delta * m[k]).abs());
+            }
+            worst = worst.max(r.d - r.c.dot(x));
+        }
+        // Converged: feasible, and the last sweep barely moved x.
+        if worst <= 1e-9 && moved <= 1e-10 {
+            status = QpStatus::Solved;
+            break;
+        }
+    }
+    for j in 0..MAX_JOINTS {
+        x[j] = x[j].clamp(lb[j], ub[j]);
+    }
+    if !x.iter().all(|v| v.is_finite()) {
+        x.fill(0.0);
+        return QpStatus::Failed;
+    }
+    status
+}
+
+/// Box-constrained QP by a primal active-set method.
+fn solve_box(h: &MatN, g: &VecN, lb: &VecN, ub: &VecN, x: &mut VecN) -> QpStatus {
+    // fixed[j]: 0 free, -1 at lower bound, +1 at upper bound.
+    let mut fixed = [0i8; MAX_JOINTS];
+    for _ in 0..(2 * MAX_JOINTS + 2) {
+        // Reduced system: fixed joints pinned to their bound.
+        let mut hr = *h;
+        let mut rhs = -g;
+        let mut pinned = VecN::zeros();
+        for j in 0..MAX_JOINTS {
+            if fixed[j] != 0 {
+                pinned[j] = if fixed[j] < 0 { lb[j] } else { ub[j] };
+            }
+        }
+        let coupling = h * pinned;
+        for i in 0..MAX_JOINTS {
+            if fixed[i] != 0 {
+                rhs[i] = pinned[i];
+                for k in 0..MAX_JOINTS {
+                    hr[(i, k)] = 0.0;
+                    hr[(k, i)] = 0.0;
+                }
+                hr[(i, i)] = 1.0;
+            } else {
+                rhs[i] -= coupling[i];
+            }
+        }
+        let Some(ch) = Cholesky::new(hr) else {
+            x.fill(0.0);
+            return QpStatus::Failed;
+        };
+        let xr = ch.solve(&rhs);
+        // Add the most violated bound, if any.
+        let mut worst = 0.0;
+        let mut add = None;
+        for j in 0..MAX_JOINTS {
+            if fixed[j] == 0 {
+                if lb[j] - xr[j] > worst {
+                    worst = lb[j] - xr[j];
+                    add = Some((j, -1));
+                }
+                if xr[j] - ub[j] > worst {
+                    worst = xr[j] - ub[j];
+                    add = Some((j, 1));
+                }
+            }
+        }
+        if let Some((j, s)) = add {
+            fixed[j] = s;
+            continue;
+        }
+        // Release a bound whose multiplier has the wrong sign.
+        let grad = h * xr + g;
+        let mut release = None;
+        let mut best = 1e-12;
+        for j in 0..MAX_JOINTS {
+            // At the lower bound the gradient must be >= 0; at the upper, <= 0.
+            let wrong = match fixed[j] {
+                -1 => -grad[j],
+                1 => grad[j],
+                _ => 0.0,
+            };
+            if wrong > best {
+                best = wrong;
+                release = Some(j);
+            }
+        }
+        match release {
+            Some(j) => fixed[j] = 0,
+            None => {
+                *x = xr;
+                for j in 0..MAX_JOINTS {
+                    x[j] = x[j].clamp(lb[j], ub[j]);
+                }
+                return QpStatus::Solved;
+            }
+        }
+    }
+    x.fill(0.0);
+    QpStatus::Failed
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spd(seed: u64) -> MatN {
+        let mut s = seed;
+        let mut a = MatN::zeros();
+        for v in a.iter_mut() {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            *v = ((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5;
+        }
+        a * a.transpose() + MatN::identity() * 0.1
+    }
+
+    /// Brute-force check of the KKT conditions for the box-only case.
+    #[test]
+    fn box_qp_satisfies_kkt() {
+        for seed in 0..200u64 {
+            let h = spd(seed);
+            let g = VecN::from_fn(|i, _| ((seed as f64 + i as f64) * 1.7).sin() * 3.0);
+            let lb = VecN::repeat(-0.5);
+            let ub = VecN::repeat(0.4);
+            let mut x = VecN::zeros();
+            assert_eq!(solve(&h, &g, &lb, &ub, &[], 50, &mut x), QpStatus::Solved);
+            let grad = h * x + g;
+            for j in 0..MAX_JOINTS {
+                assert!(x[j] >= lb[j] - 1e-12 && x[j] <= ub[j] + 1e-12);
+                if x[j] > lb[j] + 1e-9 && x[j] < ub[j] - 1e-9 {
+                    assert!(grad[j].abs() < 1e-8, "free joint {j} has gradient {}", grad[j]);
+                } else if x[j] <= lb[j] + 1e-9 {
+                    assert!(grad[j] >= -1e-8);
+                } else {
+                    assert!(grad[j] <= 1e-8);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn rows_are_respected_and_hildreth_matches_box_solution_when_inactive() {
+        for seed in 0..100u64 {
+            let h = spd(seed + 1000);
+            let g = VecN::from_fn(|i, _| ((seed as f64 * 0.3 + i as f64) * 2.1).cos());
+            let lb = VecN::repeat(-1.0);
+            let ub = VecN::repeat(1.0);
+            let mut xb = VecN::zeros();
+            solve(&h, &g, &lb, &ub, &[], 50, &mut xb);
+            // An inactive row gives the same answer.
+            let far = Row { c: VecN::from_fn(|i, _| if i == 0 { 1.0 } else { 0.0 }), d: -100.0 };
+            let mut xh = VecN::zeros();
+            let st = solve(&h, &g, &lb, &ub, &[far], 2000, &mut xh);
+            assert_eq!(st, QpStatus::Solved);
+            assert!((xb - xh).amax() < 1e-6, "{seed}: {xb} vs {xh}");
+            // An active row holds.
+            let c = VecN::from_fn(|i, _| (i as f64 + 1.0) / 8.0);
+            let d = c.dot(&xb) + 0.05;
+            let mut xa = VecN::zeros();
+            solve(&h, &g, &lb, &ub, &[Row { c, d }], 5000, &mut xa);
+            assert!(c.dot(&xa) >= d - 1e-6, "row violated: {} < {d}", c.dot(&xa));
+        }
+    }
+
+    #[test]
+    fn non_finite_or_indefinite_inputs_fail_cleanly() {
+        let mut x = VecN::repeat(7.0);
+        let h = MatN::identity() * -1.0;
+        assert_eq!(
+            solve(&h, &VecN::zeros(), &VecN::repeat(-1.0), &VecN::repeat(1.0), &[], 10, &mut x),
+            QpStatus::Failed
+        );
+        assert_eq!(x, VecN::zeros());
+        let mut g = VecN::zeros();
+        g[2] = f64::NAN;
+        assert_eq!(
+            solve(&MatN::identity(), &g, &VecN::repeat(-1.0), &VecN::repeat(1.0), &[], 10, &mut x),
+            QpStatus::Failed
+        );
+    }
+}

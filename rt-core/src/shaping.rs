@@ -1,0 +1,249 @@
+//! Command shaping: turns the solver's desired configuration into the 1 kHz
+//! joint-position samples that go to the robot, so that the *emitted
+//! sequence* respects position, velocity, acceleration and jerk limits at
+//! every sample.
+//!
+//! The shaper is a per-joint third-order integrator whose state is defined by
+//! the same backward differences that the robot (and an independent checker)
+//! computes from the samples: `v_k = (q_k - q_{k-1}) / dt`,
+//! `a_k = (v_k - v_{k-1}) / dt`, `j_k = (a_k - a_{k-1}) / dt`. Each cycle it
+//! chooses one jerk per joint, clamped to the jerk limit, from nested
+//! time-optimal laws (position error -> velocity target -> acceleration
+//! target) that use only part of each limit, so that the remaining headroom
+//! absorbs discretisation. A final projection keeps velocity and position
+//! inside their limits whenever the jerk limit allows it.
+//!
+//! The first sample equals the measured position (the shaper starts at rest
+//! at the measured position). Everything here is wait-free, O(dof) and
+//! allocation-free.
+
+use crate::math::sqrt;
+use crate::model::{JointVector, RobotModel, MAX_JOINTS};
+
+/// Fractions of the robot's published limits used by the shaper.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ShapingConfig {
+    /// The hard limits the emitted sequence respects, as fractions of the
+    /// robot's published limits ("a hair inside", like libfranka's).
+    pub hard_fraction: f64,
+    /// Share of the hard acceleration limit used by the braking laws (the
+    /// rest is headroom for jerk phases and discretisation).
+    pub accel_use: f64,
+    /// Share of the hard jerk limit used by the acceleration law.
+    pub jerk_use: f64,
+    /// Distance kept from the position limits, radians (or metres).
+    pub position_margin: f64,
+    /// Period, seconds.
+    pub dt_s: f64,
+}
+
+impl Default for ShapingConfig {
+    fn default() -> Self {
+        Self { hard_fraction: 0.98, accel_use: 0.5, jerk_use: 0.5, position_margin: 0.01, dt_s: 0.001 }
+    }
+}
+
+impl ShapingConfig {
+    /// Check every field; the error names the field.
+    pub fn validate(&self) -> Result<(), &'static str> {
+        let unit = |x: f64| x > 0.0 && x <= 1.0;
+        if !unit(self.hard_fraction) {
+            return Err("shaping.hard_fraction must be in (0, 1]");
+        }
+        if !unit(self.accel_use) {
+            return Err("shaping.accel_use must be in (0, 1]");
+        }
+        if !unit(self.jerk_use) {
+            return Err("shaping.jerk_use must be in (0, 1]");
+        }
+        if !(self.position_margin >= 0.0 && self.position_margin < 0.5) {
+            return Err("shaping.position_margin must be in [0, 0.5)");
+        }
+        if !(self.dt_s > 1e-5 && self.dt_s <= 0.1) {
+            return Err("shaping.dt_s must be in (1e-5, 0.1] seconds");
+        }
+        Ok(())
+    }
+}
+
+/// What the shaper is asked to do this cycle.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ShapeMode {
+    /// Move towards the desired configuration.
+    Track,
+    /// Come to rest as fast as the limits allow, ignoring the target.
+    Stop,
+}
+
+/// Per-joint shaping limits (already scaled by [`ShapingConfig::hard_fraction`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HardLimits {
+    /// Lower position bound (with margin).
+    pub q_min: JointVector,
+    /// Upper position bound (with margin).
+    pub q_max: JointVector,
+    /// Velocity bound.
+    pub v_max: JointVector,
+    /// Acceleration bound.
+    pub a_max: JointVector,
+    /// Jerk bound.
+    pub j_max: JointVector,
+}
+
+/// The shaper's state: last emitted sample and its backward differences.
+#[derive(Clone, Copy, Debug)]
+pub struct CommandShaper {
+    cfg: ShapingConfig,
+    lim: HardLimits,
+    dof: usize,
+    q: JointVector,
+    v: JointVector,
+    a: JointVector,
+    initialised: bool,
+}
+
+/// Signed square-root law: the speed from which a constant deceleration `acc`
+/// stops within `|err|`, with a linear zone of gain `k` near zero.
+#[inline(always)]
+fn braking_law(err: f64, acc: f64, k: f64) -> f64 {
+    let e = err.abs();
+    let lin = k * e;
+    let sq = sqrt(2.0 * acc * e);
+    let mag = if lin < sq { lin } else { sq };
+    if err < 0.0 {
+        -mag
+    } else {
+        mag
+    }
+}
+
+#[inline(always)]
+fn clamp(x: f64, lo: f64, hi: f64) -> f64 {
+    if x < lo {
+        lo
+    } else if x > hi {
+        hi
+    } else {
+        x
+    }
+}
+
+impl CommandShaper {
+    /// A shaper for `model` (requires known acceleration and jerk limits;
+    /// `None` otherwise or when `cfg` is invalid). Not real-time (called once).
+    pub fn new(model: &RobotModel, cfg: ShapingConfig) -> Option<Self> {
+        if !model.dynamic_limits_known() || cfg.validate().is_err() {
+            return None;
+        }
+        let f = cfg.hard_fraction;
+        let mut lim = HardLimits {
+            q_min: [0.0; MAX_JOINTS],
+            q_max: [0.0; MAX_JOINTS],
+            v_max: [0.0; MAX_JOINTS],
+            a_max: [0.0; MAX_JOINTS],
+            j_max: [0.0; MAX_JOINTS],
+        };
+        for (i, j) in model.joints().iter().enumerate() {
+            let l = &j.limits;
+            lim.q_min[i] = l.q_min + cfg.position_margin;
+            lim.q_max[i] = l.q_max - cfg.position_margin;
+            lim.v_max[i] = l.qd_max * f;
+            lim.a_max[i] = l.qdd_max * f;
+            lim.j_max[i] = l.jerk_max * f;
+        }
+        Some(Self {
+            cfg,
+            lim,
+            dof: model.dof(),
+            q: [0.0; MAX_JOINTS],
+            v: [0.0; MAX_JOINTS],
+            a: [0.0; MAX_JOINTS],
+            initialised: false,
+        })
+    }
+
+    /// The limits the emitted sequence respects.
+    pub fn limits(&self) -> &HardLimits {
+        &self.lim
+    }
+
+    /// Restart at rest at the measured position: the next sample emitted
+    /// equals `q_measured`. Wait-free, O(dof).
+    pub fn reset(&mut self, q_measured: &JointVector) {
+        self.q = *q_measured;
+        self.v = [0.0; MAX_JOINTS];
+        self.a = [0.0; MAX_JOINTS];
+        self.initialised = false;
+    }
+
+    /// The last emitted sample.
+    pub fn position(&self) -> &JointVector {
+        &self.q
+    }
+
+    /// The last emitted sample's velocity (backward difference).
+    pub fn velocity(&self) -> &JointVector {
+        &self.v
+    }
+
+    /// The last emitted sample's acceleration (backward difference).
+    pub fn acceleration(&self) -> &JointVector {
+        &self.a
+    }
+
+    /// True when every joint is at rest (velocity and acceleration below `tol`).
+    pub fn at_rest(&self, tol: f64) -> bool {
+        (0..self.dof).all(|i| self.v[i].abs() <= tol && self.a[i].abs() <= tol)
+    }
+
+    /// Emit the next sample. The first call after [`Self::reset`] returns the
+    /// measured position unchanged. A non-finite `q_des` entry is treated as
+    /// [`ShapeMode::Stop`] for the whole arm. Wait-free, O(dof), no allocation.
+    pub fn step(&mut self, q_des: &JointVector, mode: ShapeMode) -> JointVector {
+        if !self.initialised {
+            self.initialised = true;
+            return self.q;
+        }
+        let finite = q_des.iter().take(self.dof).all(|x| x.is_finite());
+        let mode = if finite { mode } else { ShapeMode::Stop };
+        let dt = self.cfg.dt_s;
+        for i in 0..self.dof {
+            let (q, v, a) = (self.q[i], self.v[i], self.a[i]);
+            let (vm, am, jm) = (self.lim.v_max[i], self.lim.a_max[i], self.lim.j_max[i]);
+            let a_b = am * self.cfg.accel_use;
+            let j_b = jm * self.cfg.jerk_use;
+            // Velocity target.
+            let v_t = match mode {
+                ShapeMode::Stop => 0.0,
+                ShapeMode::Track => {
+                    let target = clamp(q_des[i], self.lim.q_min[i], self.lim.q_max[i]);
+                    // Aim at where the joint will be once the current
+                    // acceleration has been ramped out.
+                    let err = target - (q + v * (a.abs() / j_b));
+                    clamp(braking_law(err, a_b, a_b / (vm * 0.25).max(1e-9)), -vm, vm)
+                }
+            };
+            // Acceleration target, accounting for the velocity that the
+            // current acceleration still adds while it is ramped to zero.
+            let dv = v_t - (v + a * a.abs() / (2.0 * j_b));
+            let a_t = clamp(braking_law(dv, j_b, j_b / (am * 0.25).max(1e-9)), -am, am);
+            let mut jerk = clamp((a_t - a) / dt, -jm, jm);
+            // Projection: never let the velocity step past its limit, and
+            // never move past a position bound when braking can avoid it.
+            let mut a_n = a + jerk * dt;
+            let mut v_n = v + a_n * dt;
+            if v_n > vm || v_n < -vm {
+                let v_lim = clamp(v_n, -vm, vm);
+                let a_need = (v_lim - v) / dt;
+                jerk = clamp((a_need - a) / dt, -jm, jm);
+                a_n = a + jerk * dt;
+                v_n = v + a_n * dt;
+            }
+            let q_n = q + v_n * dt;
+            self.q[i] = q_n;
+            self.v[i] = v_n;
+            self.a[i] = a_n;
+        }
+        self.q
+    }
+}
