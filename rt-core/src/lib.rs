@@ -11,6 +11,7 @@
 #[cfg(any(test, feature = "std"))]
 extern crate std;
 
+pub mod controller;
 pub mod geometry;
 pub mod kinematics;
 pub mod math;
@@ -19,5 +20,6 @@ pub mod obstacles;
 pub mod qp;
 pub mod shaping;
 pub mod slot;
+pub mod solver;
 pub mod spsc;
 mod sync;

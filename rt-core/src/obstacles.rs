@@ -127,6 +127,20 @@ impl PartialEq for ObstacleBuffer {
 }
 
 impl ObstacleBuffer {
+    /// Move every obstacle along its velocity estimate by `dt_s` seconds
+    /// (prediction). Wait-free, O(len), no allocation.
+    pub fn translate_by_velocity(&mut self, dt_s: f64) {
+        for o in self.obstacles[..self.len].iter_mut() {
+            o.primitive = o.primitive.translated(&(o.velocity * dt_s));
+        }
+    }
+
+    /// Mutable access to the live obstacles (for in-place prediction).
+    /// Wait-free, O(1).
+    pub fn as_mut_slice(&mut self) -> &mut [Obstacle] {
+        &mut self.obstacles[..self.len]
+    }
+
     /// An empty buffer: world frame, stamp 0, seq 0.
     ///
     /// Wait-free, O(1), no allocation.

@@ -35,11 +35,20 @@ pub struct ShapingConfig {
     pub position_margin: f64,
     /// Period, seconds.
     pub dt_s: f64,
+    /// Gain of the linear zone of the position law, 1/s.
+    pub position_gain: f64,
 }
 
 impl Default for ShapingConfig {
     fn default() -> Self {
-        Self { hard_fraction: 0.98, accel_use: 0.5, jerk_use: 0.5, position_margin: 0.01, dt_s: 0.001 }
+        Self {
+            hard_fraction: 0.98,
+            accel_use: 0.5,
+            jerk_use: 0.5,
+            position_margin: 0.01,
+            dt_s: 0.001,
+            position_gain: 40.0,
+        }
     }
 }
 
@@ -61,6 +70,9 @@ impl ShapingConfig {
         }
         if !(self.dt_s > 1e-5 && self.dt_s <= 0.1) {
             return Err("shaping.dt_s must be in (1e-5, 0.1] seconds");
+        }
+        if !(self.position_gain > 0.0 && self.position_gain <= 1000.0) {
+            return Err("shaping.position_gain must be in (0, 1000] 1/s");
         }
         Ok(())
     }
@@ -199,12 +211,13 @@ impl CommandShaper {
     /// Emit the next sample. The first call after [`Self::reset`] returns the
     /// measured position unchanged. A non-finite `q_des` entry is treated as
     /// [`ShapeMode::Stop`] for the whole arm. Wait-free, O(dof), no allocation.
-    pub fn step(&mut self, q_des: &JointVector, mode: ShapeMode) -> JointVector {
+    pub fn step(&mut self, q_des: &JointVector, v_ff: &JointVector, mode: ShapeMode) -> JointVector {
         if !self.initialised {
             self.initialised = true;
             return self.q;
         }
-        let finite = q_des.iter().take(self.dof).all(|x| x.is_finite());
+        let finite =
+            q_des.iter().take(self.dof).all(|x| x.is_finite()) && v_ff.iter().take(self.dof).all(|x| x.is_finite());
         let mode = if finite { mode } else { ShapeMode::Stop };
         let dt = self.cfg.dt_s;
         for i in 0..self.dof {
@@ -217,16 +230,32 @@ impl CommandShaper {
                 ShapeMode::Stop => 0.0,
                 ShapeMode::Track => {
                     let target = clamp(q_des[i], self.lim.q_min[i], self.lim.q_max[i]);
-                    // Aim at where the joint will be once the current
+                    // Feed-forward the target's own velocity, but never into a limit.
+                    let ff = if (target >= self.lim.q_max[i] && v_ff[i] > 0.0)
+                        || (target <= self.lim.q_min[i] && v_ff[i] < 0.0)
+                    {
+                        0.0
+                    } else {
+                        clamp(v_ff[i], -vm, vm)
+                    };
+                    // Aim at where joint and target will be once the current
                     // acceleration has been ramped out.
-                    let err = target - (q + v * (a.abs() / j_b));
-                    clamp(braking_law(err, a_b, a_b / (vm * 0.25).max(1e-9)), -vm, vm)
+                    let tau = a.abs() / j_b;
+                    let err = (target + ff * tau) - (q + v * tau);
+                    clamp(ff + braking_law(err, a_b, self.cfg.position_gain), -vm, vm)
                 }
             };
+            // Never faster towards a position bound than braking allows.
+            let tau = a.abs() / j_b;
+            let q_pred = q + v * tau;
+            let up = braking_law(self.lim.q_max[i] - q_pred, a_b, self.cfg.position_gain);
+            let down = braking_law(self.lim.q_min[i] - q_pred, a_b, self.cfg.position_gain);
+            let v_t = clamp(v_t, down, up);
             // Acceleration target, accounting for the velocity that the
             // current acceleration still adds while it is ramped to zero.
             let dv = v_t - (v + a * a.abs() / (2.0 * j_b));
-            let a_t = clamp(braking_law(dv, j_b, j_b / (am * 0.25).max(1e-9)), -am, am);
+            let k_a = (j_b / (am * 0.25).max(1e-9)).min(0.3 / dt);
+            let a_t = clamp(braking_law(dv, j_b, k_a), -am, am);
             let mut jerk = clamp((a_t - a) / dt, -jm, jm);
             // Projection: never let the velocity step past its limit, and
             // never move past a position bound when braking can avoid it.

@@ -145,6 +145,32 @@ impl From<HalfSpace> for Primitive {
 }
 
 impl Primitive {
+    /// The primitive moved by `offset_world` (a half-space moves along its
+    /// normal by the offset's normal component). Wait-free, O(1).
+    #[inline]
+    pub fn translated(&self, offset_world: &Vec3) -> Primitive {
+        match *self {
+            Primitive::Sphere(s) => Primitive::Sphere(Sphere { center: s.center + offset_world, ..s }),
+            Primitive::Capsule(c) => Primitive::Capsule(Capsule { a: c.a + offset_world, b: c.b + offset_world, ..c }),
+            Primitive::Box(b) => Primitive::Box(Box3 { center: b.center + offset_world, ..b }),
+            Primitive::HalfSpace(h) => {
+                Primitive::HalfSpace(HalfSpace { offset: h.offset + h.normal.dot(offset_world), ..h })
+            }
+        }
+    }
+
+    /// The primitive grown by `pad` metres (radius, half extents; a
+    /// half-space's offset). Wait-free, O(1).
+    #[inline]
+    pub fn inflated(&self, pad: f64) -> Primitive {
+        match *self {
+            Primitive::Sphere(s) => Primitive::Sphere(Sphere { radius: s.radius + pad, ..s }),
+            Primitive::Capsule(c) => Primitive::Capsule(Capsule { radius: c.radius + pad, ..c }),
+            Primitive::Box(b) => Primitive::Box(Box3 { half_extents: b.half_extents.add_scalar(pad), ..b }),
+            Primitive::HalfSpace(h) => Primitive::HalfSpace(HalfSpace { offset: h.offset + pad, ..h }),
+        }
+    }
+
     /// Signed distance and unit gradient from the sphere (`center_world`,
     /// `radius`) to this primitive (see the [module docs](self)).
     ///

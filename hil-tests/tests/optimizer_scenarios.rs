@@ -1,0 +1,177 @@
+//! The optimizer issue's scenarios, each checked with the independent limit
+//! checker on every emitted sample.
+
+use hil_tests::closed_loop::{clearance, fr3, ready, run, tip_pose, Scenario};
+use hil_tests::limit_check::check;
+use rt_core::geometry::{Box3, Primitive, Sphere};
+use rt_core::math::{Mat3, Transform, Vec3};
+use rt_core::obstacles::{Obstacle, ObstacleBuffer};
+use rt_core::shaping::ShapingConfig;
+use rt_core::solver::SolverConfig;
+
+fn assert_limits(model: &rt_core::model::RobotModel, tr: &hil_tests::closed_loop::Trace, q0: &[f64]) {
+    let peak =
+        check(model, &tr.q_cmd, 0.001, Some(&q0[..model.dof()])).unwrap_or_else(|v| panic!("limit violated: {v:?}"));
+    eprintln!("limit use: {peak:?}");
+}
+
+fn no_obstacles(_: f64) -> ObstacleBuffer {
+    ObstacleBuffer::new()
+}
+
+#[test]
+fn tracks_a_moving_target_without_obstacles() {
+    let m = fr3();
+    let q0 = ready();
+    let start = tip_pose(&m, &q0);
+    // A circle of 5 cm radius at 0.1 m/s, after a 0.5 s smooth start.
+    let target = move |t: f64| {
+        let w = 0.1 / 0.05;
+        let s = if t < 0.5 { 0.0 } else { t - 0.5 };
+        let ramp = (s / 0.5).min(1.0);
+        let a = w * s;
+        let off = Vec3::new(0.05 * (a.cos() - 1.0), 0.05 * a.sin(), 0.02 * ramp * a.sin());
+        Transform::new(start.rot, start.pos + off)
+    };
+    let sc = Scenario { q0, duration_s: 6.0, target: &target, obstacles: &no_obstacles };
+    let tr = run(&m, SolverConfig::default(), ShapingConfig::default(), &sc);
+    assert_limits(&m, &tr, &q0);
+    let (pe, re) = (tr.max_pos_err(2.0, 6.0), tr.max_rot_err(2.0, 6.0));
+    eprintln!("steady-state tracking error: {:.3} mm, {:.5} rad", pe * 1e3, re);
+    assert!(pe < 0.5e-3, "position error {pe}");
+    assert!(re < 0.005, "rotation error {re}");
+}
+
+fn buffer(obs: &[(u32, Primitive, Vec3)]) -> ObstacleBuffer {
+    let mut b = ObstacleBuffer::new();
+    for (id, p, v) in obs {
+        b.push(Obstacle { id: *id, primitive: *p, velocity: *v }).unwrap();
+    }
+    b
+}
+
+/// Two targets 0.5 m apart along y, a box standing across the straight path.
+#[test]
+fn detours_around_a_static_box_and_reaches_the_goal() {
+    let m = fr3();
+    let cfg = SolverConfig::default();
+    let q0 = ready();
+    let start = tip_pose(&m, &q0);
+    let a = Transform::new(start.rot, Vec3::new(0.45, -0.25, 0.30));
+    let b = Transform::new(start.rot, Vec3::new(0.45, 0.25, 0.30));
+    let boxed = Primitive::Box(Box3 {
+        center: Vec3::new(0.45, 0.0, 0.20),
+        half_extents: Vec3::new(0.06, 0.03, 0.10),
+        rot: Mat3::identity(),
+    });
+    let obstacles = move |_t: f64| buffer(&[(1, boxed, Vec3::zeros())]);
+    // First settle at A, then switch to B at t = 2 s.
+    let target = move |t: f64| if t < 2.0 { a } else { b };
+    let sc = Scenario { q0, duration_s: 8.0, target: &target, obstacles: &obstacles };
+    let tr = run(&m, cfg, ShapingConfig::default(), &sc);
+    assert_limits(&m, &tr, &q0);
+    let min_c = tr.min_clearance();
+    let peak_z = tr.tip.iter().map(|p| p.z).fold(f64::MIN, f64::max);
+    let final_err = *tr.pos_err.last().unwrap();
+    eprintln!("min clearance {:.4} m, peak tip z {:.3} m, final error {:.2} mm", min_c, peak_z, final_err * 1e3);
+    assert!(min_c >= cfg.collision_margin_m - 0.001, "clearance {min_c}");
+    assert!(peak_z > 0.33, "the tip went over the box (peak z {peak_z})");
+    assert!(final_err < 1e-3, "reached the goal: {final_err}");
+    // Straight through would have collided: the box stands where the arm would pass.
+    let mut straight = q0;
+    let (q_mid, _) = {
+        let mut s = rt_core::solver::Solver::new(&m, cfg, &q0).unwrap();
+        let mid = Transform::new(start.rot, Vec3::new(0.45, 0.0, 0.30));
+        s.solve_ik(&m, &mid, &q0, &ObstacleBuffer::new(), 200, 1e-5, 1e-4)
+    };
+    straight[..7].copy_from_slice(&q_mid[..7]);
+    assert!(clearance(&m, &straight, &obstacles(0.0)) < 0.0, "the box blocks the straight path");
+}
+
+/// A sphere sweeps across the arm at 0.3 m/s; the arm keeps clear, then
+/// returns to the commanded pose.
+#[test]
+fn keeps_clear_of_a_sweeping_sphere_and_returns() {
+    let m = fr3();
+    let cfg = SolverConfig::default();
+    let q0 = ready();
+    let start = tip_pose(&m, &q0);
+    let hold = Transform::new(start.rot, start.pos);
+    let v = Vec3::new(0.0, 0.3, 0.0);
+    let obstacles = move |t: f64| {
+        let c = Vec3::new(start.pos.x, -0.6, start.pos.z + 0.05) + v * t;
+        buffer(&[(7, Primitive::Sphere(Sphere { center: c, radius: 0.06 }), v)])
+    };
+    let target = move |_t: f64| hold;
+    let sc = Scenario { q0, duration_s: 7.0, target: &target, obstacles: &obstacles };
+    let tr = run(&m, cfg, ShapingConfig::default(), &sc);
+    assert_limits(&m, &tr, &q0);
+    let min_c = tr.min_clearance();
+    let max_dev = tr.max_pos_err(0.0, 7.0);
+    let final_err = tr.max_pos_err(6.5, 7.0);
+    eprintln!(
+        "min clearance {:.4} m, largest detour {:.3} m, error after it passed {:.3} mm",
+        min_c,
+        max_dev,
+        final_err * 1e3
+    );
+    assert!(max_dev > 0.03, "the arm moved out of the way ({max_dev})");
+    assert!(min_c >= cfg.collision_margin_m - 0.001, "clearance {min_c}");
+    assert!(final_err < 0.5e-3, "returned to the commanded pose: {final_err}");
+}
+
+#[test]
+fn unreachable_target_converges_without_oscillation() {
+    let m = fr3();
+    let q0 = ready();
+    let start = tip_pose(&m, &q0);
+    let far = Transform::new(start.rot, Vec3::new(1.6, 0.3, 0.5));
+    let target = move |_t: f64| far;
+    let sc = Scenario { q0, duration_s: 6.0, target: &target, obstacles: &no_obstacles };
+    let tr = run(&m, SolverConfig::default(), ShapingConfig::default(), &sc);
+    assert_limits(&m, &tr, &q0);
+    // Settled: over the last second the command barely moves.
+    let n = tr.q_cmd.len();
+    let mut spread = 0.0f64;
+    for j in 0..7 {
+        let (lo, hi) =
+            tr.q_cmd[n - 1000..].iter().map(|q| q[j]).fold((f64::MAX, f64::MIN), |(a, b), x| (a.min(x), b.max(x)));
+        spread = spread.max(hi - lo);
+    }
+    let d_final = (tr.tip[n - 1] - Vec3::new(1.6, 0.3, 0.5)).norm();
+    eprintln!("settled spread {spread:.2e} rad, final distance to the target {d_final:.3} m");
+    assert!(spread < 1e-3, "no oscillation: spread {spread}");
+    // Closest reachable: stretched out towards the target (reach ~0.85 m from the shoulder).
+    assert!(d_final < 1.6 - 0.85 + 0.1, "moved as close as it can ({d_final})");
+    let first = (tr.tip[0] - Vec3::new(1.6, 0.3, 0.5)).norm();
+    assert!(d_final < first - 0.3);
+}
+
+#[test]
+fn joint_velocities_stay_bounded_near_a_singularity() {
+    let m = fr3();
+    // Nearly straight up (q4 near its upper limit, wrist aligned): a singular neighbourhood.
+    let mut q0 = ready();
+    q0[..7].copy_from_slice(&[0.0, 0.0, 0.0, -0.2, 0.0, 0.6, 0.785]);
+    let start = tip_pose(&m, &q0);
+    let target = move |t: f64| {
+        let off = Vec3::new(0.02 * (3.0 * t).sin(), 0.03 * (2.0 * t).sin(), 0.01);
+        Transform::new(start.rot, start.pos + off)
+    };
+    let sc = Scenario { q0, duration_s: 4.0, target: &target, obstacles: &no_obstacles };
+    let cfg = SolverConfig::default();
+    let tr = run(&m, cfg, ShapingConfig::default(), &sc);
+    let peak = check(&m, &tr.q_cmd, 0.001, Some(&q0[..7])).unwrap_or_else(|v| panic!("limit violated: {v:?}"));
+    eprintln!("peak velocity use near the singularity: {:.3}", peak.velocity);
+    assert!(peak.velocity <= cfg.velocity_fraction + 0.05, "velocity {:.3}", peak.velocity);
+}
+
+#[test]
+fn static_clearance_helper_sees_a_collision() {
+    // The brute-force oracle itself: a sphere on the hand is a collision.
+    let m = fr3();
+    let q = ready();
+    let tip = tip_pose(&m, &q);
+    let b = buffer(&[(1, Primitive::Sphere(Sphere { center: tip.pos, radius: 0.02 }), Vec3::zeros())]);
+    assert!(clearance(&m, &q, &b) < 0.0);
+}

@@ -1,0 +1,150 @@
+//! One control update: solver -> command shaping, with the shaper fed the
+//! desired configuration and its velocity. The supervisor decides the mode
+//! and the speed scale; this module only computes.
+//!
+//! Wait-free, bounded, no allocation.
+
+use crate::math::Transform;
+use crate::model::{JointVector, RobotModel, MAX_JOINTS};
+use crate::obstacles::ObstacleBuffer;
+use crate::shaping::{CommandShaper, ShapeMode, ShapingConfig};
+use crate::solver::{Clock, ConfigError, SolveReport, SolveStatus, Solver, SolverConfig, StepInput};
+
+/// Why a controller could not be made.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ControllerError {
+    /// A solver setting is out of range.
+    Solver(ConfigError),
+    /// A shaping setting is out of range (names the field).
+    Shaping(&'static str),
+    /// The model has no acceleration/jerk limits.
+    NoDynamicLimits,
+}
+
+impl core::fmt::Display for ControllerError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::Solver(e) => write!(f, "{e}"),
+            Self::Shaping(e) => write!(f, "{e}"),
+            Self::NoDynamicLimits => {
+                write!(f, "the robot model has no acceleration and jerk limits (give a limits sidecar)")
+            }
+        }
+    }
+}
+
+/// What the update is asked to do.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum UpdateMode {
+    /// Optimize towards the target and follow the solution.
+    Track,
+    /// Ignore the solver; bring the arm to rest within the limits.
+    Stop,
+}
+
+/// The result of one update.
+#[derive(Clone, Copy, Debug)]
+pub struct UpdateOutput {
+    /// The joint command to send now.
+    pub q_cmd: JointVector,
+    /// The solver's report (`None` when the solver did not run).
+    pub report: Option<SolveReport>,
+}
+
+/// Solver plus shaper.
+#[derive(Clone)]
+pub struct Controller {
+    solver: Solver,
+    shaper: CommandShaper,
+    q_des_prev: JointVector,
+    dt_s: f64,
+    obstacle_lookahead_s: f64,
+}
+
+impl Controller {
+    /// Build for `model` starting at rest at `q_measured`. Not real-time.
+    pub fn new(
+        model: &RobotModel,
+        solver_cfg: SolverConfig,
+        shaping_cfg: ShapingConfig,
+        q_measured: &JointVector,
+    ) -> Result<Self, ControllerError> {
+        shaping_cfg.validate().map_err(ControllerError::Shaping)?;
+        let solver = Solver::new(model, solver_cfg, q_measured).map_err(ControllerError::Solver)?;
+        let mut shaper = CommandShaper::new(model, shaping_cfg).ok_or(ControllerError::NoDynamicLimits)?;
+        shaper.reset(q_measured);
+        Ok(Self { solver, shaper, q_des_prev: *q_measured, dt_s: shaping_cfg.dt_s, obstacle_lookahead_s: 0.05 })
+    }
+
+    /// Seconds ahead that obstacles are predicted along their velocity.
+    pub fn set_obstacle_lookahead(&mut self, s: f64) {
+        if s.is_finite() && s >= 0.0 {
+            self.obstacle_lookahead_s = s;
+        }
+    }
+
+    /// Restart at rest at the measured position; the next command equals it.
+    pub fn reset(&mut self, q_measured: &JointVector) {
+        self.solver.reset(q_measured);
+        self.shaper.reset(q_measured);
+        self.q_des_prev = *q_measured;
+    }
+
+    /// The solver (for warm-start blending).
+    pub fn solver_mut(&mut self) -> &mut Solver {
+        &mut self.solver
+    }
+
+    /// The shaper.
+    pub fn shaper(&self) -> &CommandShaper {
+        &self.shaper
+    }
+
+    /// One update. In `Track` mode a non-finite solver result switches this
+    /// cycle to a limit-respecting stop (the report says `NonFinite`).
+    /// Wait-free, bounded, no allocation.
+    pub fn update(
+        &mut self,
+        model: &RobotModel,
+        target: &Transform,
+        obstacles: &ObstacleBuffer,
+        speed_scale: f64,
+        mode: UpdateMode,
+        clock: &dyn Clock,
+    ) -> UpdateOutput {
+        match mode {
+            UpdateMode::Stop => {
+                let q = self.shaper.step(&self.q_des_prev, &[0.0; MAX_JOINTS], ShapeMode::Stop);
+                // Keep the solver's warm start with the arm.
+                self.solver.reset(&q);
+                self.q_des_prev = q;
+                UpdateOutput { q_cmd: q, report: None }
+            }
+            UpdateMode::Track => {
+                let q_cmd_now = *self.shaper.position();
+                let input = StepInput {
+                    target,
+                    q_cmd: &q_cmd_now,
+                    obstacles,
+                    speed_scale,
+                    obstacle_lookahead_s: self.obstacle_lookahead_s,
+                };
+                let (q_des, report) = self.solver.step(model, &input, clock);
+                if report.status == SolveStatus::NonFinite {
+                    let q = self.shaper.step(&self.q_des_prev, &[0.0; MAX_JOINTS], ShapeMode::Stop);
+                    return UpdateOutput { q_cmd: q, report: Some(report) };
+                }
+                // Feed-forward the solution's velocity, capped at the planning speed.
+                let mut v_ff = [0.0; MAX_JOINTS];
+                let scale = if speed_scale.is_finite() { speed_scale.clamp(0.0, 1.0) } else { 0.0 };
+                for (i, j) in model.joints().iter().enumerate() {
+                    let cap = j.limits.qd_max * self.solver.config().velocity_fraction * scale;
+                    v_ff[i] = ((q_des[i] - self.q_des_prev[i]) / self.dt_s).clamp(-cap, cap);
+                }
+                self.q_des_prev = q_des;
+                let q = self.shaper.step(&q_des, &v_ff, ShapeMode::Track);
+                UpdateOutput { q_cmd: q, report: Some(report) }
+            }
+        }
+    }
+}

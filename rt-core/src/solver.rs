@@ -1,0 +1,1105 @@
+//! The per-cycle optimizer: damped Gauss-Newton / Levenberg-Marquardt over
+//! the joints with seven weighted cost terms, hard box constraints and
+//! collision constraints, within an iteration and a time budget.
+//!
+//! # Formulation
+//! The solver keeps a *desired configuration* `q_sol`, warm-started from the
+//! previous cycle, which the command shaper ([`crate::shaping`]) then follows
+//! within the robot's limits. Each iteration linearises the costs at the
+//! current iterate and solves a small QP for the step `dq`
+//! ([`crate::qp`]):
+//!
+//! | term | residual | active |
+//! |---|---|---|
+//! | pose tracking | `sqrt(w_p) (p - p_t)`, `sqrt(w_r) log(R R_t^T)` | always |
+//! | joint limits | `sqrt(w_l) (zone - dist_to_limit) / zone` | within `joint_limit_zone_rad` of a limit |
+//! | velocity limits | `sqrt(w_v) (abs(q - q_cmd) / lookahead - f V)` | beyond fraction `f` of the planning velocity |
+//! | posture | `sqrt(w_post) (q - q_rest)` | always (small weight) |
+//! | smoothness | `sqrt(w_s) (q - 2 q_prev + q_prev2)` | always (per-cycle acceleration of `q_sol`) |
+//! | manipulability | `sqrt(w_m) (1/m - 1/m_th)`, `m = sqrt(det(J J^T))` | below `m_th` |
+//! | collision | `sqrt(w_c) (influence - d)` | sphere-obstacle distance `d` below `influence` |
+//!
+//! Hard constraints: joint position limits (inset by a margin) and the
+//! per-cycle velocity bound `|q - q_cmd| <= V * lookahead` as a box; and, for
+//! the closest sphere of each (link, obstacle) pair within the influence
+//! distance, a velocity-damper row `d + grad_d . dq >= d - xi (d - d_hard)`
+//! (or a bounded push-out when already inside `d_hard`). Collision is thus a
+//! constraint, not only a penalty: the penalty shapes the approach, the rows
+//! keep the clearance, and neither acts when nothing is near, so tracking is
+//! exact when unobstructed.
+//!
+//! # Real-time contract
+//! [`Solver::step`] is wait-free and allocation-free; its work is bounded by
+//! `max_iterations * (dof^2 + spheres + candidate pairs)` plus a bounded QP.
+//! It checks the time budget between iterations and returns its best
+//! box-feasible iterate when a budget ends, saying which.
+
+use crate::geometry::Primitive;
+use crate::kinematics::{
+    directional_point_jacobian, forward_kinematics, sphere_centers, tip_jacobian, Jacobian, Kinematics,
+};
+use crate::math::{so3_left_jacobian_inverse, so3_log, sqrt, Transform, Vec3};
+use crate::model::{JointKind, JointVector, RobotModel, MAX_FRAMES, MAX_JOINTS, MAX_SPHERES};
+use crate::obstacles::{ObstacleBuffer, MAX_OBSTACLES};
+use crate::qp::{self, MatN, QpStatus, Row, VecN, MAX_ROWS};
+use nalgebra::{Cholesky, Matrix6, Vector6};
+
+/// Most (sphere, obstacle) candidate pairs kept by the broad phase per cycle.
+pub const MAX_CANDIDATES: usize = 256;
+
+/// Weights, margins and budgets of the optimizer. All lengths in metres,
+/// angles in radians, times in seconds unless the name says otherwise.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SolverConfig {
+    /// Position tracking weight (1/m^2).
+    pub w_position: f64,
+    /// Orientation tracking weight (1/rad^2).
+    pub w_orientation: f64,
+    /// Joint-limit barrier weight.
+    pub w_joint_limit: f64,
+    /// Width of the barrier zone inside each (inset) position limit.
+    pub joint_limit_zone_rad: f64,
+    /// Hard inset of the position limits used by the solver's box.
+    pub joint_limit_margin_rad: f64,
+    /// Velocity-limit weight.
+    pub w_velocity: f64,
+    /// Fraction of the planning velocity beyond which the velocity cost acts.
+    pub velocity_soft_fraction: f64,
+    /// Fraction of each joint's velocity limit the solver plans with.
+    pub velocity_fraction: f64,
+    /// How far ahead of the command `q_sol` may run: box `V * lookahead_s`.
+    pub lookahead_s: f64,
+    /// Posture regularisation weight.
+    pub w_posture: f64,
+    /// Rest posture (chain order).
+    pub rest_q: JointVector,
+    /// Smoothness weight (acceleration of the desired configuration).
+    pub w_smoothness: f64,
+    /// Manipulability weight.
+    pub w_manipulability: f64,
+    /// Manipulability below which the cost acts.
+    pub manipulability_threshold: f64,
+    /// Collision penalty weight (1/m^2).
+    pub w_collision: f64,
+    /// Clearance the controller keeps between robot spheres and obstacles.
+    pub collision_margin_m: f64,
+    /// Extra clearance the hard rows aim for (absorbs the shaper's lag).
+    pub collision_buffer_m: f64,
+    /// Distance within which a pair is costed and constrained.
+    pub collision_influence_m: f64,
+    /// Velocity damper: the gap to the hard margin may shrink at most at this
+    /// rate (1/s), i.e. `d' >= -rate * (d - d_hard)`.
+    pub collision_damper_rate_per_s: f64,
+    /// The control period the damper is discretised with, seconds.
+    pub cycle_s: f64,
+    /// Largest push-out per iteration when inside the hard margin.
+    pub collision_push_max_m: f64,
+    /// Levenberg-Marquardt initial damping.
+    pub damping: f64,
+    /// Iteration budget per cycle.
+    pub max_iterations: u32,
+    /// Time budget per cycle, nanoseconds (0 = none).
+    pub time_budget_ns: u64,
+    /// Hildreth sweep budget per QP.
+    pub qp_sweeps: u32,
+}
+
+/// The Franka "ready" pose, used as the default rest posture.
+pub const READY_Q: [f64; 7] = [
+    0.0,
+    -core::f64::consts::FRAC_PI_4,
+    0.0,
+    -3.0 * core::f64::consts::FRAC_PI_4,
+    0.0,
+    core::f64::consts::FRAC_PI_2,
+    core::f64::consts::FRAC_PI_4,
+];
+
+impl Default for SolverConfig {
+    fn default() -> Self {
+        let mut rest_q = [0.0; MAX_JOINTS];
+        rest_q[..7].copy_from_slice(&READY_Q);
+        Self {
+            w_position: 1.0e4,
+            w_orientation: 2.5e3,
+            w_joint_limit: 1.0e2,
+            joint_limit_zone_rad: 0.15,
+            joint_limit_margin_rad: 0.02,
+            w_velocity: 1.0e2,
+            velocity_soft_fraction: 0.8,
+            velocity_fraction: 0.5,
+            lookahead_s: 0.01,
+            w_posture: 1.0e-2,
+            rest_q,
+            w_smoothness: 10.0,
+            w_manipulability: 1.0e-4,
+            manipulability_threshold: 0.03,
+            w_collision: 1.0e2,
+            collision_margin_m: 0.03,
+            collision_buffer_m: 0.01,
+            collision_influence_m: 0.15,
+            collision_damper_rate_per_s: 5.0,
+            cycle_s: 0.001,
+            collision_push_max_m: 0.005,
+            damping: 1.0e-4,
+            max_iterations: 4,
+            time_budget_ns: 200_000,
+            qp_sweeps: 60,
+        }
+    }
+}
+
+/// A configuration value out of range; names the field.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConfigError {
+    /// The field (as in the configuration file, `solver.<field>`).
+    pub field: &'static str,
+    /// What it must satisfy.
+    pub requirement: &'static str,
+}
+
+impl core::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "solver.{}: {}", self.field, self.requirement)
+    }
+}
+
+impl SolverConfig {
+    /// Check every field. Not real-time (called when configuration loads).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        let checks: [(&'static str, bool, &'static str); 24] = [
+            ("w_position", pos(self.w_position), "finite and > 0"),
+            ("w_orientation", nonneg(self.w_orientation), "finite and >= 0"),
+            ("w_joint_limit", nonneg(self.w_joint_limit), "finite and >= 0"),
+            ("joint_limit_zone_rad", pos(self.joint_limit_zone_rad) && self.joint_limit_zone_rad < 1.0, "in (0, 1)"),
+            (
+                "joint_limit_margin_rad",
+                nonneg(self.joint_limit_margin_rad) && self.joint_limit_margin_rad < 0.5,
+                "in [0, 0.5)",
+            ),
+            ("w_velocity", nonneg(self.w_velocity), "finite and >= 0"),
+            (
+                "velocity_soft_fraction",
+                pos(self.velocity_soft_fraction) && self.velocity_soft_fraction <= 1.0,
+                "in (0, 1]",
+            ),
+            ("velocity_fraction", pos(self.velocity_fraction) && self.velocity_fraction <= 1.0, "in (0, 1]"),
+            ("lookahead_s", pos(self.lookahead_s) && self.lookahead_s <= 1.0, "in (0, 1] s"),
+            ("w_posture", nonneg(self.w_posture), "finite and >= 0"),
+            ("rest_q", self.rest_q.iter().all(|v| v.is_finite()), "finite"),
+            ("w_smoothness", nonneg(self.w_smoothness), "finite and >= 0"),
+            ("w_manipulability", nonneg(self.w_manipulability), "finite and >= 0"),
+            ("manipulability_threshold", pos(self.manipulability_threshold), "finite and > 0"),
+            ("w_collision", nonneg(self.w_collision), "finite and >= 0"),
+            ("collision_margin_m", nonneg(self.collision_margin_m) && self.collision_margin_m < 0.5, "in [0, 0.5) m"),
+            ("collision_buffer_m", nonneg(self.collision_buffer_m) && self.collision_buffer_m < 0.2, "in [0, 0.2) m"),
+            (
+                "collision_influence_m",
+                self.collision_influence_m.is_finite()
+                    && self.collision_influence_m > self.collision_margin_m + self.collision_buffer_m
+                    && self.collision_influence_m < 1.0,
+                "greater than collision_margin_m + collision_buffer_m and < 1 m",
+            ),
+            (
+                "collision_damper_rate_per_s",
+                pos(self.collision_damper_rate_per_s) && self.collision_damper_rate_per_s * self.cycle_s <= 1.0,
+                "> 0 and at most 1 / cycle_s",
+            ),
+            ("cycle_s", pos(self.cycle_s) && self.cycle_s <= 0.1, "in (0, 0.1] s"),
+            (
+                "collision_push_max_m",
+                pos(self.collision_push_max_m) && self.collision_push_max_m < 0.1,
+                "in (0, 0.1) m",
+            ),
+            ("damping", pos(self.damping) && self.damping < 1.0, "in (0, 1)"),
+            ("max_iterations", self.max_iterations >= 1 && self.max_iterations <= 1000, "in [1, 1000]"),
+            ("qp_sweeps", self.qp_sweeps >= 1 && self.qp_sweeps <= 10_000, "in [1, 10000]"),
+        ];
+        for (field, ok, requirement) in checks {
+            if !ok {
+                return Err(ConfigError { field, requirement });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A monotonic clock for the time budget.
+pub trait Clock {
+    /// Nanoseconds since an arbitrary origin.
+    fn now_ns(&self) -> u64;
+}
+
+/// A clock that never advances: no time budget (deterministic runs, tests).
+pub struct NoClock;
+impl Clock for NoClock {
+    fn now_ns(&self) -> u64 {
+        0
+    }
+}
+
+/// How a solve ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SolveStatus {
+    /// The step became negligible (or the IK tolerance was met).
+    Converged,
+    /// The iteration budget ended first; the best iterate is returned.
+    IterationBudget,
+    /// The time budget ended first; the best iterate is returned.
+    TimeBudget,
+    /// Costs or the step were not finite; the previous solution is kept.
+    NonFinite,
+}
+
+/// What one solve did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SolveReport {
+    /// How it ended.
+    pub status: SolveStatus,
+    /// Iterations run.
+    pub iterations: u32,
+    /// Weighted cost of the returned iterate.
+    pub cost: f64,
+    /// Tip position error of the returned iterate, metres.
+    pub position_error_m: f64,
+    /// Tip rotation error of the returned iterate, radians.
+    pub rotation_error_rad: f64,
+    /// Smallest sphere-obstacle signed distance among the candidates, metres
+    /// (`+inf` when no obstacle is within the broad-phase range).
+    pub min_clearance_m: f64,
+    /// Collision rows in the last QP.
+    pub active_rows: u32,
+    /// Broad-phase candidates that did not fit [`MAX_CANDIDATES`].
+    pub candidates_dropped: u32,
+    /// Manipulability of the returned iterate.
+    pub manipulability: f64,
+}
+
+impl SolveReport {
+    const EMPTY: SolveReport = SolveReport {
+        status: SolveStatus::NonFinite,
+        iterations: 0,
+        cost: f64::INFINITY,
+        position_error_m: f64::INFINITY,
+        rotation_error_rad: f64::INFINITY,
+        min_clearance_m: f64::INFINITY,
+        active_rows: 0,
+        candidates_dropped: 0,
+        manipulability: 0.0,
+    };
+}
+
+/// Per-cycle input.
+#[derive(Clone, Copy, Debug)]
+pub struct StepInput<'a> {
+    /// `world_T_tip` target.
+    pub target: &'a Transform,
+    /// The command that is about to go out (the shaper's last sample).
+    pub q_cmd: &'a JointVector,
+    /// Obstacles, world frame, validated.
+    pub obstacles: &'a ObstacleBuffer,
+    /// Speed scale from the supervisor in `[0, 1]` (scales the planning velocity).
+    pub speed_scale: f64,
+    /// Seconds to predict obstacles ahead along their velocity (0 = as measured).
+    pub obstacle_lookahead_s: f64,
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct Candidate {
+    sphere: u8,
+    obstacle: u8,
+    /// Distance at the cycle's first iterate (the warm start).
+    d0: f64,
+}
+
+/// Which problem an iteration solves.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Mode {
+    /// The per-cycle problem (velocity box around the command, all costs).
+    Cycle,
+    /// Stand-alone IK (joint-limit box only, pose + limits + posture + collision).
+    Ik,
+}
+
+/// Everything an evaluation at one iterate produces.
+#[derive(Clone, Copy)]
+struct Eval {
+    cost: f64,
+    violation: f64,
+    h: MatN,
+    g: VecN,
+    rows: [Row; MAX_ROWS],
+    row_dist: [f64; MAX_ROWS],
+    row_key: [u16; MAX_ROWS],
+    n_rows: usize,
+    pos_err: f64,
+    rot_err: f64,
+    min_dist: f64,
+    manip: f64,
+}
+
+impl Eval {
+    fn empty() -> Self {
+        Self {
+            cost: f64::INFINITY,
+            violation: 0.0,
+            h: MatN::zeros(),
+            g: VecN::zeros(),
+            rows: [Row { c: VecN::zeros(), d: 0.0 }; MAX_ROWS],
+            row_dist: [0.0; MAX_ROWS],
+            row_key: [0; MAX_ROWS],
+            n_rows: 0,
+            pos_err: f64::INFINITY,
+            rot_err: f64::INFINITY,
+            min_dist: f64::INFINITY,
+            manip: 0.0,
+        }
+    }
+    fn merit(&self) -> f64 {
+        self.cost + 1.0e8 * self.violation
+    }
+}
+
+/// The optimizer's state. A plain fixed-size value; construct once, then
+/// call [`Solver::step`] every cycle.
+#[derive(Clone)]
+pub struct Solver {
+    cfg: SolverConfig,
+    q_sol: JointVector,
+    q_prev: JointVector,
+    q_prev2: JointVector,
+    kin: Kinematics,
+    jac: Jacobian,
+    centres: [Vec3; MAX_SPHERES],
+    frame_bound: [(Vec3, f64); MAX_FRAMES],
+    candidates: [Candidate; MAX_CANDIDATES],
+    n_candidates: usize,
+    candidates_dropped: u32,
+    predicted: ObstacleBuffer,
+    ev: Eval,
+    ev_try: Eval,
+    lambda: f64,
+}
+
+/// Bounding sphere (frame coordinates) of each frame's collision spheres.
+fn frame_bounds(model: &RobotModel) -> [(Vec3, f64); MAX_FRAMES] {
+    let mut out = [(Vec3::zeros(), -1.0); MAX_FRAMES];
+    for f in 0..=model.dof() {
+        let mut sum = Vec3::zeros();
+        let mut n = 0.0;
+        for s in model.spheres().iter().filter(|s| s.frame as usize == f) {
+            sum += s.center_frame;
+            n += 1.0;
+        }
+        if n == 0.0 {
+            continue;
+        }
+        let c = sum / n;
+        let mut r = 0.0f64;
+        for s in model.spheres().iter().filter(|s| s.frame as usize == f) {
+            r = r.max((s.center_frame - c).norm() + s.radius);
+        }
+        out[f] = (c, r);
+    }
+    out
+}
+
+impl Solver {
+    /// A solver for `model`, starting at `q_start`. Not real-time (called once).
+    pub fn new(model: &RobotModel, cfg: SolverConfig, q_start: &JointVector) -> Result<Self, ConfigError> {
+        cfg.validate()?;
+        Ok(Self {
+            cfg,
+            q_sol: *q_start,
+            q_prev: *q_start,
+            q_prev2: *q_start,
+            kin: Kinematics::new(),
+            jac: Jacobian::zeros(),
+            centres: [Vec3::zeros(); MAX_SPHERES],
+            frame_bound: frame_bounds(model),
+            candidates: [Candidate::default(); MAX_CANDIDATES],
+            n_candidates: 0,
+            candidates_dropped: 0,
+            predicted: ObstacleBuffer::new(),
+            ev: Eval::empty(),
+            ev_try: Eval::empty(),
+            lambda: cfg.damping,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SolverConfig {
+        &self.cfg
+    }
+
+    /// The current desired configuration.
+    pub fn solution(&self) -> &JointVector {
+        &self.q_sol
+    }
+
+    /// Restart the warm start at `q` (e.g. the measured position). Wait-free.
+    pub fn reset(&mut self, q: &JointVector) {
+        self.q_sol = *q;
+        self.q_prev = *q;
+        self.q_prev2 = *q;
+        self.lambda = self.cfg.damping;
+    }
+
+    /// Blend a suggestion (e.g. from batched IK) into the warm start.
+    /// `alpha` in `[0, 1]`; non-finite suggestions are ignored. Wait-free.
+    pub fn blend_warm_start(&mut self, q: &JointVector, alpha: f64) {
+        if !(0.0..=1.0).contains(&alpha) || !q.iter().all(|v| v.is_finite()) {
+            return;
+        }
+        for i in 0..MAX_JOINTS {
+            self.q_sol[i] += alpha * (q[i] - self.q_sol[i]);
+        }
+    }
+
+    /// One control cycle: a few iterations from the warm start towards the
+    /// target, returning the desired configuration. Wait-free, bounded, no
+    /// allocation. On [`SolveStatus::NonFinite`] the previous solution is kept.
+    pub fn step(&mut self, model: &RobotModel, input: &StepInput<'_>, clock: &dyn Clock) -> (JointVector, SolveReport) {
+        let t0 = clock.now_ns();
+        let (lb, ub) = self.cycle_box(model, input);
+        self.predict_obstacles(input);
+        self.broad_phase(model, input.q_cmd, &lb, &ub);
+        let mut report = self.iterate(
+            model,
+            input.target,
+            Mode::Cycle,
+            &lb,
+            &ub,
+            input.q_cmd,
+            clock,
+            t0,
+            self.cfg.max_iterations,
+            0.0,
+            0.0,
+        );
+        if report.status == SolveStatus::NonFinite {
+            self.q_sol = self.q_prev;
+            report.iterations = report.iterations.max(1);
+        } else {
+            self.q_prev2 = self.q_prev;
+            self.q_prev = self.q_sol;
+        }
+        (self.q_sol, report)
+    }
+
+    /// Stand-alone IK from `seed` (joint-limit box, pose + limits + posture +
+    /// collision), until the tip is within `tol_position_m` and
+    /// `tol_rotation_rad` or `max_iterations` pass. Wait-free, bounded, no
+    /// allocation. The solver's warm start is left at the result.
+    #[allow(clippy::too_many_arguments)]
+    pub fn solve_ik(
+        &mut self,
+        model: &RobotModel,
+        target: &Transform,
+        seed: &JointVector,
+        obstacles: &ObstacleBuffer,
+        max_iterations: u32,
+        tol_position_m: f64,
+        tol_rotation_rad: f64,
+    ) -> (JointVector, SolveReport) {
+        let mut lb = VecN::zeros();
+        let mut ub = VecN::zeros();
+        let m = self.cfg.joint_limit_margin_rad;
+        for (i, j) in model.joints().iter().enumerate() {
+            lb[i] = (j.limits.q_min + m).max(-1e3);
+            ub[i] = (j.limits.q_max - m).min(1e3);
+        }
+        self.q_sol = *seed;
+        for i in 0..model.dof() {
+            self.q_sol[i] = self.q_sol[i].clamp(lb[i], ub[i]);
+        }
+        self.q_prev = self.q_sol;
+        self.q_prev2 = self.q_sol;
+        self.lambda = self.cfg.damping;
+        self.predicted = *obstacles;
+        // The whole joint range is reachable: box-wide broad phase.
+        let q = self.q_sol;
+        self.broad_phase(model, &q, &lb, &ub);
+        let report = self.iterate(
+            model,
+            target,
+            Mode::Ik,
+            &lb,
+            &ub,
+            &q,
+            &NoClock,
+            0,
+            max_iterations,
+            tol_position_m,
+            tol_rotation_rad,
+        );
+        (self.q_sol, report)
+    }
+
+    /// The per-cycle box: inset position limits intersected with the
+    /// velocity bound around the command.
+    fn cycle_box(&self, model: &RobotModel, input: &StepInput<'_>) -> (VecN, VecN) {
+        let mut lb = VecN::zeros();
+        let mut ub = VecN::zeros();
+        let scale = if input.speed_scale.is_finite() { input.speed_scale.clamp(0.0, 1.0) } else { 0.0 };
+        for (i, j) in model.joints().iter().enumerate() {
+            let reach = j.limits.qd_max * self.cfg.velocity_fraction * scale * self.cfg.lookahead_s;
+            let lo = j.limits.q_min + self.cfg.joint_limit_margin_rad;
+            let hi = j.limits.q_max - self.cfg.joint_limit_margin_rad;
+            let c = input.q_cmd[i];
+            let mut l = (c - reach).max(lo);
+            let mut u = (c + reach).min(hi);
+            if l > u {
+                // The command sits outside the inset limits: allow motion back inside only.
+                let inside = c.clamp(lo, hi);
+                l = c.min(inside);
+                u = c.max(inside);
+            }
+            lb[i] = l;
+            ub[i] = u;
+        }
+        (lb, ub)
+    }
+
+    /// Move obstacles along their velocity by the lookahead (prediction).
+    fn predict_obstacles(&mut self, input: &StepInput<'_>) {
+        self.predicted = *input.obstacles;
+        let dt = input.obstacle_lookahead_s;
+        if dt > 0.0 && dt.is_finite() {
+            self.predicted.translate_by_velocity(dt);
+        }
+    }
+
+    /// Collect (sphere, obstacle) pairs that could come within the influence
+    /// distance anywhere inside the box this cycle.
+    fn broad_phase(&mut self, model: &RobotModel, q_ref: &JointVector, lb: &VecN, ub: &VecN) {
+        self.n_candidates = 0;
+        self.candidates_dropped = 0;
+        let obstacles = self.predicted.as_slice();
+        if obstacles.is_empty() || model.spheres().is_empty() {
+            return;
+        }
+        forward_kinematics(model, q_ref, &mut self.kin);
+        sphere_centers(model, &self.kin, &mut self.centres);
+        // How far any point may move within the box: a conservative bound
+        // from the joint excursions times the arm's reach (1.3 m).
+        let mut excursion = 0.0;
+        for i in 0..model.dof() {
+            let d = (ub[i] - q_ref[i]).abs().max((q_ref[i] - lb[i]).abs());
+            excursion += d;
+        }
+        let reach = (excursion * 1.3).min(2.0) + self.cfg.collision_influence_m;
+        let mut obs_bounds = [(Vec3::zeros(), -1.0f64); MAX_OBSTACLES];
+        for (k, o) in obstacles.iter().enumerate() {
+            if let Some(b) = o.primitive.bounding_sphere() {
+                obs_bounds[k] = b;
+            }
+        }
+        let spheres = model.spheres();
+        for f in 1..=model.dof() {
+            let (c_local, r_frame) = self.frame_bound[f];
+            if r_frame < 0.0 {
+                continue;
+            }
+            let c_frame = self.kin.world_t_frame[f].transform_point(&c_local);
+            for (k, o) in obstacles.iter().enumerate() {
+                let (oc, or) = obs_bounds[k];
+                let is_half = matches!(o.primitive, Primitive::HalfSpace(_));
+                if !is_half {
+                    let gap = (oc - c_frame).norm() - or - r_frame;
+                    if gap > reach {
+                        continue;
+                    }
+                }
+                for (si, s) in spheres.iter().enumerate() {
+                    if s.frame as usize != f {
+                        continue;
+                    }
+                    // The table half-space never constrains the first moving link.
+                    if is_half && f <= 1 {
+                        continue;
+                    }
+                    let near = if is_half {
+                        o.primitive.distance_to_sphere(&self.centres[si], s.radius).distance <= reach
+                    } else {
+                        (oc - self.centres[si]).norm() - or - s.radius <= reach
+                    };
+                    if near {
+                        if self.n_candidates < MAX_CANDIDATES {
+                            self.candidates[self.n_candidates] =
+                                Candidate { sphere: si as u8, obstacle: k as u8, d0: f64::INFINITY };
+                            self.n_candidates += 1;
+                        } else {
+                            self.candidates_dropped += 1;
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn iterate(
+        &mut self,
+        model: &RobotModel,
+        target: &Transform,
+        mode: Mode,
+        lb: &VecN,
+        ub: &VecN,
+        q_cmd: &JointVector,
+        clock: &dyn Clock,
+        t0: u64,
+        max_iterations: u32,
+        tol_p: f64,
+        tol_r: f64,
+    ) -> SolveReport {
+        let mut report = SolveReport::EMPTY;
+        // Warm start clamped into the box.
+        for i in 0..model.dof() {
+            self.q_sol[i] = self.q_sol[i].clamp(lb[i], ub[i]);
+        }
+        let q0 = self.q_sol;
+        let mut ev = core::mem::replace(&mut self.ev, Eval::empty());
+        self.evaluate(model, target, mode, &q0, q_cmd, true, &mut ev);
+        if !ev.cost.is_finite() {
+            self.ev = ev;
+            return report;
+        }
+        let mut status = SolveStatus::IterationBudget;
+        let mut it = 0;
+        let mut dq = VecN::zeros();
+        let mut ev_try = core::mem::replace(&mut self.ev_try, Eval::empty());
+        while it < max_iterations {
+            if mode == Mode::Ik && ev.pos_err <= tol_p && ev.rot_err <= tol_r && ev.violation == 0.0 {
+                status = SolveStatus::Converged;
+                break;
+            }
+            it += 1;
+            let mut h = ev.h;
+            let diag_scale = 1.0 + h.diagonal().amax();
+            for i in 0..MAX_JOINTS {
+                h[(i, i)] += self.lambda * diag_scale;
+            }
+            let mut dlb = VecN::zeros();
+            let mut dub = VecN::zeros();
+            for i in 0..MAX_JOINTS {
+                dlb[i] = lb[i] - self.q_sol[i];
+                dub[i] = ub[i] - self.q_sol[i];
+            }
+            let qs = qp::solve(&h, &ev.g, &dlb, &dub, &ev.rows[..ev.n_rows], self.cfg.qp_sweeps as usize, &mut dq);
+            if qs == QpStatus::Failed {
+                status = SolveStatus::NonFinite;
+                break;
+            }
+            let mut q_try = self.q_sol;
+            for i in 0..model.dof() {
+                q_try[i] = (q_try[i] + dq[i]).clamp(lb[i], ub[i]);
+            }
+            self.evaluate(model, target, mode, &q_try, q_cmd, false, &mut ev_try);
+            if !ev_try.cost.is_finite() {
+                status = SolveStatus::NonFinite;
+                break;
+            }
+            let step = dq.amax();
+            if ev_try.merit() <= ev.merit() {
+                self.q_sol = q_try;
+                core::mem::swap(&mut ev, &mut ev_try);
+                self.lambda = (self.lambda * 0.3).max(1e-9);
+            } else {
+                self.lambda = (self.lambda * 8.0).min(1e3);
+            }
+            if step < 1e-10 {
+                status = SolveStatus::Converged;
+                break;
+            }
+            if self.cfg.time_budget_ns > 0 && clock.now_ns().saturating_sub(t0) >= self.cfg.time_budget_ns {
+                status = SolveStatus::TimeBudget;
+                break;
+            }
+        }
+        if mode == Mode::Ik && status != SolveStatus::NonFinite {
+            status = if ev.pos_err <= tol_p && ev.rot_err <= tol_r && ev.violation == 0.0 {
+                SolveStatus::Converged
+            } else {
+                SolveStatus::IterationBudget
+            };
+        }
+        report.status = status;
+        report.iterations = it;
+        report.cost = ev.cost;
+        report.position_error_m = ev.pos_err;
+        report.rotation_error_rad = ev.rot_err;
+        report.min_clearance_m = ev.min_dist;
+        report.active_rows = ev.n_rows as u32;
+        report.manipulability = ev.manip;
+        report.candidates_dropped = self.candidates_dropped;
+        self.ev = ev;
+        self.ev_try = ev_try;
+        report
+    }
+
+    /// Costs, gradient, Gauss-Newton Hessian and collision rows at `q`.
+    #[allow(clippy::too_many_arguments)]
+    #[allow(clippy::too_many_arguments)]
+    fn evaluate(
+        &mut self,
+        model: &RobotModel,
+        target: &Transform,
+        mode: Mode,
+        q: &JointVector,
+        q_cmd: &JointVector,
+        first: bool,
+        ev: &mut Eval,
+    ) {
+        let cfg = &self.cfg;
+        let n = model.dof();
+        forward_kinematics(model, q, &mut self.kin);
+        tip_jacobian(model, &self.kin, &mut self.jac);
+        let mut h = MatN::zeros();
+        let mut g = VecN::zeros();
+        let mut cost = 0.0;
+        // Unused joints: pinned by an identity block.
+        for i in n..MAX_JOINTS {
+            h[(i, i)] = 1.0;
+        }
+
+        // 1. Pose tracking.
+        let tip = &self.kin.world_t_tip;
+        let e_p = tip.pos - target.pos;
+        let e_r = so3_log(&(tip.rot * target.rot.transpose()));
+        let jl_inv = so3_left_jacobian_inverse(&e_r);
+        let jv = self.jac.fixed_rows::<3>(0).into_owned();
+        let jw = jl_inv * self.jac.fixed_rows::<3>(3);
+        h += jv.transpose() * jv * cfg.w_position + jw.transpose() * jw * cfg.w_orientation;
+        g += jv.transpose() * e_p * cfg.w_position + jw.transpose() * e_r * cfg.w_orientation;
+        cost += cfg.w_position * e_p.norm_squared() + cfg.w_orientation * e_r.norm_squared();
+        ev.pos_err = e_p.norm();
+        ev.rot_err = e_r.norm();
+
+        for (i, joint) in model.joints().iter().enumerate() {
+            let qi = q[i];
+            // 2. Joint-limit barrier.
+            if joint.kind != JointKind::Continuous {
+                let z = cfg.joint_limit_zone_rad;
+                let lo = joint.limits.q_min + cfg.joint_limit_margin_rad + z;
+                let hi = joint.limits.q_max - cfg.joint_limit_margin_rad - z;
+                let w = cfg.w_joint_limit / (z * z);
+                if qi < lo {
+                    let r = lo - qi;
+                    cost += w * r * r;
+                    h[(i, i)] += w;
+                    g[i] -= w * r;
+                } else if qi > hi {
+                    let r = qi - hi;
+                    cost += w * r * r;
+                    h[(i, i)] += w;
+                    g[i] += w * r;
+                }
+            }
+            // 4. Posture.
+            let rp = qi - cfg.rest_q[i];
+            cost += cfg.w_posture * rp * rp;
+            h[(i, i)] += cfg.w_posture;
+            g[i] += cfg.w_posture * rp;
+            if mode == Mode::Cycle {
+                // 3. Velocity relative to the command.
+                let v_plan = joint.limits.qd_max * cfg.velocity_fraction;
+                let v = (qi - q_cmd[i]) / cfg.lookahead_s;
+                let over = v.abs() - cfg.velocity_soft_fraction * v_plan;
+                if over > 0.0 {
+                    let s = if v < 0.0 { -1.0 } else { 1.0 };
+                    let dr = s / cfg.lookahead_s;
+                    cost += cfg.w_velocity * over * over;
+                    h[(i, i)] += cfg.w_velocity * dr * dr;
+                    g[i] += cfg.w_velocity * over * dr;
+                }
+                // 5. Smoothness (acceleration of the desired configuration).
+                let ra = qi - 2.0 * self.q_prev[i] + self.q_prev2[i];
+                cost += cfg.w_smoothness * ra * ra;
+                h[(i, i)] += cfg.w_smoothness;
+                g[i] += cfg.w_smoothness * ra;
+            }
+        }
+
+        // 6. Manipulability (Yoshikawa), penalising its inverse below the threshold.
+        ev.manip = 0.0;
+        let j6: nalgebra::SMatrix<f64, 6, MAX_JOINTS> = self.jac;
+        let jjt: Matrix6<f64> = j6 * j6.transpose();
+        if let Some(ch) = Cholesky::new(jjt) {
+            let l = ch.l_dirty();
+            let mut det_sqrt = 1.0;
+            for k in 0..6 {
+                det_sqrt *= l[(k, k)];
+            }
+            let m = det_sqrt.abs();
+            ev.manip = m;
+            if mode == Mode::Cycle && cfg.w_manipulability > 0.0 && m < cfg.manipulability_threshold {
+                let inv_m = 1.0 / m.max(1e-9);
+                let r = inv_m - 1.0 / cfg.manipulability_threshold;
+                let mut dm = [0.0; MAX_JOINTS];
+                manipulability_gradient(model, &self.kin, &self.jac, &ch, m, &mut dm);
+                cost += cfg.w_manipulability * r * r;
+                // dr/dq = -dm / m^2
+                let mut row = VecN::zeros();
+                for k in 0..n {
+                    row[k] = -dm[k] * inv_m * inv_m;
+                }
+                h += row * row.transpose() * cfg.w_manipulability;
+                g += row * (cfg.w_manipulability * r);
+            } else if m < cfg.manipulability_threshold {
+                // Ik mode: measure only.
+            }
+        } else if mode == Mode::Cycle && cfg.w_manipulability > 0.0 {
+            // Exactly singular: the damping term keeps the step bounded.
+            ev.manip = 0.0;
+        }
+
+        // 7. Collision.
+        ev.n_rows = 0;
+        ev.min_dist = f64::INFINITY;
+        ev.violation = 0.0;
+        if self.n_candidates > 0 {
+            sphere_centers(model, &self.kin, &mut self.centres);
+            let d_hard = cfg.collision_margin_m + cfg.collision_buffer_m;
+            let infl = cfg.collision_influence_m;
+            let spheres = model.spheres();
+            let obstacles = self.predicted.as_slice();
+            let mut a = [0.0; MAX_JOINTS];
+            let rate = cfg.collision_damper_rate_per_s * cfg.cycle_s;
+            for ci in 0..self.n_candidates {
+                let c = self.candidates[ci];
+                let s = &spheres[c.sphere as usize];
+                let o = &obstacles[c.obstacle as usize];
+                let sd = o.primitive.distance_to_sphere(&self.centres[c.sphere as usize], s.radius);
+                let d = sd.distance;
+                if !d.is_finite() {
+                    ev.cost = f64::NAN;
+                    return;
+                }
+                if first {
+                    self.candidates[ci].d0 = d;
+                }
+                let d0 = self.candidates[ci].d0;
+                if d < ev.min_dist {
+                    ev.min_dist = d;
+                }
+                if d >= infl {
+                    continue;
+                }
+                directional_point_jacobian(
+                    model,
+                    &self.kin,
+                    s.frame as usize,
+                    &self.centres[c.sphere as usize],
+                    &sd.gradient,
+                    &mut a,
+                );
+                let av = VecN::from_column_slice(&a);
+                let r = infl - d;
+                cost += cfg.w_collision * r * r;
+                h += av * av.transpose() * cfg.w_collision;
+                g -= av * (cfg.w_collision * r);
+                if d < d_hard {
+                    ev.violation += d_hard - d;
+                }
+                // Hard row for the closest sphere of each (frame, obstacle):
+                // a velocity damper on the distance at the cycle's start
+                // (in IK mode: directly the hard margin).
+                let key = ((s.frame as u16) << 8) | c.obstacle as u16;
+                let d_req = match mode {
+                    Mode::Ik => d_hard,
+                    Mode::Cycle if d0 >= d_hard => d0 - rate * (d0 - d_hard),
+                    Mode::Cycle => d0 + (d_hard - d0).min(cfg.collision_push_max_m),
+                };
+                let rhs = d_req - d;
+                let row = Row { c: av, d: rhs };
+                let mut placed = false;
+                for k in 0..ev.n_rows {
+                    if ev.row_key[k] == key {
+                        if d < ev.row_dist[k] {
+                            ev.rows[k] = row;
+                            ev.row_dist[k] = d;
+                        }
+                        placed = true;
+                        break;
+                    }
+                }
+                if !placed {
+                    if ev.n_rows < MAX_ROWS {
+                        ev.rows[ev.n_rows] = row;
+                        ev.row_dist[ev.n_rows] = d;
+                        ev.row_key[ev.n_rows] = key;
+                        ev.n_rows += 1;
+                    } else {
+                        // Replace the farthest row if this one is closer.
+                        let mut far = 0;
+                        for k in 1..ev.n_rows {
+                            if ev.row_dist[k] > ev.row_dist[far] {
+                                far = k;
+                            }
+                        }
+                        if d < ev.row_dist[far] {
+                            ev.rows[far] = row;
+                            ev.row_dist[far] = d;
+                            ev.row_key[far] = key;
+                        }
+                    }
+                }
+            }
+        }
+        let finite = cost.is_finite() && g.iter().all(|v| v.is_finite());
+        ev.cost = if finite { cost } else { f64::NAN };
+        ev.h = h;
+        ev.g = g;
+    }
+}
+
+/// `dm/dq` of the Yoshikawa measure `m = sqrt(det(J J^T))` of the tip
+/// Jacobian, from the analytic derivative of the geometric Jacobian:
+/// `dm/dq_k = m * sum_i P_i . dJ_i/dq_k` with `P_i = (J J^T)^-1 J_i`.
+fn manipulability_gradient(
+    model: &RobotModel,
+    kin: &Kinematics,
+    jac: &Jacobian,
+    ch: &Cholesky<f64, nalgebra::Const<6>>,
+    m: f64,
+    out: &mut JointVector,
+) {
+    let n = model.dof();
+    let p_tip = kin.world_t_tip.pos;
+    let mut z = [Vec3::zeros(); MAX_JOINTS];
+    let mut o = [Vec3::zeros(); MAX_JOINTS];
+    let mut lin = [Vec3::zeros(); MAX_JOINTS];
+    let mut p = [Vector6::zeros(); MAX_JOINTS];
+    let mut revolute = [false; MAX_JOINTS];
+    for i in 0..n {
+        let f = &kin.world_t_frame[i + 1];
+        z[i] = f.rot.column(2).into_owned();
+        o[i] = f.pos;
+        lin[i] = Vec3::new(jac[(0, i)], jac[(1, i)], jac[(2, i)]);
+        revolute[i] = model.joints()[i].kind != JointKind::Prismatic;
+        let col: Vector6<f64> = jac.fixed_view::<6, 1>(0, i).into_owned();
+        p[i] = ch.solve(&col);
+    }
+    for k in 0..n {
+        let mut acc = 0.0;
+        if revolute[k] {
+            for i in 0..n {
+                // dJ_i/dq_k
+                let (dl, da) = if k <= i {
+                    let zkzi = z[k].cross(&z[i]);
+                    if revolute[i] {
+                        let r = p_tip - o[i];
+                        (zkzi.cross(&r) + z[i].cross(&z[k].cross(&r)), zkzi)
+                    } else {
+                        (zkzi, Vec3::zeros())
+                    }
+                } else if revolute[i] {
+                    (z[i].cross(&lin[k]), Vec3::zeros())
+                } else {
+                    (Vec3::zeros(), Vec3::zeros())
+                };
+                let pi = &p[i];
+                acc += pi[0] * dl.x + pi[1] * dl.y + pi[2] * dl.z + pi[3] * da.x + pi[4] * da.y + pi[5] * da.z;
+            }
+        }
+        out[k] = m * acc;
+    }
+}
+
+/// A deterministic pseudo-random generator for multi-start seeds (no std).
+#[derive(Clone, Copy, Debug)]
+pub struct SeedRng(u64);
+
+impl SeedRng {
+    /// A generator from a seed.
+    pub const fn new(seed: u64) -> Self {
+        Self(seed ^ 0x9E37_79B9_7F4A_7C15)
+    }
+    /// Uniform in `[0, 1)`.
+    pub fn next_f64(&mut self) -> f64 {
+        // SplitMix64.
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// A configuration uniform within the joint limits (continuous joints in `[-pi, pi]`).
+    pub fn config(&mut self, model: &RobotModel) -> JointVector {
+        let mut q = [0.0; MAX_JOINTS];
+        for (i, j) in model.joints().iter().enumerate() {
+            let lo = j.limits.q_min.max(-core::f64::consts::PI);
+            let hi = j.limits.q_max.min(core::f64::consts::PI);
+            q[i] = lo + (hi - lo) * self.next_f64();
+        }
+        q
+    }
+}
+
+/// Result of a multi-start IK.
+#[derive(Clone, Copy, Debug)]
+pub struct IkOutcome {
+    /// The best configuration found.
+    pub q: JointVector,
+    /// Its report (status `Converged` when within tolerance).
+    pub report: SolveReport,
+    /// Total iterations over all starts.
+    pub total_iterations: u32,
+    /// Starts tried.
+    pub starts: u32,
+}
+
+/// Multi-start IK: the seed first (if any), then random starts, until one
+/// converges or `max_starts` have run. Wait-free, bounded, no allocation.
+#[allow(clippy::too_many_arguments)]
+pub fn ik_multistart(
+    solver: &mut Solver,
+    model: &RobotModel,
+    target: &Transform,
+    seed: Option<&JointVector>,
+    obstacles: &ObstacleBuffer,
+    rng: &mut SeedRng,
+    max_starts: u32,
+    iterations_per_start: u32,
+    tol_position_m: f64,
+    tol_rotation_rad: f64,
+) -> IkOutcome {
+    let mut best: Option<(JointVector, SolveReport)> = None;
+    let mut total = 0;
+    let mut starts = 0;
+    for s in 0..max_starts.max(1) {
+        let start = match (s, seed) {
+            (0, Some(q)) => *q,
+            _ => rng.config(model),
+        };
+        let (q, r) =
+            solver.solve_ik(model, target, &start, obstacles, iterations_per_start, tol_position_m, tol_rotation_rad);
+        total += r.iterations;
+        starts += 1;
+        let better = match &best {
+            None => true,
+            Some((_, b)) => {
+                r.cost < b.cost || (r.status == SolveStatus::Converged && b.status != SolveStatus::Converged)
+            }
+        };
+        if better && r.cost.is_finite() {
+            best = Some((q, r));
+        }
+        if r.status == SolveStatus::Converged {
+            break;
+        }
+    }
+    let (q, report) = best.unwrap_or(([0.0; MAX_JOINTS], SolveReport::EMPTY));
+    IkOutcome { q, report, total_iterations: total, starts }
+}
+
+/// The weighted sum of squares of a pose error, for reports.
+pub fn pose_error(world_t_tip: &Transform, target: &Transform) -> (f64, f64) {
+    let e_p = world_t_tip.pos - target.pos;
+    let e_r = so3_log(&(world_t_tip.rot * target.rot.transpose()));
+    (sqrt(e_p.norm_squared()), sqrt(e_r.norm_squared()))
+}
