@@ -4,5 +4,8 @@
 #![deny(missing_docs)]
 #![allow(clippy::needless_range_loop)]
 
+pub mod bench_scene;
 pub mod commands;
+pub mod obstacles_file;
 pub mod robot_description;
+pub mod timing;

@@ -15,12 +15,19 @@ struct Cli {
 enum Command {
     /// Forward kinematics (and the tip Jacobian) of a configuration, as JSON.
     Fk(commands::fk::FkArgs),
+    /// Inverse kinematics of one or more targets, as JSON.
+    Ik(commands::ik::IkArgs),
+    /// Benchmarks (solve cycle latency, IK success and time), as JSON.
+    #[command(subcommand)]
+    Bench(commands::bench::BenchCommand),
 }
 
 fn main() {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Fk(a) => commands::fk::run(a),
+        Command::Ik(a) => commands::ik::run(a),
+        Command::Bench(a) => commands::bench::run(a),
     };
     if let Err(e) = result {
         eprintln!("teleop: {}", e.message);

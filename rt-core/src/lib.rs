@@ -22,4 +22,5 @@ pub mod shaping;
 pub mod slot;
 pub mod solver;
 pub mod spsc;
+pub mod target;
 mod sync;

@@ -1,6 +1,8 @@
 //! The `teleop` subcommands. Not real-time.
 
+pub mod bench;
 pub mod fk;
+pub mod ik;
 
 use crate::robot_description::{
     load_builtin, load_urdf_file, BuiltinRobot, CollisionSource, DynamicLimits, LoadOptions, LoadedRobot,
@@ -28,7 +30,7 @@ impl CliError {
 }
 
 /// Robot selection shared by commands: `--robot fr3|panda` or `--urdf PATH`.
-#[derive(clap::Args, Debug, Clone)]
+#[derive(clap::Args, Debug, Clone, Default)]
 pub struct RobotArgs {
     /// A built-in robot: fr3 or panda (with the Franka Hand).
     #[arg(long, value_name = "fr3|panda", conflicts_with = "urdf")]

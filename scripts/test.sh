@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# The README's test command: does all set-up on a fresh machine, then runs
+# every test of the workspace and the loom model check of the lock-free slots.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+# A third-party Panda URDF with meshes (example-robot-data, from PyPI) for the
+# URDF-compatibility test.
+if ! python3 -c "import sysconfig,os,sys; sys.exit(0 if os.path.exists(os.path.join(sysconfig.get_paths()['purelib'],'cmeel.prefix/share/example-robot-data/robots/panda_description/urdf/panda.urdf')) else 1)"; then
+  python3 -m pip install --quiet --disable-pip-version-check --no-deps example-robot-data==6.0.0
+fi
+
+cargo test --workspace --all-targets
+cargo test --workspace --doc
+scripts/loom.sh
