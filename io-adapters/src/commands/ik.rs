@@ -61,6 +61,7 @@ pub fn parse_target(text: &str, what: &str) -> Result<Transform, CliError> {
 }
 
 /// Solve one target; returns the outcome and the wall time in microseconds.
+#[allow(clippy::too_many_arguments)]
 pub fn solve_one(
     solver: &mut Solver,
     model: &RobotModel,
