@@ -1,0 +1,43 @@
+//! One full control cycle (solver with all seven costs, warm start, command
+//! shaping) with 0, 8, 32 and 64 obstacle primitives, hot caches. The
+//! cold-cache figure inside a real 1 ms loop is `teleop bench solve`.
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use io_adapters::bench_scene::{circle_target, obstacle_scene};
+use io_adapters::robot_description::{load_builtin, BuiltinRobot, CollisionSource, LoadOptions};
+use rt_core::controller::{Controller, UpdateMode};
+use rt_core::kinematics::{forward_kinematics, Kinematics};
+use rt_core::model::MAX_JOINTS;
+use rt_core::shaping::ShapingConfig;
+use rt_core::solver::{NoClock, SolverConfig, READY_Q};
+
+fn bench(c: &mut Criterion) {
+    let opts = LoadOptions {
+        base: None,
+        tip: "fr3_hand_tcp".into(),
+        collision: CollisionSource::Urdf { tolerance_m: 0.005 },
+        dynamic_limits: None,
+    };
+    let model = load_builtin(BuiltinRobot::Fr3, &opts).unwrap().model;
+    let mut q0 = [0.0; MAX_JOINTS];
+    q0[..7].copy_from_slice(&READY_Q);
+    let mut kin = Kinematics::new();
+    forward_kinematics(&model, &q0, &mut kin);
+    let start = kin.world_t_tip;
+    let mut group = c.benchmark_group("control_cycle");
+    for n in [0usize, 8, 32, 64] {
+        let obstacles = obstacle_scene(&model, &q0, n, 6.min(n.saturating_sub(1)), 42);
+        let mut ctl = Controller::new(&model, SolverConfig::default(), ShapingConfig::default(), &q0).unwrap();
+        let mut k = 0u64;
+        group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
+            b.iter(|| {
+                k += 1;
+                let target = circle_target(&start, (k % 60_000) as f64 * 1e-3);
+                std::hint::black_box(ctl.update(&model, &target, &obstacles, 1.0, UpdateMode::Track, &NoClock))
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
