@@ -39,7 +39,8 @@ fn twenty_thousand_cycles_allocate_nothing() {
     let m = fr3();
     let q0 = ready();
     let start = tip_pose(&m, &q0);
-    let scenes = [obstacle_scene(&m, &q0, 0, 0, 1), obstacle_scene(&m, &q0, 8, 6, 2), obstacle_scene(&m, &q0, 64, 6, 3)];
+    let scenes =
+        [obstacle_scene(&m, &q0, 0, 0, 1), obstacle_scene(&m, &q0, 8, 6, 2), obstacle_scene(&m, &q0, 64, 6, 3)];
     let mut ctl = Controller::new(&m, SolverConfig::default(), ShapingConfig::default(), &q0).unwrap();
     let mut nan_target = start;
     nan_target.pos.x = f64::NAN;

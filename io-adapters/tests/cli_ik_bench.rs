@@ -5,7 +5,11 @@ use std::process::Command;
 
 fn teleop(args: &[&str]) -> (i32, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_teleop")).args(args).output().expect("teleop runs");
-    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned())
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
 }
 
 fn tmp(name: &str, text: &str) -> std::path::PathBuf {
@@ -37,10 +41,21 @@ fn ik_solves_a_reachable_target_and_fk_confirms_it() {
 
 #[test]
 fn ik_with_obstacles_keeps_clear_and_targets_file_gives_one_line_each() {
-    let obs = tmp("obs.json", r#"{"frame": "world", "obstacles": [{"kind": "halfspace", "normal": [0, 0, 1], "offset": 0.0},
-        {"kind": "sphere", "center": [0.3, 0.3, 0.6], "radius": 0.05}]}"#);
+    let obs = tmp(
+        "obs.json",
+        r#"{"frame": "world", "obstacles": [{"kind": "halfspace", "normal": [0, 0, 1], "offset": 0.0},
+        {"kind": "sphere", "center": [0.3, 0.3, 0.6], "radius": 0.05}]}"#,
+    );
     let targets = tmp("targets.txt", "0.45,0.1,0.35,1,0,0,0\n# comment\n0.4,-0.2,0.3,1,0,0,0\n");
-    let (code, out, err) = teleop(&["ik", "--robot", "fr3", "--targets-file", targets.to_str().unwrap(), "--obstacles", obs.to_str().unwrap()]);
+    let (code, out, err) = teleop(&[
+        "ik",
+        "--robot",
+        "fr3",
+        "--targets-file",
+        targets.to_str().unwrap(),
+        "--obstacles",
+        obs.to_str().unwrap(),
+    ]);
     assert_eq!(code, 0, "{err}");
     let lines: Vec<Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     assert_eq!(lines.len(), 2);
@@ -60,8 +75,10 @@ fn bad_targets_and_files_are_clear_errors_with_exit_code_2() {
         assert_eq!(code, 2, "{args:?}: {err}");
         assert!(err.contains(want), "{args:?}: {err}");
     }
-    let bad = tmp("bad.json", r#"{"frame": "world", "obstacles": [{"kind": "sphere", "center": [0, 0, 0], "radius": -1}]}"#);
-    let (code, _, err) = teleop(&["ik", "--robot", "fr3", "--target", "0.4,0.1,0.3,1,0,0,0", "--obstacles", bad.to_str().unwrap()]);
+    let bad =
+        tmp("bad.json", r#"{"frame": "world", "obstacles": [{"kind": "sphere", "center": [0, 0, 0], "radius": -1}]}"#);
+    let (code, _, err) =
+        teleop(&["ik", "--robot", "fr3", "--target", "0.4,0.1,0.3,1,0,0,0", "--obstacles", bad.to_str().unwrap()]);
     assert_eq!(code, 2);
     assert!(err.contains("obstacles[0].radius") && err.contains("bad.json"), "{err}");
 }
@@ -73,7 +90,12 @@ fn bench_solve_and_ik_print_their_json_contracts() {
     let v: Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(v["obstacles"], 8);
     assert_eq!(v["cycles"], 300);
-    let (p50, p99, p999, max) = (v["p50_us"].as_f64().unwrap(), v["p99_us"].as_f64().unwrap(), v["p999_us"].as_f64().unwrap(), v["max_us"].as_f64().unwrap());
+    let (p50, p99, p999, max) = (
+        v["p50_us"].as_f64().unwrap(),
+        v["p99_us"].as_f64().unwrap(),
+        v["p999_us"].as_f64().unwrap(),
+        v["max_us"].as_f64().unwrap(),
+    );
     assert!(p50 > 0.0 && p50 <= p99 && p99 <= p999 && p999 <= max, "{v}");
     // Generous gate only: a cycle far beyond the 1 ms period would be a bug, not noise.
     assert!(p50 < 1000.0, "{v}");

@@ -1,0 +1,77 @@
+//! The command shaper against the independent limit checker: random jumps,
+//! reversals, targets beyond the limits, non-finite targets and stops, for
+//! both the FR3 and the Panda.
+
+use hil_tests::limit_check::check;
+use io_adapters::robot_description::{load_builtin, BuiltinRobot, LoadOptions};
+use proptest::prelude::*;
+use rt_core::model::MAX_JOINTS;
+use rt_core::shaping::{CommandShaper, ShapeMode, ShapingConfig};
+use rt_core::solver::READY_Q;
+
+fn run(robot: BuiltinRobot, events: &[(u16, Vec<f64>, u8)]) {
+    let m = load_builtin(robot, &LoadOptions::kinematics(&robot.default_tip())).unwrap().model;
+    let mut sh = CommandShaper::new(&m, ShapingConfig::default()).unwrap();
+    let mut q0 = [0.0; MAX_JOINTS];
+    q0[..7].copy_from_slice(&READY_Q);
+    sh.reset(&q0);
+    let mut samples = Vec::new();
+    let mut target = q0;
+    for (hold, offs, kind) in events {
+        for (i, o) in offs.iter().enumerate() {
+            let j = &m.joints()[i].limits;
+            // Some targets beyond the limits on purpose.
+            target[i] = (j.q_min + j.q_max) / 2.0 + o * (j.q_max - j.q_min) * 0.6;
+        }
+        let mut t = target;
+        let mode = match kind % 4 {
+            0 => ShapeMode::Stop,
+            1 => {
+                t[2] = f64::NAN;
+                ShapeMode::Track
+            }
+            _ => ShapeMode::Track,
+        };
+        for _ in 0..*hold {
+            let ff = [0.0; MAX_JOINTS];
+            let q = sh.step(&t, &ff, mode);
+            samples.push(q[..7].to_vec());
+        }
+    }
+    if let Err(v) = check(&m, &samples, 0.001, Some(&q0[..7])) {
+        panic!("{robot:?}: {v:?}");
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+    #[test]
+    fn random_jumps_never_break_a_limit(events in proptest::collection::vec(
+        (1u16..600, proptest::collection::vec(-1.0f64..1.0, 7), 0u8..8), 1..12)) {
+        run(BuiltinRobot::Fr3, &events);
+        run(BuiltinRobot::Panda, &events);
+    }
+}
+
+#[test]
+fn first_sample_is_the_measured_position_and_stop_comes_to_rest() {
+    let m = load_builtin(BuiltinRobot::Fr3, &LoadOptions::kinematics("fr3_hand_tcp")).unwrap().model;
+    let mut sh = CommandShaper::new(&m, ShapingConfig::default()).unwrap();
+    let mut q0 = [0.0; MAX_JOINTS];
+    q0[..7].copy_from_slice(&READY_Q);
+    sh.reset(&q0);
+    let mut far = q0;
+    far[0] += 1.5;
+    assert_eq!(sh.step(&far, &[0.0; MAX_JOINTS], ShapeMode::Track), q0);
+    for _ in 0..300 {
+        sh.step(&far, &[0.0; MAX_JOINTS], ShapeMode::Track);
+    }
+    assert!(sh.velocity()[0] > 0.5, "moving fast before the stop");
+    let mut n = 0;
+    while !sh.at_rest(1e-9) && n < 2000 {
+        sh.step(&far, &[0.0; MAX_JOINTS], ShapeMode::Stop);
+        n += 1;
+    }
+    assert!(n < 2000, "came to rest");
+    eprintln!("stopped from {:.2} rad/s in {n} cycles", 0.5);
+}
