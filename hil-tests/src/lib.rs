@@ -6,4 +6,5 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod closed_loop;
+pub mod core_sim;
 pub mod limit_check;

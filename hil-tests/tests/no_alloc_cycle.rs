@@ -9,12 +9,31 @@ use rt_core::math::Transform;
 use rt_core::shaping::ShapingConfig;
 use rt_core::solver::{NoClock, SolverConfig};
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 struct Counting;
-static COUNTING: AtomicBool = AtomicBool::new(false);
 static ALLOCS: AtomicU64 = AtomicU64::new(0);
 static FREES: AtomicU64 = AtomicU64::new(0);
+
+// Only the measuring thread counts (tests run in parallel threads).
+thread_local! {
+    static COUNT_HERE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+struct CountingFlag;
+impl CountingFlag {
+    fn load(&self, _: Ordering) -> bool {
+        COUNT_HERE.with(|c| c.get())
+    }
+    fn store(&self, on: bool, _: Ordering) {
+        if on {
+            ALLOCS.store(0, Ordering::SeqCst);
+            FREES.store(0, Ordering::SeqCst);
+        }
+        COUNT_HERE.with(|c| c.set(on));
+    }
+}
+static COUNTING: CountingFlag = CountingFlag;
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
@@ -57,4 +76,74 @@ fn twenty_thousand_cycles_allocate_nothing() {
     assert!(sink.is_finite());
     assert_eq!(ALLOCS.load(Ordering::SeqCst), 0, "allocations during the cycle");
     assert_eq!(FREES.load(Ordering::SeqCst), 0, "deallocations during the cycle");
+}
+
+/// A clock that, when armed, makes every solve overrun its budget.
+struct SometimesLate {
+    t: std::cell::Cell<u64>,
+    late: std::cell::Cell<bool>,
+}
+impl rt_core::solver::Clock for SometimesLate {
+    fn now_ns(&self) -> u64 {
+        let step = if self.late.get() { 1_000_000 } else { 1 };
+        self.t.set(self.t.get() + step);
+        self.t.get()
+    }
+}
+
+#[test]
+fn hundred_thousand_core_cycles_with_every_input_changing_allocate_nothing() {
+    use hil_tests::core_sim::CoreSim;
+    use rt_core::control_core::{CoreConfig, RobotState};
+    let m = fr3();
+    let q0 = ready();
+    let start = tip_pose(&m, &q0);
+    let scenes = [obstacle_scene(&m, &q0, 0, 0, 1), obstacle_scene(&m, &q0, 8, 6, 2), obstacle_scene(&m, &q0, 64, 6, 3)];
+    let mut sim = CoreSim::new(&m, CoreConfig::default(), &q0);
+    sim.record = false;
+    let clock = SometimesLate { t: std::cell::Cell::new(0), late: std::cell::Cell::new(false) };
+    let mut states = [0u32; 5];
+    COUNTING.store(true, Ordering::SeqCst);
+    for k in 0..100_000u64 {
+        let phase = k % 10_000;
+        // Operator: engage, move, release (Hold), pause (timeouts -> SafePosture), invalid samples.
+        if !(6000..7500).contains(&phase) {
+            let mut t = circle_target(&start, (phase as f64) * 1e-3);
+            if phase < 50 {
+                t = tip_pose(&m, sim.core.last_command());
+            }
+            let deadman = phase >= 10 && !(3000..3300).contains(&phase);
+            sim.send_operator(&t, deadman, (4000..4100).contains(&phase));
+            if phase % 777 == 0 {
+                let mut s = sim.operator.unwrap();
+                s.quaternion_xyzw = [f64::NAN, 0.0, 0.0, 1.0];
+                sim.operator = Some(s);
+            }
+        }
+        // Perception: changing scenes, a stale period.
+        if !(8000..8700).contains(&phase) && phase % 33 == 0 {
+            sim.send_obstacles(scenes[((k / 2500) % 3) as usize]);
+        }
+        // Overruns now and then; a robot-state fault and reset once per phase.
+        clock.late.set((5000..5050).contains(&phase));
+        if phase == 9000 {
+            let mut q = *sim.core.last_command();
+            q[1] += 0.3;
+            sim.robot = Some(RobotState::at_rest(sim.now_ns(), q));
+            sim.plant_publishes = false;
+        }
+        if phase == 9500 {
+            let q = *sim.core.last_command();
+            sim.core.reset_fault(&q);
+            sim.plant_publishes = true;
+            sim.robot = Some(RobotState::at_rest(sim.now_ns(), q));
+        }
+        let out = sim.step_with_clock(&clock);
+        states[out.decision.state as usize] += 1;
+    }
+    COUNTING.store(false, Ordering::SeqCst);
+    eprintln!("cycles per state (Idle, Tracking, Hold, SafePosture, Fault): {states:?}");
+    assert!(states.iter().all(|n| *n > 0), "every state visited: {states:?}");
+    assert_eq!(ALLOCS.load(Ordering::SeqCst), 0, "allocations during the core cycles");
+    assert_eq!(FREES.load(Ordering::SeqCst), 0, "deallocations during the core cycles");
 }

@@ -59,6 +59,7 @@ pub struct Controller {
     q_des_prev: JointVector,
     dt_s: f64,
     obstacle_lookahead_s: f64,
+    stop_on_overrun: bool,
 }
 
 impl Controller {
@@ -73,7 +74,14 @@ impl Controller {
         let solver = Solver::new(model, solver_cfg, q_measured).map_err(ControllerError::Solver)?;
         let mut shaper = CommandShaper::new(model, shaping_cfg).ok_or(ControllerError::NoDynamicLimits)?;
         shaper.reset(q_measured);
-        Ok(Self { solver, shaper, q_des_prev: *q_measured, dt_s: shaping_cfg.dt_s, obstacle_lookahead_s: 0.05 })
+        Ok(Self {
+            solver,
+            shaper,
+            q_des_prev: *q_measured,
+            dt_s: shaping_cfg.dt_s,
+            obstacle_lookahead_s: 0.05,
+            stop_on_overrun: false,
+        })
     }
 
     /// Seconds ahead that obstacles are predicted along their velocity.
@@ -81,6 +89,12 @@ impl Controller {
         if s.is_finite() && s >= 0.0 {
             self.obstacle_lookahead_s = s;
         }
+    }
+
+    /// Whether a solve that ran out of its time budget makes the cycle a
+    /// limit-respecting stop instead of following the partial solution (SUP-05).
+    pub fn set_stop_on_overrun(&mut self, on: bool) {
+        self.stop_on_overrun = on;
     }
 
     /// Restart at rest at the measured position; the next command equals it.
@@ -129,8 +143,16 @@ impl Controller {
                     speed_scale,
                     obstacle_lookahead_s: self.obstacle_lookahead_s,
                 };
-                let (q_des, report) = self.solver.step(model, &input, clock);
-                if report.status == SolveStatus::NonFinite {
+                let t0 = clock.now_ns();
+                let (q_des, mut report) = self.solver.step(model, &input, clock);
+                // An overrun is a solve that ended past its budget, whether or not
+                // the solver noticed between iterations.
+                let budget = self.solver.config().time_budget_ns;
+                if budget > 0 && clock.now_ns().saturating_sub(t0) > budget && report.status != SolveStatus::NonFinite {
+                    report.status = SolveStatus::TimeBudget;
+                }
+                let overrun = report.status == SolveStatus::TimeBudget && self.stop_on_overrun;
+                if report.status == SolveStatus::NonFinite || overrun {
                     let q = self.shaper.step(&self.q_des_prev, &[0.0; MAX_JOINTS], ShapeMode::Stop);
                     return UpdateOutput { q_cmd: q, report: Some(report) };
                 }

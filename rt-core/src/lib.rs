@@ -11,6 +11,7 @@
 #[cfg(any(test, feature = "std"))]
 extern crate std;
 
+pub mod control_core;
 pub mod controller;
 pub mod geometry;
 pub mod kinematics;
@@ -22,5 +23,6 @@ pub mod shaping;
 pub mod slot;
 pub mod solver;
 pub mod spsc;
-pub mod target;
+pub mod supervisor;
 mod sync;
+pub mod target;

@@ -1,0 +1,310 @@
+//! The control core: one `read -> update -> write` cycle. It validates every
+//! input, asks the supervisor what to do, runs the controller (solver ->
+//! shaper) and returns the command and the cycle's telemetry.
+//!
+//! The core is pure: it owns no threads, clocks or slots, so a run is a
+//! function of its timed inputs (the determinism contract). The executor
+//! reads the slots, calls [`ControlCore::cycle`] and writes the outputs.
+//!
+//! Wait-free, bounded, no allocation.
+
+use crate::controller::{Controller, ControllerError, UpdateMode};
+use crate::kinematics::{forward_kinematics, Kinematics};
+use crate::math::Transform;
+use crate::model::{JointVector, RobotModel, MAX_JOINTS};
+use crate::obstacles::{FrameId, ObstacleBuffer};
+use crate::shaping::ShapingConfig;
+use crate::solver::{Clock, SolveReport, SolveStatus, SolverConfig, READY_Q};
+use crate::supervisor::{Decision, Facts, Supervisor, SupervisorConfig, SupervisorState, Transition};
+use crate::target::validate_pose;
+
+/// A raw operator sample as the VR adapter publishes it (validated here).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OperatorSample {
+    /// Sender's sequence number.
+    pub seq: u64,
+    /// Receive time, nanoseconds (monotonic).
+    pub stamp_ns: u64,
+    /// Deadman button held.
+    pub deadman: bool,
+    /// Clutch open (true: the operator is re-gripping).
+    pub clutch: bool,
+    /// Gripper toggle state.
+    pub gripper: bool,
+    /// Target tip position, world frame, metres.
+    pub position: [f64; 3],
+    /// Target tip orientation `[x, y, z, w]`, world frame.
+    pub quaternion_xyzw: [f64; 4],
+}
+
+/// Measured robot state as the robot adapter publishes it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RobotState {
+    /// Measurement time, nanoseconds (monotonic).
+    pub stamp_ns: u64,
+    /// Joint positions (rad).
+    pub q: JointVector,
+    /// Joint velocities (rad/s).
+    pub qd: JointVector,
+    /// Gripper opening, metres.
+    pub gripper_width_m: f64,
+}
+
+impl RobotState {
+    /// A state at rest at `q`.
+    pub const fn at_rest(stamp_ns: u64, q: JointVector) -> Self {
+        Self { stamp_ns, q, qd: [0.0; MAX_JOINTS], gripper_width_m: 0.0 }
+    }
+}
+
+/// Everything the core is configured with.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CoreConfig {
+    /// The optimizer.
+    pub solver: SolverConfig,
+    /// Command shaping.
+    pub shaping: ShapingConfig,
+    /// The supervisor.
+    pub supervisor: SupervisorConfig,
+    /// The safe posture (SUP-03), chain order.
+    pub safe_q: JointVector,
+    /// SUP-05: stop for the cycle when the solver exceeds its time budget.
+    pub stop_on_overrun: bool,
+}
+
+impl Default for CoreConfig {
+    fn default() -> Self {
+        let mut safe_q = [0.0; MAX_JOINTS];
+        safe_q[..7].copy_from_slice(&READY_Q);
+        Self {
+            solver: SolverConfig::default(),
+            shaping: ShapingConfig::default(),
+            supervisor: SupervisorConfig::default(),
+            safe_q,
+            stop_on_overrun: true,
+        }
+    }
+}
+
+/// Why a core could not be built.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum CoreError {
+    /// Controller configuration.
+    Controller(ControllerError),
+    /// Supervisor configuration (names the field).
+    Supervisor(&'static str),
+    /// The safe posture is outside the joint limits or not finite.
+    SafePosture,
+    /// The measured start position is not finite or outside the limits.
+    StartState,
+}
+
+impl core::fmt::Display for CoreError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::Controller(e) => write!(f, "{e}"),
+            Self::Supervisor(e) => write!(f, "{e}"),
+            Self::SafePosture => write!(f, "safe_q: outside the joint limits or not finite"),
+            Self::StartState => write!(f, "the measured start position is not finite or outside the joint limits"),
+        }
+    }
+}
+
+/// One cycle's inputs (the newest value of each slot).
+#[derive(Clone, Copy, Debug)]
+pub struct CycleInput<'a> {
+    /// Now, nanoseconds (monotonic, or injected for replay).
+    pub now_ns: u64,
+    /// Newest operator sample, if any was ever received.
+    pub operator: Option<&'a OperatorSample>,
+    /// Newest robot state, if any.
+    pub robot: Option<&'a RobotState>,
+    /// Newest obstacle buffer (`seq == 0`: never published).
+    pub obstacles: &'a ObstacleBuffer,
+    /// The watchdog has latched a fault.
+    pub watchdog_fault: bool,
+}
+
+/// What the core did this cycle.
+#[derive(Clone, Copy, Debug)]
+pub struct CycleOutput {
+    /// The joint command to send.
+    pub q_cmd: JointVector,
+    /// The supervisor's decision.
+    pub decision: Decision,
+    /// The solver's report, when it ran.
+    pub report: Option<SolveReport>,
+    /// SUP-05 fired this cycle (overrun or non-finite: limit-respecting stop).
+    pub solver_fallback: bool,
+    /// The operator sample was invalid and ignored.
+    pub operator_rejected: bool,
+    /// The obstacle buffer was not in the world frame and ignored.
+    pub obstacles_rejected: bool,
+    /// The target the controller used this cycle.
+    pub target: Transform,
+}
+
+/// The control core.
+#[derive(Clone)]
+pub struct ControlCore {
+    model: RobotModel,
+    cfg: CoreConfig,
+    controller: Controller,
+    supervisor: Supervisor,
+    kin: Kinematics,
+    last_cmd: JointVector,
+    hold_target: Transform,
+    safe_target: Transform,
+    empty: ObstacleBuffer,
+    last_valid_operator: Option<(u64, bool, bool, Transform)>,
+    last_operator_seq: u64,
+}
+
+fn within_limits(model: &RobotModel, q: &JointVector) -> bool {
+    model.joints().iter().enumerate().all(|(i, j)| q[i].is_finite() && q[i] >= j.limits.q_min && q[i] <= j.limits.q_max)
+}
+
+impl ControlCore {
+    /// Build a core starting at rest at `q_measured`: the first command equals it.
+    /// Not real-time (validates; called once).
+    pub fn new(model: &RobotModel, cfg: CoreConfig, q_measured: &JointVector) -> Result<Self, CoreError> {
+        if !within_limits(model, &cfg.safe_q) {
+            return Err(CoreError::SafePosture);
+        }
+        if !within_limits(model, q_measured) {
+            return Err(CoreError::StartState);
+        }
+        let mut controller =
+            Controller::new(model, cfg.solver, cfg.shaping, q_measured).map_err(CoreError::Controller)?;
+        controller.set_stop_on_overrun(cfg.stop_on_overrun);
+        let supervisor = Supervisor::new(cfg.supervisor).map_err(CoreError::Supervisor)?;
+        let mut kin = Kinematics::new();
+        forward_kinematics(model, &cfg.safe_q, &mut kin);
+        let safe_target = kin.world_t_tip;
+        forward_kinematics(model, q_measured, &mut kin);
+        let hold_target = kin.world_t_tip;
+        Ok(Self {
+            model: model.clone(),
+            cfg,
+            controller,
+            supervisor,
+            kin,
+            last_cmd: *q_measured,
+            hold_target,
+            safe_target,
+            empty: ObstacleBuffer::new(),
+            last_valid_operator: None,
+            last_operator_seq: 0,
+        })
+    }
+
+    /// The model.
+    pub fn model(&self) -> &RobotModel {
+        &self.model
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &CoreConfig {
+        &self.cfg
+    }
+
+    /// The supervisor's state.
+    pub fn state(&self) -> SupervisorState {
+        self.supervisor.state()
+    }
+
+    /// The last command sent.
+    pub fn last_command(&self) -> &JointVector {
+        &self.last_cmd
+    }
+
+    /// The controller (e.g. to blend a batched-IK suggestion into the warm start).
+    pub fn controller_mut(&mut self) -> &mut Controller {
+        &mut self.controller
+    }
+
+    /// Leave Fault (SUP-09) after an explicit reset, restarting at rest at the
+    /// measured position. Returns the transition. Wait-free.
+    pub fn reset_fault(&mut self, q_measured: &JointVector) -> Option<Transition> {
+        let t = self.supervisor.reset()?;
+        self.controller.reset(q_measured);
+        self.last_cmd = *q_measured;
+        forward_kinematics(&self.model, q_measured, &mut self.kin);
+        self.hold_target = self.kin.world_t_tip;
+        Some(t)
+    }
+
+    /// One cycle. Wait-free, bounded, no allocation, no panic.
+    pub fn cycle(&mut self, input: &CycleInput<'_>, clock: &dyn Clock) -> CycleOutput {
+        // Read and validate.
+        let mut operator_rejected = false;
+        if let Some(op) = input.operator {
+            if op.seq != self.last_operator_seq {
+                match validate_pose(op.position, op.quaternion_xyzw) {
+                    Ok(t) => {
+                        self.last_valid_operator = Some((op.stamp_ns, op.deadman, op.clutch, t));
+                        self.last_operator_seq = op.seq;
+                    }
+                    Err(_) => operator_rejected = true,
+                }
+            }
+        }
+        let (state_ok, state_stamp) = match input.robot {
+            None => (None, 0),
+            Some(s) => {
+                let consistent = within_limits(&self.model, &s.q)
+                    && s.qd.iter().all(|v| v.is_finite())
+                    && (0..self.model.dof())
+                        .all(|i| (s.q[i] - self.last_cmd[i]).abs() <= self.cfg.supervisor.state_tolerance_rad);
+                (Some(consistent), s.stamp_ns)
+            }
+        };
+        let obstacles_rejected = input.obstacles.frame != FrameId::World;
+        let obstacles = if obstacles_rejected { &self.empty } else { input.obstacles };
+        let obstacles_stamp = if obstacles_rejected || obstacles.seq == 0 { None } else { Some(obstacles.stamp_ns) };
+
+        // Decide.
+        forward_kinematics(&self.model, &self.last_cmd, &mut self.kin);
+        let arm_pose = self.kin.world_t_tip;
+        let op = self.last_valid_operator;
+        let facts = Facts {
+            now_ns: input.now_ns,
+            operator: op.as_ref().map(|(s, d, c, t)| (*s, *d, *c, t)),
+            obstacles_stamp_ns: obstacles_stamp,
+            state_ok,
+            state_stamp_ns: state_stamp,
+            arm_pose: &arm_pose,
+            watchdog_fault: input.watchdog_fault,
+        };
+        let decision = self.supervisor.step(&facts);
+        if let Some(t) = decision.transition {
+            if t.to == SupervisorState::Hold {
+                // Freeze the target at the arm's pose (SUP-01/02/04b).
+                self.hold_target = arm_pose;
+            }
+        }
+        let target = match decision.state {
+            SupervisorState::Tracking => op.map(|(_, _, _, t)| t).unwrap_or(self.hold_target),
+            SupervisorState::SafePosture => self.safe_target,
+            _ => self.hold_target,
+        };
+
+        // Update.
+        let mode = if decision.stop { UpdateMode::Stop } else { UpdateMode::Track };
+        let out = self.controller.update(&self.model, &target, obstacles, decision.speed_scale, mode, clock);
+        let solver_fallback = matches!(out.report, Some(r) if r.status == SolveStatus::NonFinite
+            || (r.status == SolveStatus::TimeBudget && self.cfg.stop_on_overrun));
+
+        // Write.
+        self.last_cmd = out.q_cmd;
+        CycleOutput {
+            q_cmd: out.q_cmd,
+            decision,
+            report: out.report,
+            solver_fallback,
+            operator_rejected,
+            obstacles_rejected,
+            target,
+        }
+    }
+}

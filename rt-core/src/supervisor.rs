@@ -1,0 +1,373 @@
+//! The supervisor: a state machine with named states and requirements, each
+//! with an ID and a bound in cycles (see `docs/safety-requirements.md`).
+//!
+//! | ID | stimulus | bound | response |
+//! |---|---|---|---|
+//! | SUP-01 | deadman released or clutch open while Tracking | 1 cycle | Hold: target frozen at the arm's pose, collision avoidance active |
+//! | SUP-02 | VR input older than `vr_hold_timeout_ns` (100 ms) while Tracking | 1 cycle | Hold |
+//! | SUP-03 | VR input older than `vr_safe_timeout_ns` (1 s) while Tracking or Hold | 1 cycle | SafePosture: move to `safe_q` within the limits, avoiding obstacles |
+//! | SUP-04a | obstacle data older than `obstacle_slow_timeout_ns` (150 ms) | 1 cycle | speed scaled to `stale_speed_scale` |
+//! | SUP-04b | obstacle data older than `obstacle_hold_timeout_ns` (500 ms) while Tracking | 1 cycle | Hold |
+//! | SUP-05 | solver over its time budget or non-finite | 0 cycles (same cycle) | that cycle: limit-respecting stop from the last command |
+//! | SUP-06 | robot state older than `state_timeout_ns`, non-finite, outside the limits, or farther than `state_tolerance_rad` from the last command | 1 cycle | Fault: stop |
+//! | SUP-07 | re-engaging from Idle, Hold or SafePosture | - | only with deadman held, clutch closed, fresh input and the target within `reengage_position_m` / `reengage_rotation_rad` of the arm's pose |
+//! | SUP-08 | watchdog: loop stalled for more than its bound | watchdog period | robot adapter stopped by the watchdog thread; Fault latched |
+//! | SUP-09 | Fault | - | latched; commands stop until an explicit reset |
+//!
+//! The supervisor is pure: [`Supervisor::step`] maps the cycle's facts to a
+//! decision. Wait-free, O(1), no allocation.
+
+use crate::math::Transform;
+use crate::solver::pose_error;
+
+/// The supervisor's states.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum SupervisorState {
+    /// Started, never engaged: holds the start pose (collision avoidance active).
+    Idle = 0,
+    /// Following the operator's target.
+    Tracking = 1,
+    /// Target frozen at the arm's pose; collision avoidance active.
+    Hold = 2,
+    /// Moving to (or holding) the configured safe posture.
+    SafePosture = 3,
+    /// Latched fault: the command comes to rest and stays there.
+    Fault = 4,
+}
+
+impl SupervisorState {
+    /// Name for logs and recordings.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::Idle => "Idle",
+            Self::Tracking => "Tracking",
+            Self::Hold => "Hold",
+            Self::SafePosture => "SafePosture",
+            Self::Fault => "Fault",
+        }
+    }
+}
+
+/// Why a transition happened (the requirement that fired).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum Reason {
+    /// Operator engaged (deadman, clutch closed, pose close): SUP-07.
+    Engaged = 0,
+    /// SUP-01: deadman released.
+    DeadmanReleased = 1,
+    /// SUP-01: clutch opened.
+    ClutchOpen = 2,
+    /// SUP-02: VR input older than the hold timeout.
+    InputTimeout = 3,
+    /// SUP-03: VR input older than the safe-posture timeout.
+    InputLost = 4,
+    /// SUP-04b: obstacle data older than its hold timeout.
+    PerceptionStale = 5,
+    /// SUP-06: robot state missing.
+    StateMissing = 6,
+    /// SUP-06: robot state inconsistent.
+    StateInconsistent = 7,
+    /// SUP-08: the watchdog latched a fault.
+    Watchdog = 8,
+    /// An explicit reset left Fault.
+    Reset = 9,
+}
+
+impl Reason {
+    /// The requirement ID.
+    pub const fn requirement(self) -> &'static str {
+        match self {
+            Self::Engaged => "SUP-07",
+            Self::DeadmanReleased | Self::ClutchOpen => "SUP-01",
+            Self::InputTimeout => "SUP-02",
+            Self::InputLost => "SUP-03",
+            Self::PerceptionStale => "SUP-04b",
+            Self::StateMissing | Self::StateInconsistent => "SUP-06",
+            Self::Watchdog => "SUP-08",
+            Self::Reset => "SUP-09",
+        }
+    }
+    /// Name for logs and recordings.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::Engaged => "Engaged",
+            Self::DeadmanReleased => "DeadmanReleased",
+            Self::ClutchOpen => "ClutchOpen",
+            Self::InputTimeout => "InputTimeout",
+            Self::InputLost => "InputLost",
+            Self::PerceptionStale => "PerceptionStale",
+            Self::StateMissing => "StateMissing",
+            Self::StateInconsistent => "StateInconsistent",
+            Self::Watchdog => "Watchdog",
+            Self::Reset => "Reset",
+        }
+    }
+}
+
+/// One state change.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Transition {
+    /// From.
+    pub from: SupervisorState,
+    /// To.
+    pub to: SupervisorState,
+    /// Why.
+    pub reason: Reason,
+}
+
+/// Timeouts and thresholds (nanoseconds, metres, radians).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SupervisorConfig {
+    /// SUP-02.
+    pub vr_hold_timeout_ns: u64,
+    /// SUP-03.
+    pub vr_safe_timeout_ns: u64,
+    /// SUP-04a.
+    pub obstacle_slow_timeout_ns: u64,
+    /// SUP-04b.
+    pub obstacle_hold_timeout_ns: u64,
+    /// Speed scale while obstacle data is stale (SUP-04a).
+    pub stale_speed_scale: f64,
+    /// Speed scale while moving to the safe posture.
+    pub safe_posture_speed_scale: f64,
+    /// Whether obstacle data is required at all (false: no perception configured).
+    pub perception_required: bool,
+    /// SUP-06: robot state age limit.
+    pub state_timeout_ns: u64,
+    /// SUP-06: largest accepted |measured - last command| per joint.
+    pub state_tolerance_rad: f64,
+    /// SUP-07: re-engage position tolerance.
+    pub reengage_position_m: f64,
+    /// SUP-07: re-engage rotation tolerance.
+    pub reengage_rotation_rad: f64,
+}
+
+impl Default for SupervisorConfig {
+    fn default() -> Self {
+        Self {
+            vr_hold_timeout_ns: 100_000_000,
+            vr_safe_timeout_ns: 1_000_000_000,
+            obstacle_slow_timeout_ns: 150_000_000,
+            obstacle_hold_timeout_ns: 500_000_000,
+            stale_speed_scale: 0.25,
+            safe_posture_speed_scale: 0.5,
+            perception_required: true,
+            state_timeout_ns: 3_000_000,
+            state_tolerance_rad: 0.05,
+            reengage_position_m: 0.02,
+            reengage_rotation_rad: 0.1,
+        }
+    }
+}
+
+impl SupervisorConfig {
+    /// Check every field; the error names it. Not real-time.
+    pub fn validate(&self) -> Result<(), &'static str> {
+        if self.vr_hold_timeout_ns == 0 || self.vr_safe_timeout_ns <= self.vr_hold_timeout_ns {
+            return Err("supervisor.vr_safe_timeout_ns must exceed supervisor.vr_hold_timeout_ns > 0");
+        }
+        if self.obstacle_slow_timeout_ns == 0 || self.obstacle_hold_timeout_ns <= self.obstacle_slow_timeout_ns {
+            return Err("supervisor.obstacle_hold_timeout_ns must exceed supervisor.obstacle_slow_timeout_ns > 0");
+        }
+        if !(self.stale_speed_scale > 0.0 && self.stale_speed_scale <= 1.0) {
+            return Err("supervisor.stale_speed_scale must be in (0, 1]");
+        }
+        if !(self.safe_posture_speed_scale > 0.0 && self.safe_posture_speed_scale <= 1.0) {
+            return Err("supervisor.safe_posture_speed_scale must be in (0, 1]");
+        }
+        if self.state_timeout_ns == 0 {
+            return Err("supervisor.state_timeout_ns must be > 0");
+        }
+        if !(self.state_tolerance_rad > 0.0 && self.state_tolerance_rad < 1.0) {
+            return Err("supervisor.state_tolerance_rad must be in (0, 1)");
+        }
+        if !(self.reengage_position_m > 0.0 && self.reengage_position_m.is_finite()) {
+            return Err("supervisor.reengage_position_m must be > 0");
+        }
+        if !(self.reengage_rotation_rad > 0.0 && self.reengage_rotation_rad.is_finite()) {
+            return Err("supervisor.reengage_rotation_rad must be > 0");
+        }
+        Ok(())
+    }
+}
+
+/// The facts of one cycle, already validated by the core.
+#[derive(Clone, Copy, Debug)]
+pub struct Facts<'a> {
+    /// Now, nanoseconds (monotonic).
+    pub now_ns: u64,
+    /// Newest valid operator sample: stamp, deadman, clutch, target.
+    pub operator: Option<(u64, bool, bool, &'a Transform)>,
+    /// Stamp of the newest obstacle data, if any.
+    pub obstacles_stamp_ns: Option<u64>,
+    /// Robot state: `None` missing; `Some(false)` inconsistent; `Some(true)` fine.
+    /// Staleness is judged from `state_stamp_ns`.
+    pub state_ok: Option<bool>,
+    /// Stamp of the newest robot state.
+    pub state_stamp_ns: u64,
+    /// The arm's current tip pose (of the last command).
+    pub arm_pose: &'a Transform,
+    /// The watchdog has latched a fault.
+    pub watchdog_fault: bool,
+}
+
+/// What the core must do this cycle.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Decision {
+    /// The state after this cycle's transition.
+    pub state: SupervisorState,
+    /// Follow the operator target (Tracking) or a frozen/safe target.
+    pub follow_operator: bool,
+    /// Speed scale in `[0, 1]`.
+    pub speed_scale: f64,
+    /// Stop (Fault).
+    pub stop: bool,
+    /// The transition taken this cycle, if any.
+    pub transition: Option<Transition>,
+    /// SUP-04a is active (obstacle data stale, speed reduced).
+    pub perception_slow: bool,
+}
+
+/// The state machine.
+#[derive(Clone, Copy, Debug)]
+pub struct Supervisor {
+    cfg: SupervisorConfig,
+    state: SupervisorState,
+    /// Deadman must be seen released before an engage counts (no engage on a held button at start).
+    armed: bool,
+}
+
+impl Supervisor {
+    /// Start in Idle. Not real-time (validates).
+    pub fn new(cfg: SupervisorConfig) -> Result<Self, &'static str> {
+        cfg.validate()?;
+        Ok(Self { cfg, state: SupervisorState::Idle, armed: false })
+    }
+
+    /// The current state.
+    pub fn state(&self) -> SupervisorState {
+        self.state
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SupervisorConfig {
+        &self.cfg
+    }
+
+    /// Leave Fault after an explicit operator/service reset (SUP-09). Wait-free.
+    pub fn reset(&mut self) -> Option<Transition> {
+        if self.state == SupervisorState::Fault {
+            self.state = SupervisorState::Idle;
+            self.armed = false;
+            return Some(Transition { from: SupervisorState::Fault, to: SupervisorState::Idle, reason: Reason::Reset });
+        }
+        None
+    }
+
+    fn go(&mut self, to: SupervisorState, reason: Reason) -> Option<Transition> {
+        if self.state == to {
+            return None;
+        }
+        let t = Transition { from: self.state, to, reason };
+        self.state = to;
+        Some(t)
+    }
+
+    /// Decide this cycle. Wait-free, O(1), no allocation.
+    pub fn step(&mut self, f: &Facts<'_>) -> Decision {
+        use SupervisorState::*;
+        let cfg = self.cfg;
+        let mut transition = None;
+        // SUP-08, SUP-06: faults first; Fault is latched (SUP-09).
+        if self.state != Fault {
+            let state_age = f.now_ns.saturating_sub(f.state_stamp_ns);
+            let fault = if f.watchdog_fault {
+                Some(Reason::Watchdog)
+            } else {
+                match f.state_ok {
+                    None => Some(Reason::StateMissing),
+                    Some(_) if state_age > cfg.state_timeout_ns => Some(Reason::StateMissing),
+                    Some(false) => Some(Reason::StateInconsistent),
+                    Some(true) => None,
+                }
+            };
+            if let Some(r) = fault {
+                transition = self.go(Fault, r);
+            }
+        }
+        if self.state == Fault {
+            return Decision {
+                state: Fault,
+                follow_operator: false,
+                speed_scale: 0.0,
+                stop: true,
+                transition,
+                perception_slow: false,
+            };
+        }
+        let input_age = f.operator.map(|(s, ..)| f.now_ns.saturating_sub(s));
+        let obstacle_age = match f.obstacles_stamp_ns {
+            Some(s) => f.now_ns.saturating_sub(s),
+            None if cfg.perception_required => u64::MAX,
+            None => 0,
+        };
+        let obstacles_slow = cfg.perception_required && obstacle_age > cfg.obstacle_slow_timeout_ns;
+        let obstacles_hold = cfg.perception_required && obstacle_age > cfg.obstacle_hold_timeout_ns;
+        let (deadman, clutch_closed) = match f.operator {
+            Some((_, d, c, _)) => (d, !c),
+            None => (false, false),
+        };
+        if !deadman {
+            self.armed = true;
+        }
+        match self.state {
+            Tracking => {
+                let age = input_age.unwrap_or(u64::MAX);
+                transition = if age > cfg.vr_safe_timeout_ns {
+                    self.go(SafePosture, Reason::InputLost)
+                } else if age > cfg.vr_hold_timeout_ns {
+                    self.go(Hold, Reason::InputTimeout)
+                } else if !deadman {
+                    self.go(Hold, Reason::DeadmanReleased)
+                } else if !clutch_closed {
+                    self.go(Hold, Reason::ClutchOpen)
+                } else if obstacles_hold {
+                    self.go(Hold, Reason::PerceptionStale)
+                } else {
+                    None
+                };
+            }
+            Idle | Hold | SafePosture => {
+                let age = input_age.unwrap_or(u64::MAX);
+                if self.state == Hold && age > cfg.vr_safe_timeout_ns {
+                    transition = self.go(SafePosture, Reason::InputLost);
+                } else if let Some((_, _, _, target)) = f.operator {
+                    let fresh = age <= cfg.vr_hold_timeout_ns;
+                    let (pe, re) = pose_error(f.arm_pose, target);
+                    let close = pe <= cfg.reengage_position_m && re <= cfg.reengage_rotation_rad;
+                    if self.armed && deadman && clutch_closed && fresh && close && !obstacles_hold {
+                        transition = self.go(Tracking, Reason::Engaged);
+                    }
+                }
+            }
+            Fault => {}
+        }
+        let mut speed = 1.0;
+        if obstacles_slow {
+            speed = cfg.stale_speed_scale;
+        }
+        if self.state == SafePosture {
+            speed = speed.min(cfg.safe_posture_speed_scale);
+        }
+        Decision {
+            state: self.state,
+            follow_operator: self.state == Tracking,
+            speed_scale: speed,
+            stop: false,
+            transition,
+            perception_slow: obstacles_slow,
+        }
+    }
+}
