@@ -7,5 +7,7 @@
 pub mod bench_scene;
 pub mod commands;
 pub mod obstacles_file;
+pub mod plant;
 pub mod robot_description;
 pub mod timing;
+pub mod udp_link;

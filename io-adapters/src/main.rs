@@ -20,6 +20,8 @@ enum Command {
     /// Benchmarks (solve cycle latency, IK success and time), as JSON.
     #[command(subcommand)]
     Bench(commands::bench::BenchCommand),
+    /// The simulated robot as a separate process over UDP (loopback).
+    Plant(commands::plant::PlantArgs),
 }
 
 fn main() {
@@ -28,6 +30,7 @@ fn main() {
         Command::Fk(a) => commands::fk::run(a),
         Command::Ik(a) => commands::ik::run(a),
         Command::Bench(a) => commands::bench::run(a),
+        Command::Plant(a) => commands::plant::run(a),
     };
     if let Err(e) = result {
         eprintln!("teleop: {}", e.message);

@@ -252,10 +252,12 @@ impl SimPlant {
                     target = self.q;
                 }
             }
+            // Before the first command nothing is missed: the robot waits.
+            (None, None) if self.received == 0 => {}
             (None, None) => {
                 self.missed_in_a_row += 1;
                 self.missed_total += 1;
-                if self.received > 0 && self.missed_in_a_row >= MAX_MISSED_COMMANDS {
+                if self.missed_in_a_row >= MAX_MISSED_COMMANDS {
                     self.reflex = Some(Reflex::CommunicationConstraints);
                 }
             }
