@@ -26,3 +26,12 @@ pub mod spsc;
 pub mod supervisor;
 mod sync;
 pub mod target;
+
+// The fixed-rate executor and its real-time set-up (Linux, `std` feature):
+// not part of the no_std core, and the only modules here that use `std`.
+#[cfg(feature = "std")]
+pub mod executor;
+#[cfg(feature = "std")]
+pub mod rt_setup;
+#[cfg(feature = "std")]
+pub mod watchdog;
