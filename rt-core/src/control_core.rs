@@ -18,6 +18,9 @@ use crate::solver::{Clock, SolveReport, SolveStatus, SolverConfig, READY_Q};
 use crate::supervisor::{Decision, Facts, Supervisor, SupervisorConfig, SupervisorState, Transition};
 use crate::target::validate_pose;
 
+/// Posture weight used while moving to the safe posture.
+pub const SAFE_POSTURE_WEIGHT: f64 = 10.0;
+
 /// A raw operator sample as the VR adapter publishes it (validated here).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct OperatorSample {
@@ -228,6 +231,7 @@ impl ControlCore {
     pub fn reset_fault(&mut self, q_measured: &JointVector) -> Option<Transition> {
         let t = self.supervisor.reset()?;
         self.controller.reset(q_measured);
+        self.controller.solver_mut().set_posture(&self.cfg.solver.rest_q, self.cfg.solver.w_posture);
         self.last_cmd = *q_measured;
         forward_kinematics(&self.model, q_measured, &mut self.kin);
         self.hold_target = self.kin.world_t_tip;
@@ -281,6 +285,14 @@ impl ControlCore {
             if t.to == SupervisorState::Hold {
                 // Freeze the target at the arm's pose (SUP-01/02/04b).
                 self.hold_target = arm_pose;
+            }
+            // In SafePosture the posture term pulls the redundant arm to `safe_q`
+            // (the pose target alone would leave the elbow anywhere).
+            if t.to == SupervisorState::SafePosture {
+                let w = self.cfg.solver.w_posture.max(SAFE_POSTURE_WEIGHT);
+                self.controller.solver_mut().set_posture(&self.cfg.safe_q, w);
+            } else if t.from == SupervisorState::SafePosture {
+                self.controller.solver_mut().set_posture(&self.cfg.solver.rest_q, self.cfg.solver.w_posture);
             }
         }
         let target = match decision.state {

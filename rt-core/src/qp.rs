@@ -17,6 +17,10 @@ pub type VecN = SVector<f64, MAX_JOINTS>;
 /// A joint-space square matrix.
 pub type MatN = SMatrix<f64, MAX_JOINTS, MAX_JOINTS>;
 
+/// Hildreth stops when a sweep changes no row's value by more than this
+/// (times `1 + max |d|`).
+const MOVED_TOL: f64 = 1e-9;
+
 /// Most inequality rows one QP takes (besides the box).
 pub const MAX_ROWS: usize = 48;
 
@@ -43,15 +47,16 @@ pub enum QpStatus {
 /// Solve the QP; writes the step into `x`. `sweeps` bounds Hildreth's passes.
 pub fn solve(h: &MatN, g: &VecN, lb: &VecN, ub: &VecN, rows: &[Row], sweeps: usize, x: &mut VecN) -> QpStatus {
     x.fill(0.0);
-    let Some(chol) = Cholesky::new(*h) else {
-        return QpStatus::Failed;
-    };
     if !g.iter().all(|v| v.is_finite()) {
         return QpStatus::Failed;
     }
     if rows.is_empty() {
+        // The first pass factors all of `H`: it also checks definiteness.
         return solve_box(h, g, lb, ub, x);
     }
+    let Some(chol) = Cholesky::new(*h) else {
+        return QpStatus::Failed;
+    };
     let hinv = chol.inverse();
     let x0 = -(hinv * g);
     *x = x0;
@@ -64,6 +69,10 @@ pub fn solve(h: &MatN, g: &VecN, lb: &VecN, ub: &VecN, rows: &[Row], sweeps: usi
     for k in 0..n_rows {
         u[k] = hinv * rows[k].c;
         m[k] = rows[k].c.dot(&u[k]).max(1e-300);
+    }
+    let mut rhs_scale = 0.0f64;
+    for r in &rows[..n_rows] {
+        rhs_scale = rhs_scale.max(r.d.abs());
     }
     let mut status = QpStatus::SweepBudget;
     for _ in 0..sweeps {
@@ -104,8 +113,9 @@ pub fn solve(h: &MatN, g: &VecN, lb: &VecN, ub: &VecN, rows: &[Row], sweeps: usi
             }
             worst = worst.max(r.d - r.c.dot(x));
         }
-        // Converged: feasible, and the last sweep barely moved x.
-        if worst <= 1e-9 && moved <= 1e-10 {
+        // Converged: feasible, and the last sweep barely moved any row's value
+        // (relative to the rows' scale).
+        if worst <= 1e-9 && moved <= MOVED_TOL * (1.0 + rhs_scale) {
             status = QpStatus::Solved;
             break;
         }
@@ -120,38 +130,94 @@ pub fn solve(h: &MatN, g: &VecN, lb: &VecN, ub: &VecN, rows: &[Row], sweeps: usi
     status
 }
 
-/// Box-constrained QP by a primal active-set method.
+/// In-place Cholesky factor (lower, row-major) of the leading `n` x `n`
+/// block of `a`; `false` when that block is not positive definite.
+#[inline]
+fn cholesky_in_place(a: &mut [[f64; MAX_JOINTS]; MAX_JOINTS], n: usize) -> bool {
+    for j in 0..n {
+        let mut d = a[j][j];
+        for k in 0..j {
+            d -= a[j][k] * a[j][k];
+        }
+        // Also rejects NaN.
+        if d.is_nan() || d <= 0.0 {
+            return false;
+        }
+        let d = crate::math::sqrt(d);
+        a[j][j] = d;
+        let inv = 1.0 / d;
+        for i in (j + 1)..n {
+            let mut s = a[i][j];
+            for k in 0..j {
+                s -= a[i][k] * a[j][k];
+            }
+            a[i][j] = s * inv;
+        }
+    }
+    true
+}
+
+/// Solve `L L^T y = b` in place for the leading `n` entries.
+#[inline]
+fn cholesky_solve(l: &[[f64; MAX_JOINTS]; MAX_JOINTS], n: usize, b: &mut [f64; MAX_JOINTS]) {
+    for i in 0..n {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= l[i][k] * b[k];
+        }
+        b[i] = s / l[i][i];
+    }
+    for i in (0..n).rev() {
+        let mut s = b[i];
+        for k in (i + 1)..n {
+            s -= l[k][i] * b[k];
+        }
+        b[i] = s / l[i][i];
+    }
+}
+
+/// Box-constrained QP by a primal active-set method. Each pass factors
+/// only the free joints' block.
 fn solve_box(h: &MatN, g: &VecN, lb: &VecN, ub: &VecN, x: &mut VecN) -> QpStatus {
     // fixed[j]: 0 free, -1 at lower bound, +1 at upper bound.
     let mut fixed = [0i8; MAX_JOINTS];
     for _ in 0..(2 * MAX_JOINTS + 2) {
-        // Reduced system: fixed joints pinned to their bound.
-        let mut hr = *h;
-        let mut rhs = -g;
-        let mut pinned = VecN::zeros();
+        // Reduced system over the free joints, fixed joints pinned to their bound.
+        let mut xr = VecN::zeros();
+        let mut free = [0usize; MAX_JOINTS];
+        let mut nf = 0;
         for j in 0..MAX_JOINTS {
-            if fixed[j] != 0 {
-                pinned[j] = if fixed[j] < 0 { lb[j] } else { ub[j] };
-            }
-        }
-        let coupling = h * pinned;
-        for i in 0..MAX_JOINTS {
-            if fixed[i] != 0 {
-                rhs[i] = pinned[i];
-                for k in 0..MAX_JOINTS {
-                    hr[(i, k)] = 0.0;
-                    hr[(k, i)] = 0.0;
+            match fixed[j] {
+                0 => {
+                    free[nf] = j;
+                    nf += 1;
                 }
-                hr[(i, i)] = 1.0;
-            } else {
-                rhs[i] -= coupling[i];
+                s => xr[j] = if s < 0 { lb[j] } else { ub[j] },
             }
         }
-        let Some(ch) = Cholesky::new(hr) else {
+        let mut m = [[0.0f64; MAX_JOINTS]; MAX_JOINTS];
+        let mut rhs = [0.0f64; MAX_JOINTS];
+        for a in 0..nf {
+            let i = free[a];
+            let mut r = -g[i];
+            for k in 0..MAX_JOINTS {
+                if fixed[k] != 0 {
+                    r -= h[(i, k)] * xr[k];
+                }
+            }
+            rhs[a] = r;
+            for b in 0..=a {
+                m[a][b] = h[(i, free[b])];
+            }
+        }
+        if !cholesky_in_place(&mut m, nf) {
             x.fill(0.0);
             return QpStatus::Failed;
-        };
-        let xr = ch.solve(&rhs);
+        }
+        cholesky_solve(&m, nf, &mut rhs);
+        for a in 0..nf {
+            xr[free[a]] = rhs[a];
+        }
         // Add the most violated bound, if any.
         let mut worst = 0.0;
         let mut add = None;
@@ -172,16 +238,15 @@ fn solve_box(h: &MatN, g: &VecN, lb: &VecN, ub: &VecN, x: &mut VecN) -> QpStatus
             continue;
         }
         // Release a bound whose multiplier has the wrong sign.
-        let grad = h * xr + g;
         let mut release = None;
         let mut best = 1e-12;
         for j in 0..MAX_JOINTS {
+            if fixed[j] == 0 {
+                continue;
+            }
+            let grad = h.row(j).transpose().dot(&xr) + g[j];
             // At the lower bound the gradient must be >= 0; at the upper, <= 0.
-            let wrong = match fixed[j] {
-                -1 => -grad[j],
-                1 => grad[j],
-                _ => 0.0,
-            };
+            let wrong = if fixed[j] < 0 { -grad } else { grad };
             if wrong > best {
                 best = wrong;
                 release = Some(j);
@@ -190,6 +255,10 @@ fn solve_box(h: &MatN, g: &VecN, lb: &VecN, ub: &VecN, x: &mut VecN) -> QpStatus
         match release {
             Some(j) => fixed[j] = 0,
             None => {
+                if !xr.iter().all(|v| v.is_finite()) {
+                    x.fill(0.0);
+                    return QpStatus::Failed;
+                }
                 *x = xr;
                 for j in 0..MAX_JOINTS {
                     x[j] = x[j].clamp(lb[j], ub[j]);

@@ -310,9 +310,27 @@ pub struct StepInput<'a> {
 struct Candidate {
     sphere: u8,
     obstacle: u8,
-    /// Distance at the cycle's first iterate (the warm start).
+    /// Distance at the cycle's first iterate (the warm start); NaN until computed.
     d0: f64,
+    /// A lower bound on the distance at the broad phase's reference configuration.
+    lb_ref: f64,
 }
+
+/// IK scales the joint-limit barrier by this: the hard box keeps the limits,
+/// and a full-weight barrier would pull the tip off the target.
+const IK_LIMIT_SCALE: f64 = 0.0;
+/// IK scales the posture term by this (it would bias the answer).
+const IK_POSTURE_SCALE: f64 = 0.0;
+
+/// Largest joint step per IK iteration.
+const IK_MAX_STEP_RAD: f64 = 0.4;
+/// IK from a random start gives up after this many iterations (most starts
+/// that converge do so well within it; the rest are stuck at joint limits).
+const IK_STALL_ITERATIONS: u32 = 20;
+
+/// A conservative bound on how far any robot point moves per unit of joint
+/// motion (metres per radian): the arm's reach, as in the broad phase.
+const MOTION_BOUND_M: f64 = 1.3;
 
 /// Which problem an iteration solves.
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -377,9 +395,19 @@ pub struct Solver {
     candidates: [Candidate; MAX_CANDIDATES],
     n_candidates: usize,
     candidates_dropped: u32,
+    /// The broad phase's reference configuration.
+    q_ref: JointVector,
+    /// The cycle's first iterate (where `Candidate::d0` is measured).
+    q_first: JointVector,
+    /// Sphere centres at `q_first`.
+    centres_first: [Vec3; MAX_SPHERES],
+    /// Sphere indices grouped by frame (ascending within a frame).
+    frame_spheres: [u8; MAX_SPHERES],
+    /// `frame_spheres[frame_start[f]..frame_start[f + 1]]` are frame `f`'s spheres.
+    frame_start: [u8; MAX_FRAMES + 1],
     predicted: ObstacleBuffer,
-    ev: Eval,
-    ev_try: Eval,
+    /// The accepted iterate's and the trial's evaluations.
+    evs: [Eval; 2],
     lambda: f64,
 }
 
@@ -406,10 +434,29 @@ fn frame_bounds(model: &RobotModel) -> [(Vec3, f64); MAX_FRAMES] {
     out
 }
 
+/// Sphere indices grouped by frame, and where each frame's group starts.
+fn frame_sphere_lists(model: &RobotModel) -> ([u8; MAX_SPHERES], [u8; MAX_FRAMES + 1]) {
+    let mut list = [0u8; MAX_SPHERES];
+    let mut start = [0u8; MAX_FRAMES + 1];
+    let mut k = 0usize;
+    for f in 0..MAX_FRAMES {
+        start[f] = k as u8;
+        for (si, s) in model.spheres().iter().enumerate() {
+            if s.frame as usize == f && k < MAX_SPHERES {
+                list[k] = si as u8;
+                k += 1;
+            }
+        }
+    }
+    start[MAX_FRAMES] = k as u8;
+    (list, start)
+}
+
 impl Solver {
     /// A solver for `model`, starting at `q_start`. Not real-time (called once).
     pub fn new(model: &RobotModel, cfg: SolverConfig, q_start: &JointVector) -> Result<Self, ConfigError> {
         cfg.validate()?;
+        let (frame_spheres, frame_start) = frame_sphere_lists(model);
         Ok(Self {
             cfg,
             q_sol: *q_start,
@@ -422,9 +469,13 @@ impl Solver {
             candidates: [Candidate::default(); MAX_CANDIDATES],
             n_candidates: 0,
             candidates_dropped: 0,
+            q_ref: *q_start,
+            q_first: *q_start,
+            centres_first: [Vec3::zeros(); MAX_SPHERES],
+            frame_spheres,
+            frame_start,
             predicted: ObstacleBuffer::new(),
-            ev: Eval::empty(),
-            ev_try: Eval::empty(),
+            evs: [Eval::empty(); 2],
             lambda: cfg.damping,
         })
     }
@@ -437,6 +488,15 @@ impl Solver {
     /// The current desired configuration.
     pub fn solution(&self) -> &JointVector {
         &self.q_sol
+    }
+
+    /// Change the posture term's rest configuration and weight (e.g. towards
+    /// the safe posture). Non-finite or negative values are ignored. Wait-free, O(dof).
+    pub fn set_posture(&mut self, rest_q: &JointVector, w_posture: f64) {
+        if rest_q.iter().all(|v| v.is_finite()) && w_posture.is_finite() && w_posture >= 0.0 {
+            self.cfg.rest_q = *rest_q;
+            self.cfg.w_posture = w_posture;
+        }
     }
 
     /// Restart the warm start at `q` (e.g. the measured position). Wait-free.
@@ -478,6 +538,7 @@ impl Solver {
             self.cfg.max_iterations,
             0.0,
             0.0,
+            0,
         );
         if report.status == SolveStatus::NonFinite {
             self.q_sol = self.q_prev;
@@ -503,6 +564,22 @@ impl Solver {
         max_iterations: u32,
         tol_position_m: f64,
         tol_rotation_rad: f64,
+    ) -> (JointVector, SolveReport) {
+        self.solve_ik_inner(model, target, seed, obstacles, max_iterations, tol_position_m, tol_rotation_rad, 0)
+    }
+
+    /// [`Solver::solve_ik`], giving up after `stall_after` iterations (0 = never).
+    #[allow(clippy::too_many_arguments)]
+    fn solve_ik_inner(
+        &mut self,
+        model: &RobotModel,
+        target: &Transform,
+        seed: &JointVector,
+        obstacles: &ObstacleBuffer,
+        max_iterations: u32,
+        tol_position_m: f64,
+        tol_rotation_rad: f64,
+        stall_after: u32,
     ) -> (JointVector, SolveReport) {
         let mut lb = VecN::zeros();
         let mut ub = VecN::zeros();
@@ -534,6 +611,7 @@ impl Solver {
             max_iterations,
             tol_position_m,
             tol_rotation_rad,
+            stall_after,
         );
         (self.q_sol, report)
     }
@@ -598,38 +676,42 @@ impl Solver {
             }
         }
         let spheres = model.spheres();
+        let reach2 = |gap_centre: f64| gap_centre * gap_centre;
         for f in 1..=model.dof() {
             let (c_local, r_frame) = self.frame_bound[f];
             if r_frame < 0.0 {
                 continue;
             }
             let c_frame = self.kin.world_t_frame[f].transform_point(&c_local);
+            let group = &self.frame_spheres[self.frame_start[f] as usize..self.frame_start[f + 1] as usize];
             for (k, o) in obstacles.iter().enumerate() {
                 let (oc, or) = obs_bounds[k];
                 let is_half = matches!(o.primitive, Primitive::HalfSpace(_));
-                if !is_half {
-                    let gap = (oc - c_frame).norm() - or - r_frame;
-                    if gap > reach {
-                        continue;
-                    }
-                }
-                for (si, s) in spheres.iter().enumerate() {
-                    if s.frame as usize != f {
-                        continue;
-                    }
+                if is_half {
                     // The table half-space never constrains the first moving link.
-                    if is_half && f <= 1 {
+                    if f <= 1 {
                         continue;
                     }
-                    let near = if is_half {
-                        o.primitive.distance_to_sphere(&self.centres[si], s.radius).distance <= reach
+                } else if (oc - c_frame).norm_squared() > reach2(reach + or + r_frame) {
+                    continue;
+                }
+                for &si in group {
+                    let si = si as usize;
+                    let s = &spheres[si];
+                    let lb = if is_half {
+                        o.primitive.distance_to_sphere(&self.centres[si], s.radius).distance
                     } else {
-                        (oc - self.centres[si]).norm() - or - s.radius <= reach
+                        let lim = reach + or + s.radius;
+                        let d2 = (oc - self.centres[si]).norm_squared();
+                        if d2 > lim * lim {
+                            continue;
+                        }
+                        sqrt(d2) - or - s.radius
                     };
-                    if near {
+                    if lb <= reach {
                         if self.n_candidates < MAX_CANDIDATES {
                             self.candidates[self.n_candidates] =
-                                Candidate { sphere: si as u8, obstacle: k as u8, d0: f64::INFINITY };
+                                Candidate { sphere: si as u8, obstacle: k as u8, d0: f64::NAN, lb_ref: lb };
                             self.n_candidates += 1;
                         } else {
                             self.candidates_dropped += 1;
@@ -638,6 +720,7 @@ impl Solver {
                 }
             }
         }
+        self.q_ref = *q_ref;
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -654,6 +737,7 @@ impl Solver {
         max_iterations: u32,
         tol_p: f64,
         tol_r: f64,
+        stall_after: u32,
     ) -> SolveReport {
         let mut report = SolveReport::EMPTY;
         // Warm start clamped into the box.
@@ -661,22 +745,29 @@ impl Solver {
             self.q_sol[i] = self.q_sol[i].clamp(lb[i], ub[i]);
         }
         let q0 = self.q_sol;
-        let mut ev = core::mem::replace(&mut self.ev, Eval::empty());
-        self.evaluate(model, target, mode, &q0, q_cmd, true, &mut ev);
-        if !ev.cost.is_finite() {
-            self.ev = ev;
+        // `cur` holds the evaluation of the accepted iterate, the other the trial.
+        let mut cur = 0;
+        self.evaluate(model, target, mode, &q0, q_cmd, true, cur);
+        if !self.evs[cur].cost.is_finite() {
             return report;
         }
+        let converged =
+            |ev: &Eval| mode == Mode::Ik && ev.pos_err <= tol_p && ev.rot_err <= tol_r && ev.violation == 0.0;
         let mut status = SolveStatus::IterationBudget;
         let mut it = 0;
         let mut dq = VecN::zeros();
-        let mut ev_try = core::mem::replace(&mut self.ev_try, Eval::empty());
+        let mut nu = 2.0;
         while it < max_iterations {
-            if mode == Mode::Ik && ev.pos_err <= tol_p && ev.rot_err <= tol_r && ev.violation == 0.0 {
+            if converged(&self.evs[cur]) {
                 status = SolveStatus::Converged;
                 break;
             }
+            if mode == Mode::Ik && stall_after > 0 && it >= stall_after {
+                // No convergence within the stall budget: give the next start a go.
+                break;
+            }
             it += 1;
+            let ev = &self.evs[cur];
             let mut h = ev.h;
             let diag_scale = 1.0 + h.diagonal().amax();
             for i in 0..MAX_JOINTS {
@@ -687,28 +778,56 @@ impl Solver {
             for i in 0..MAX_JOINTS {
                 dlb[i] = lb[i] - self.q_sol[i];
                 dub[i] = ub[i] - self.q_sol[i];
+                if mode == Mode::Ik && i < model.dof() {
+                    // A trust region: large steps from far away overshoot.
+                    dlb[i] = dlb[i].clamp(-IK_MAX_STEP_RAD, 0.0);
+                    dub[i] = dub[i].clamp(0.0, IK_MAX_STEP_RAD);
+                }
             }
             let qs = qp::solve(&h, &ev.g, &dlb, &dub, &ev.rows[..ev.n_rows], self.cfg.qp_sweeps as usize, &mut dq);
             if qs == QpStatus::Failed {
                 status = SolveStatus::NonFinite;
                 break;
             }
+            // Decrease of the cost's Gauss-Newton model (cost = sum of w r^2, g and H halved).
+            let predicted = -(2.0 * ev.g.dot(&dq) + (ev.h * dq).dot(&dq));
+            let merit_old = ev.merit();
             let mut q_try = self.q_sol;
             for i in 0..model.dof() {
                 q_try[i] = (q_try[i] + dq[i]).clamp(lb[i], ub[i]);
             }
-            self.evaluate(model, target, mode, &q_try, q_cmd, false, &mut ev_try);
-            if !ev_try.cost.is_finite() {
+            self.evaluate(model, target, mode, &q_try, q_cmd, false, 1 - cur);
+            let merit_new = self.evs[1 - cur].merit();
+            if !self.evs[1 - cur].cost.is_finite() {
                 status = SolveStatus::NonFinite;
                 break;
             }
             let step = dq.amax();
-            if ev_try.merit() <= ev.merit() {
-                self.q_sol = q_try;
-                core::mem::swap(&mut ev, &mut ev_try);
-                self.lambda = (self.lambda * 0.3).max(1e-9);
-            } else {
-                self.lambda = (self.lambda * 8.0).min(1e3);
+            match mode {
+                Mode::Cycle => {
+                    if merit_new <= merit_old {
+                        self.q_sol = q_try;
+                        cur = 1 - cur;
+                        self.lambda = (self.lambda * 0.3).max(1e-9);
+                    } else {
+                        self.lambda = (self.lambda * 8.0).min(1e3);
+                    }
+                }
+                Mode::Ik => {
+                    // Levenberg-Marquardt with the gain ratio (Nielsen's schedule).
+                    let actual = merit_old - merit_new;
+                    if actual >= 0.0 {
+                        self.q_sol = q_try;
+                        cur = 1 - cur;
+                        let rho = if predicted > 0.0 { actual / predicted } else { 1.0 };
+                        let t = 2.0 * rho - 1.0;
+                        self.lambda = (self.lambda * (1.0 - t * t * t).max(1.0 / 3.0)).clamp(1e-12, 1e3);
+                        nu = 2.0;
+                    } else {
+                        self.lambda = (self.lambda * nu).min(1e3);
+                        nu *= 2.0;
+                    }
+                }
             }
             if step < 1e-10 {
                 status = SolveStatus::Converged;
@@ -719,12 +838,9 @@ impl Solver {
                 break;
             }
         }
+        let ev = &self.evs[cur];
         if mode == Mode::Ik && status != SolveStatus::NonFinite {
-            status = if ev.pos_err <= tol_p && ev.rot_err <= tol_r && ev.violation == 0.0 {
-                SolveStatus::Converged
-            } else {
-                SolveStatus::IterationBudget
-            };
+            status = if converged(ev) { SolveStatus::Converged } else { SolveStatus::IterationBudget };
         }
         report.status = status;
         report.iterations = it;
@@ -735,13 +851,16 @@ impl Solver {
         report.active_rows = ev.n_rows as u32;
         report.manipulability = ev.manip;
         report.candidates_dropped = self.candidates_dropped;
-        self.ev = ev;
-        self.ev_try = ev_try;
+        if mode == Mode::Ik {
+            // Measured only at the returned iterate.
+            forward_kinematics(model, &self.q_sol, &mut self.kin);
+            tip_jacobian(model, &self.kin, &mut self.jac);
+            report.manipulability = manipulability(&self.jac).map_or(0.0, |(_, m)| m);
+        }
         report
     }
 
     /// Costs, gradient, Gauss-Newton Hessian and collision rows at `q`.
-    #[allow(clippy::too_many_arguments)]
     #[allow(clippy::too_many_arguments)]
     fn evaluate(
         &mut self,
@@ -751,9 +870,10 @@ impl Solver {
         q: &JointVector,
         q_cmd: &JointVector,
         first: bool,
-        ev: &mut Eval,
+        which: usize,
     ) {
         let cfg = &self.cfg;
+        let ev = &mut self.evs[which];
         let n = model.dof();
         forward_kinematics(model, q, &mut self.kin);
         tip_jacobian(model, &self.kin, &mut self.jac);
@@ -778,6 +898,10 @@ impl Solver {
         ev.pos_err = e_p.norm();
         ev.rot_err = e_r.norm();
 
+        let (w_limit, w_posture) = match mode {
+            Mode::Cycle => (cfg.w_joint_limit, cfg.w_posture),
+            Mode::Ik => (cfg.w_joint_limit * IK_LIMIT_SCALE, cfg.w_posture * IK_POSTURE_SCALE),
+        };
         for (i, joint) in model.joints().iter().enumerate() {
             let qi = q[i];
             // 2. Joint-limit barrier.
@@ -785,7 +909,7 @@ impl Solver {
                 let z = cfg.joint_limit_zone_rad;
                 let lo = joint.limits.q_min + cfg.joint_limit_margin_rad + z;
                 let hi = joint.limits.q_max - cfg.joint_limit_margin_rad - z;
-                let w = cfg.w_joint_limit / (z * z);
+                let w = w_limit / (z * z);
                 if qi < lo {
                     let r = lo - qi;
                     cost += w * r * r;
@@ -800,9 +924,9 @@ impl Solver {
             }
             // 4. Posture.
             let rp = qi - cfg.rest_q[i];
-            cost += cfg.w_posture * rp * rp;
-            h[(i, i)] += cfg.w_posture;
-            g[i] += cfg.w_posture * rp;
+            cost += w_posture * rp * rp;
+            h[(i, i)] += w_posture;
+            g[i] += w_posture * rp;
             if mode == Mode::Cycle {
                 // 3. Velocity relative to the command.
                 let v_plan = joint.limits.qd_max * cfg.velocity_fraction;
@@ -823,37 +947,28 @@ impl Solver {
             }
         }
 
-        // 6. Manipulability (Yoshikawa), penalising its inverse below the threshold.
+        // 6. Manipulability (Yoshikawa), penalising its inverse below the
+        // threshold. IK measures it only at the returned iterate.
         ev.manip = 0.0;
-        let j6: nalgebra::SMatrix<f64, 6, MAX_JOINTS> = self.jac;
-        let jjt: Matrix6<f64> = j6 * j6.transpose();
-        if let Some(ch) = Cholesky::new(jjt) {
-            let l = ch.l_dirty();
-            let mut det_sqrt = 1.0;
-            for k in 0..6 {
-                det_sqrt *= l[(k, k)];
-            }
-            let m = det_sqrt.abs();
-            ev.manip = m;
-            if mode == Mode::Cycle && cfg.w_manipulability > 0.0 && m < cfg.manipulability_threshold {
-                let inv_m = 1.0 / m.max(1e-9);
-                let r = inv_m - 1.0 / cfg.manipulability_threshold;
-                let mut dm = [0.0; MAX_JOINTS];
-                manipulability_gradient(model, &self.kin, &self.jac, &ch, m, &mut dm);
-                cost += cfg.w_manipulability * r * r;
-                // dr/dq = -dm / m^2
-                let mut row = VecN::zeros();
-                for k in 0..n {
-                    row[k] = -dm[k] * inv_m * inv_m;
+        if mode == Mode::Cycle {
+            if let Some((ch, m)) = manipulability(&self.jac) {
+                ev.manip = m;
+                if cfg.w_manipulability > 0.0 && m < cfg.manipulability_threshold {
+                    let inv_m = 1.0 / m.max(1e-9);
+                    let r = inv_m - 1.0 / cfg.manipulability_threshold;
+                    let mut dm = [0.0; MAX_JOINTS];
+                    manipulability_gradient(model, &self.kin, &self.jac, &ch, m, &mut dm);
+                    cost += cfg.w_manipulability * r * r;
+                    // dr/dq = -dm / m^2
+                    let mut row = VecN::zeros();
+                    for k in 0..n {
+                        row[k] = -dm[k] * inv_m * inv_m;
+                    }
+                    h += row * row.transpose() * cfg.w_manipulability;
+                    g += row * (cfg.w_manipulability * r);
                 }
-                h += row * row.transpose() * cfg.w_manipulability;
-                g += row * (cfg.w_manipulability * r);
-            } else if m < cfg.manipulability_threshold {
-                // Ik mode: measure only.
             }
-        } else if mode == Mode::Cycle && cfg.w_manipulability > 0.0 {
             // Exactly singular: the damping term keeps the step bounded.
-            ev.manip = 0.0;
         }
 
         // 7. Collision.
@@ -862,15 +977,41 @@ impl Solver {
         ev.violation = 0.0;
         if self.n_candidates > 0 {
             sphere_centers(model, &self.kin, &mut self.centres);
+            if first {
+                self.centres_first = self.centres;
+                self.q_first = *q;
+            }
+            // How far each frame's points may have moved from the broad
+            // phase's reference and from the first iterate (lower bounds on
+            // the distances without computing them).
+            let mut mv_ref = [0.0f64; MAX_FRAMES];
+            let mut mv_first = [0.0f64; MAX_FRAMES];
+            for i in 0..n {
+                mv_ref[i + 1] = mv_ref[i] + MOTION_BOUND_M * (q[i] - self.q_ref[i]).abs();
+                mv_first[i + 1] = mv_first[i] + MOTION_BOUND_M * (q[i] - self.q_first[i]).abs();
+            }
             let d_hard = cfg.collision_margin_m + cfg.collision_buffer_m;
             let infl = cfg.collision_influence_m;
             let spheres = model.spheres();
             let obstacles = self.predicted.as_slice();
             let mut a = [0.0; MAX_JOINTS];
             let rate = cfg.collision_damper_rate_per_s * cfg.cycle_s;
+            // The collision terms' Gauss-Newton Hessian (upper triangle).
+            let mut h_col = [[0.0f64; MAX_JOINTS]; MAX_JOINTS];
+            // Smallest lower bound among the candidates not measured.
+            let mut skipped_min = f64::INFINITY;
             for ci in 0..self.n_candidates {
                 let c = self.candidates[ci];
                 let s = &spheres[c.sphere as usize];
+                let fr = s.frame as usize;
+                let mut bound = c.lb_ref - mv_ref[fr];
+                if !first && !c.d0.is_nan() {
+                    bound = bound.max(c.d0 - mv_first[fr]);
+                }
+                if bound >= infl {
+                    skipped_min = skipped_min.min(bound);
+                    continue;
+                }
                 let o = &obstacles[c.obstacle as usize];
                 let sd = o.primitive.distance_to_sphere(&self.centres[c.sphere as usize], s.radius);
                 let d = sd.distance;
@@ -878,10 +1019,16 @@ impl Solver {
                     ev.cost = f64::NAN;
                     return;
                 }
-                if first {
+                let d0 = if first {
                     self.candidates[ci].d0 = d;
-                }
-                let d0 = self.candidates[ci].d0;
+                    d
+                } else if c.d0.is_nan() {
+                    let d0 = o.primitive.distance_to_sphere(&self.centres_first[c.sphere as usize], s.radius).distance;
+                    self.candidates[ci].d0 = d0;
+                    d0
+                } else {
+                    c.d0
+                };
                 if d < ev.min_dist {
                     ev.min_dist = d;
                 }
@@ -899,8 +1046,13 @@ impl Solver {
                 let av = VecN::from_column_slice(&a);
                 let r = infl - d;
                 cost += cfg.w_collision * r * r;
-                h += av * av.transpose() * cfg.w_collision;
-                g -= av * (cfg.w_collision * r);
+                for i in 0..n {
+                    let wa = cfg.w_collision * a[i];
+                    for j in i..n {
+                        h_col[i][j] += wa * a[j];
+                    }
+                    g[i] -= wa * r;
+                }
                 if d < d_hard {
                     ev.violation += d_hard - d;
                 }
@@ -948,12 +1100,56 @@ impl Solver {
                     }
                 }
             }
+            for i in 0..n {
+                for j in i..n {
+                    h[(i, j)] += h_col[i][j];
+                    if j != i {
+                        h[(j, i)] += h_col[i][j];
+                    }
+                }
+            }
+            // The reported clearance stays exact: measure the skipped
+            // candidates that could still be the closest.
+            if skipped_min < ev.min_dist {
+                for ci in 0..self.n_candidates {
+                    let c = self.candidates[ci];
+                    let s = &spheres[c.sphere as usize];
+                    let fr = s.frame as usize;
+                    let mut bound = c.lb_ref - mv_ref[fr];
+                    if !first && !c.d0.is_nan() {
+                        bound = bound.max(c.d0 - mv_first[fr]);
+                    }
+                    if bound < infl || bound >= ev.min_dist {
+                        continue;
+                    }
+                    let o = &obstacles[c.obstacle as usize];
+                    let d = o.primitive.distance_to_sphere(&self.centres[c.sphere as usize], s.radius).distance;
+                    if d < ev.min_dist {
+                        ev.min_dist = d;
+                    }
+                }
+            }
         }
         let finite = cost.is_finite() && g.iter().all(|v| v.is_finite());
         ev.cost = if finite { cost } else { f64::NAN };
         ev.h = h;
         ev.g = g;
     }
+}
+
+/// The Yoshikawa manipulability `sqrt(det(J J^T))` of the tip Jacobian, with
+/// the Cholesky factor of `J J^T` (`None` when exactly singular).
+fn manipulability(jac: &Jacobian) -> Option<(Cholesky<f64, nalgebra::Const<6>>, f64)> {
+    let j6: nalgebra::SMatrix<f64, 6, MAX_JOINTS> = *jac;
+    let jjt: Matrix6<f64> = j6 * j6.transpose();
+    let ch = Cholesky::new(jjt)?;
+    let l = ch.l_dirty();
+    let mut det_sqrt = 1.0;
+    for k in 0..6 {
+        det_sqrt *= l[(k, k)];
+    }
+    let m = det_sqrt.abs();
+    Some((ch, m))
 }
 
 /// `dm/dq` of the Yoshikawa measure `m = sqrt(det(J J^T))` of the tip
@@ -1076,8 +1272,18 @@ pub fn ik_multistart(
             (0, Some(q)) => *q,
             _ => rng.config(model),
         };
-        let (q, r) =
-            solver.solve_ik(model, target, &start, obstacles, iterations_per_start, tol_position_m, tol_rotation_rad);
+        // Random starts that do not converge quickly rarely do: try the next (the last runs in full).
+        let stall = if s + 1 < max_starts.max(1) { IK_STALL_ITERATIONS } else { 0 };
+        let (q, r) = solver.solve_ik_inner(
+            model,
+            target,
+            &start,
+            obstacles,
+            iterations_per_start,
+            tol_position_m,
+            tol_rotation_rad,
+            stall,
+        );
         total += r.iterations;
         starts += 1;
         let better = match &best {
