@@ -100,6 +100,27 @@ impl BuiltinRobot {
             names.len() == 7 && names.iter().enumerate().all(|(i, n)| *n == format!("{}joint{}", r.prefix(), i + 1))
         })
     }
+
+    /// The acceleration and jerk limits of a chain whose joints are all arm
+    /// joints of one built-in robot (`{prefix}joint{k}`, `k = 1..=7`): the
+    /// whole arm, or a part of it (a `--base` or `--tip` inside the arm).
+    pub fn dynamic_limits_of_joints<'a>(names: impl IntoIterator<Item = &'a str>) -> Option<DynamicLimits> {
+        let names: Vec<&str> = names.into_iter().collect();
+        [Self::Fr3, Self::Panda].into_iter().find_map(|r| {
+            let table = r.dynamic_limits();
+            let rows = names
+                .iter()
+                .map(|n| {
+                    let k: usize = n.strip_prefix(r.prefix())?.strip_prefix("joint")?.parse().ok()?;
+                    k.checked_sub(1).filter(|&i| i < table.qdd_max.len())
+                })
+                .collect::<Option<Vec<usize>>>()?;
+            (!rows.is_empty()).then(|| DynamicLimits {
+                qdd_max: rows.iter().map(|&i| table.qdd_max[i]).collect(),
+                jerk_max: rows.iter().map(|&i| table.jerk_max[i]).collect(),
+            })
+        })
+    }
 }
 
 /// Acceleration and jerk limits per actuated joint, in chain order.
@@ -291,13 +312,13 @@ impl fmt::Display for DescriptionError {
 
 impl std::error::Error for DescriptionError {}
 
-/// Load a built-in robot. Its acceleration and jerk limits come from the table.
+/// Load a built-in robot. Its acceleration and jerk limits come from the table
+/// (the rows of the chain's joints) unless `opts` gives some.
 pub fn load_builtin(robot: BuiltinRobot, opts: &LoadOptions) -> Result<LoadedRobot, DescriptionError> {
-    let mut opts = opts.clone();
-    if opts.dynamic_limits.is_none() {
-        opts.dynamic_limits = Some(robot.dynamic_limits());
-    }
-    load_urdf_str(robot.urdf(), robot.name(), &opts)
+    // Without explicit limits, `load_urdf_str` takes the built-in table's
+    // rows of the chain's joints (all 7, or fewer with a --base or --tip
+    // inside the arm).
+    load_urdf_str(robot.urdf(), robot.name(), opts)
 }
 
 /// Load a URDF file. Mesh files it names are not opened.
@@ -516,9 +537,10 @@ pub fn load_urdf_str(xml: &str, source: &str, opts: &LoadOptions) -> Result<Load
             }
         }
     }
-    let dynamic = opts.dynamic_limits.clone().or_else(|| {
-        BuiltinRobot::from_joint_names(model.joints().iter().map(|j| j.name.as_str())).map(|r| r.dynamic_limits())
-    });
+    let dynamic = opts
+        .dynamic_limits
+        .clone()
+        .or_else(|| BuiltinRobot::dynamic_limits_of_joints(model.joints().iter().map(|j| j.name.as_str())));
     if let Some(d) = dynamic {
         if d.qdd_max.len() != model.dof() || d.jerk_max.len() != model.dof() {
             return Err(DescriptionError::Limits {

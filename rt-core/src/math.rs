@@ -31,6 +31,7 @@ const PIO2_1: f64 = 1.570_796_326_734_125_614_17e+00;
 const PIO2_2: f64 = 6.077_100_506_303_965_976_60e-11;
 const PIO2_3: f64 = 2.022_266_248_711_166_455_80e-21;
 const ROUND_MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5 * 2^52
+const SIGN: u64 = 1 << 63;
 
 // fdlibm minimax kernels on [-pi/4, pi/4].
 const S1: f64 = -1.666_666_666_666_663_243_48e-01;
@@ -52,7 +53,11 @@ const C6: f64 = -1.135_964_755_778_819_482_65e-11;
 /// Wait-free, O(1), no allocation. A non-finite `x` gives NaNs, never a panic.
 #[inline(always)]
 pub fn sincos(x: f64) -> (f64, f64) {
-    let kf = (x * core::f64::consts::FRAC_2_PI + ROUND_MAGIC) - ROUND_MAGIC;
+    // `t = x * 2/pi` rounded to an integer `k` (|k| < 2^51), held in the low
+    // mantissa bits of `t` in two's complement: `t.to_bits() & 3 == k mod 4`.
+    let t = x * core::f64::consts::FRAC_2_PI + ROUND_MAGIC;
+    let kf = t - ROUND_MAGIC;
+    let k = t.to_bits();
     let r = ((x - kf * PIO2_1) - kf * PIO2_2) - kf * PIO2_3;
     let z = r * r;
     let w = z * z;
@@ -62,13 +67,30 @@ pub fn sincos(x: f64) -> (f64, f64) {
     let hz = 0.5 * z;
     let one_minus_hz = 1.0 - hz;
     let c = one_minus_hz + (((1.0 - one_minus_hz) - hz) + z * cr);
-    // `as` saturates (NaN -> 0): no panic on bad input; the NaN propagates through r.
-    match (kf as i64) & 3 {
-        0 => (s, c),
-        1 => (c, -s),
-        2 => (-s, -c),
-        _ => (-c, s),
+    // Branchless quadrant selection (vectorises when called in a loop):
+    // k = 0: (s, c), 1: (c, -s), 2: (-s, -c), 3: (-c, s).
+    // An odd k swaps the pair; bit 1 of k flips the sign of sin, bit 1 of
+    // k + 1 (= bit 1 ^ bit 0 of k) the sign of cos. Sign flips are exact, so
+    // this is bit-identical to a `match` on k. A NaN (or infinite) x makes
+    // r, s and c NaN, which every selection keeps NaN.
+    let (sb, cb) = (s.to_bits(), c.to_bits());
+    let swap = ((sb ^ cb) & (k & 1).wrapping_neg()) ^ (k << 62 & SIGN);
+    let sin = f64::from_bits(sb ^ swap);
+    let cos = f64::from_bits(cb ^ swap ^ (k << 63));
+    (sin, cos)
+}
+
+/// [`sincos`] of every entry of `x`: `(sin, cos)` arrays, bit-identical to
+/// calling [`sincos`] per entry, computed lane-parallel (SIMD where the
+/// target has it). Wait-free, O(N), no allocation.
+#[inline(always)]
+pub fn sincos_array<const N: usize>(x: &[f64; N]) -> ([f64; N], [f64; N]) {
+    let mut s = [0.0; N];
+    let mut c = [0.0; N];
+    for i in 0..N {
+        (s[i], c[i]) = sincos(x[i]);
     }
+    (s, c)
 }
 
 /// A rigid transform `parent_T_child`: `p_parent = rot * p_child + pos`.
@@ -262,6 +284,47 @@ mod tests {
         }
         let (s, c) = sincos(f64::NAN);
         assert!(s.is_nan() && c.is_nan());
+        for x in [f64::INFINITY, f64::NEG_INFINITY] {
+            let (s, c) = sincos(x);
+            assert!(s.is_nan() && c.is_nan());
+        }
+    }
+
+    #[test]
+    fn sincos_quadrants_are_exact_at_multiples_of_half_pi() {
+        // Every quadrant, both signs: the selected pair and its signs.
+        for k in -12i32..=12 {
+            let x = k as f64 * core::f64::consts::FRAC_PI_2;
+            let (s, c) = sincos(x);
+            let (ws, wc) = match k.rem_euclid(4) {
+                0 => (0.0, 1.0),
+                1 => (1.0, 0.0),
+                2 => (0.0, -1.0),
+                _ => (-1.0, 0.0),
+            };
+            assert!((s - ws).abs() < 1e-14 && (c - wc).abs() < 1e-14, "k = {k}: ({s}, {c})");
+        }
+    }
+
+    #[test]
+    fn sincos_array_matches_scalar_bit_for_bit() {
+        let mut x = [0.0; 8];
+        for t in 0..2000 {
+            for (i, v) in x.iter_mut().enumerate() {
+                *v = (t as f64 * 0.0137 + i as f64 * 0.91).sin() * 7.0 + (i as f64 - 4.0) * (t as f64 * 1e-3);
+            }
+            x[t % 8] = [f64::NAN, -0.0, 0.0, 1e5, -1e5, f64::INFINITY, 3.0, -3.0][t % 8];
+            let (s, c) = sincos_array(&x);
+            for i in 0..8 {
+                let (ws, wc) = sincos(x[i]);
+                if ws.is_nan() {
+                    assert!(s[i].is_nan() && c[i].is_nan() && wc.is_nan(), "sincos({})", x[i]);
+                } else {
+                    assert_eq!(s[i].to_bits(), ws.to_bits(), "sin({})", x[i]);
+                    assert_eq!(c[i].to_bits(), wc.to_bits(), "cos({})", x[i]);
+                }
+            }
+        }
     }
 
     #[test]

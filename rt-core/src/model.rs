@@ -89,11 +89,59 @@ pub struct Joint {
     pub origin_perm: Option<SignedPermutation>,
 }
 
-/// A rotation whose column `k` is `sign[k]` times basis vector `index[k]`.
+/// Which basis vector each column of a [`SignedPermutation`] is: `XYZ` is
+/// the identity order, `ZXY` has column 0 along `e_2`, column 1 along `e_0`
+/// and column 2 along `e_1`, and so on. As an enum it names only real
+/// permutations, so forward kinematics can pick columns with one `match`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum ColumnOrder {
+    /// Columns along `e_0, e_1, e_2`.
+    XYZ,
+    /// Columns along `e_0, e_2, e_1`.
+    XZY,
+    /// Columns along `e_1, e_0, e_2`.
+    YXZ,
+    /// Columns along `e_1, e_2, e_0`.
+    YZX,
+    /// Columns along `e_2, e_0, e_1`.
+    ZXY,
+    /// Columns along `e_2, e_1, e_0`.
+    ZYX,
+}
+
+impl ColumnOrder {
+    /// The order whose column `k` is basis vector `index[k]`, if `index` is a permutation of `0, 1, 2`.
+    pub const fn from_index(index: [usize; 3]) -> Option<Self> {
+        Some(match index {
+            [0, 1, 2] => ColumnOrder::XYZ,
+            [0, 2, 1] => ColumnOrder::XZY,
+            [1, 0, 2] => ColumnOrder::YXZ,
+            [1, 2, 0] => ColumnOrder::YZX,
+            [2, 0, 1] => ColumnOrder::ZXY,
+            [2, 1, 0] => ColumnOrder::ZYX,
+            _ => return None,
+        })
+    }
+
+    /// Which basis vector each column is.
+    pub const fn index(self) -> [usize; 3] {
+        match self {
+            ColumnOrder::XYZ => [0, 1, 2],
+            ColumnOrder::XZY => [0, 2, 1],
+            ColumnOrder::YXZ => [1, 0, 2],
+            ColumnOrder::YZX => [1, 2, 0],
+            ColumnOrder::ZXY => [2, 0, 1],
+            ColumnOrder::ZYX => [2, 1, 0],
+        }
+    }
+}
+
+/// A rotation whose column `k` is `sign[k]` times basis vector `order.index()[k]`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SignedPermutation {
     /// Which basis vector each column is.
-    pub index: [u8; 3],
+    pub order: ColumnOrder,
     /// Its sign (+1 or -1).
     pub sign: [f64; 3],
 }
@@ -101,9 +149,8 @@ pub struct SignedPermutation {
 impl SignedPermutation {
     /// Detect a signed permutation; snaps entries within `1e-12` of 0 or +-1.
     pub fn detect(r: &Mat3) -> Option<Self> {
-        let mut index = [0u8; 3];
+        let mut index = [0usize; 3];
         let mut sign = [1.0; 3];
-        let mut used = [false; 3];
         for c in 0..3 {
             let mut found = None;
             for row in 0..3 {
@@ -118,21 +165,23 @@ impl SignedPermutation {
                 }
             }
             let (row, sg) = found?;
-            if used[row] {
-                return None;
-            }
-            used[row] = true;
-            index[c] = row as u8;
+            index[c] = row;
             sign[c] = sg;
         }
-        Some(Self { index, sign })
+        Some(Self { order: ColumnOrder::from_index(index)?, sign })
+    }
+
+    /// Which basis vector each column is.
+    pub const fn index(&self) -> [usize; 3] {
+        self.order.index()
     }
 
     /// The exact matrix.
     pub fn matrix(&self) -> Mat3 {
         let mut m = Mat3::zeros();
+        let index = self.index();
         for c in 0..3 {
-            m[(self.index[c] as usize, c)] = self.sign[c];
+            m[(index[c], c)] = self.sign[c];
         }
         m
     }
