@@ -98,7 +98,8 @@ fn hundred_thousand_core_cycles_with_every_input_changing_allocate_nothing() {
     let m = fr3();
     let q0 = ready();
     let start = tip_pose(&m, &q0);
-    let scenes = [obstacle_scene(&m, &q0, 0, 0, 1), obstacle_scene(&m, &q0, 8, 6, 2), obstacle_scene(&m, &q0, 64, 6, 3)];
+    let scenes =
+        [obstacle_scene(&m, &q0, 0, 0, 1), obstacle_scene(&m, &q0, 8, 6, 2), obstacle_scene(&m, &q0, 64, 6, 3)];
     let mut sim = CoreSim::new(&m, CoreConfig::default(), &q0);
     sim.record = false;
     let clock = SometimesLate { t: std::cell::Cell::new(0), late: std::cell::Cell::new(false) };

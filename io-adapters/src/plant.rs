@@ -32,7 +32,15 @@ pub struct PlantConfig {
 
 impl Default for PlantConfig {
     fn default() -> Self {
-        Self { lag_s: 0.0, noise_rad: 0.0, delay_cycles: 0, dt_s: 0.001, reflex_checks: true, block_width_m: 0.0, seed: 1 }
+        Self {
+            lag_s: 0.0,
+            noise_rad: 0.0,
+            delay_cycles: 0,
+            dt_s: 0.001,
+            reflex_checks: true,
+            block_width_m: 0.0,
+            seed: 1,
+        }
     }
 }
 
@@ -84,13 +92,21 @@ pub enum Reflex {
 impl std::fmt::Display for Reflex {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Self::StartPoseInvalid { joint } => write!(f, "start_pose_invalid: joint {} differs from the measured position", joint + 1),
-            Self::PositionLimit { joint, value } => write!(f, "joint_position_limits_violation: joint {} at {value}", joint + 1),
-            Self::VelocityLimit { joint, value } => write!(f, "joint_velocity_violation: joint {} at {value} rad/s", joint + 1),
+            Self::StartPoseInvalid { joint } => {
+                write!(f, "start_pose_invalid: joint {} differs from the measured position", joint + 1)
+            }
+            Self::PositionLimit { joint, value } => {
+                write!(f, "joint_position_limits_violation: joint {} at {value}", joint + 1)
+            }
+            Self::VelocityLimit { joint, value } => {
+                write!(f, "joint_velocity_violation: joint {} at {value} rad/s", joint + 1)
+            }
             Self::AccelerationLimit { joint, value } => {
                 write!(f, "joint_acceleration_violation: joint {} at {value} rad/s^2", joint + 1)
             }
-            Self::JerkLimit { joint, value } => write!(f, "joint_jerk_violation: joint {} at {value} rad/s^3", joint + 1),
+            Self::JerkLimit { joint, value } => {
+                write!(f, "joint_jerk_violation: joint {} at {value} rad/s^3", joint + 1)
+            }
             Self::NonFinite { joint } => write!(f, "non-finite command on joint {}", joint + 1),
             Self::CommunicationConstraints => write!(f, "communication_constraints_violation: 20 commands missed"),
         }
@@ -183,7 +199,9 @@ impl SimPlant {
 
     /// Whether the gripper holds the block.
     pub fn holding_block(&self) -> bool {
-        self.gripper_closed && self.cfg.block_width_m > 0.0 && (self.gripper_width_m - self.cfg.block_width_m).abs() < 1e-6
+        self.gripper_closed
+            && self.cfg.block_width_m > 0.0
+            && (self.gripper_width_m - self.cfg.block_width_m).abs() < 1e-6
     }
 
     fn check(&mut self, c: &JointVector) -> Option<Reflex> {
@@ -223,7 +241,8 @@ impl SimPlant {
     pub fn step(&mut self, command: Option<&JointVector>) -> RobotState {
         let dt = self.cfg.dt_s;
         self.time_ns += (dt * 1e9) as u64;
-        let mut target = self.delay[(self.delay_head + DELAY_CAP - self.cfg.delay_cycles.min(DELAY_CAP - 1)) % DELAY_CAP];
+        let mut target =
+            self.delay[(self.delay_head + DELAY_CAP - self.cfg.delay_cycles.min(DELAY_CAP - 1)) % DELAY_CAP];
         match (command, self.reflex) {
             (_, Some(_)) => {
                 // After a reflex the robot brakes: hold still.
@@ -247,7 +266,8 @@ impl SimPlant {
                     self.received += 1;
                     self.delay_head = (self.delay_head + 1) % DELAY_CAP;
                     self.delay[self.delay_head] = *c;
-                    target = self.delay[(self.delay_head + DELAY_CAP - self.cfg.delay_cycles.min(DELAY_CAP - 1)) % DELAY_CAP];
+                    target = self.delay
+                        [(self.delay_head + DELAY_CAP - self.cfg.delay_cycles.min(DELAY_CAP - 1)) % DELAY_CAP];
                 } else {
                     target = self.q;
                 }
@@ -411,7 +431,8 @@ mod tests {
     fn lag_delay_noise_and_gripper() {
         let m = fr3();
         let q0 = ready();
-        let cfg = PlantConfig { lag_s: 0.01, delay_cycles: 3, noise_rad: 1e-4, block_width_m: 0.05, ..Default::default() };
+        let cfg =
+            PlantConfig { lag_s: 0.01, delay_cycles: 3, noise_rad: 1e-4, block_width_m: 0.05, ..Default::default() };
         let mut p = SimPlant::new(&m, cfg, &q0);
         p.step(Some(&q0));
         // A smooth move of joint 0 by 0.01 rad over 200 ms.

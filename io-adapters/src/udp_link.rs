@@ -103,7 +103,13 @@ impl CommandPacket {
         if b.len() != COMMAND_LEN || &b[0..4] != CMD_MAGIC || b[20] as usize > MAX_JOINTS || b[21] > 1 {
             return None;
         }
-        Some(Self { seq: get_u64(b, 4), stamp_ns: get_u64(b, 12), dof: b[20], gripper: b[21] == 1, q_rad: get_f64s(b, 24)? })
+        Some(Self {
+            seq: get_u64(b, 4),
+            stamp_ns: get_u64(b, 12),
+            dof: b[20],
+            gripper: b[21] == 1,
+            q_rad: get_f64s(b, 24)?,
+        })
     }
 }
 
@@ -186,7 +192,8 @@ pub struct UdpRobotLink {
 impl UdpRobotLink {
     /// Connect to a plant (binds an ephemeral port on the same interface). Not real-time.
     pub fn connect(plant: SocketAddr) -> io::Result<Self> {
-        let bind: SocketAddr = if plant.is_ipv4() { "127.0.0.1:0".parse().expect("addr") } else { "[::1]:0".parse().expect("addr") };
+        let bind: SocketAddr =
+            if plant.is_ipv4() { "127.0.0.1:0".parse().expect("addr") } else { "[::1]:0".parse().expect("addr") };
         let sock = UdpSocket::bind(bind)?;
         sock.connect(plant)?;
         sock.set_nonblocking(true)?;
@@ -307,7 +314,13 @@ mod tests {
 
     #[test]
     fn packets_round_trip_and_garbage_is_refused() {
-        let c = CommandPacket { seq: 7, stamp_ns: 99, dof: 7, gripper: true, q_rad: [0.1, -0.2, 0.3, -2.0, 0.0, 1.5, 0.7, 0.0] };
+        let c = CommandPacket {
+            seq: 7,
+            stamp_ns: 99,
+            dof: 7,
+            gripper: true,
+            q_rad: [0.1, -0.2, 0.3, -2.0, 0.0, 1.5, 0.7, 0.0],
+        };
         assert_eq!(CommandPacket::decode(&c.encode()), Some(c));
         let s = StatePacket {
             seq: 7,
@@ -354,7 +367,17 @@ mod tests {
         }
         let c = got.expect("command arrives");
         assert_eq!(c.q_rad, q);
-        let st = StatePacket { seq: c.seq, stamp_ns: 2, dof: 7, reflex: 0, q_rad: q, qd_rad_s: [0.0; 8], gripper_width_m: 0.08, missed_total: 0, received_total: 1 };
+        let st = StatePacket {
+            seq: c.seq,
+            stamp_ns: 2,
+            dof: 7,
+            reflex: 0,
+            q_rad: q,
+            qd_rad_s: [0.0; 8],
+            gripper_width_m: 0.08,
+            missed_total: 0,
+            received_total: 1,
+        };
         server.reply(&st);
         let mut back = None;
         for _ in 0..200 {

@@ -70,7 +70,11 @@ pub fn run(args: &PlantArgs) -> Result<(), CliError> {
         Some(s) => {
             let v = parse_numbers(s, "--q0")?;
             if v.len() != model.dof() {
-                return Err(CliError::usage(format!("--q0: got {} values, the chain has {} joints", v.len(), model.dof())));
+                return Err(CliError::usage(format!(
+                    "--q0: got {} values, the chain has {} joints",
+                    v.len(),
+                    model.dof()
+                )));
             }
             q0[..v.len()].copy_from_slice(&v);
         }
@@ -93,7 +97,8 @@ pub fn run(args: &PlantArgs) -> Result<(), CliError> {
         ..Default::default()
     };
     let mut plant = SimPlant::new(&model, cfg, &q0);
-    let mut server = UdpPlantServer::bind(args.listen).map_err(|e| CliError::runtime(format!("--listen {}: {e}", args.listen)))?;
+    let mut server =
+        UdpPlantServer::bind(args.listen).map_err(|e| CliError::runtime(format!("--listen {}: {e}", args.listen)))?;
     let stop = install_stop_handlers();
     eprintln!("teleop plant: listening on {}", server.local_addr().map(|a| a.to_string()).unwrap_or_default());
     let period = 1_000_000u64;
