@@ -10,6 +10,11 @@ if ! python3 -c "import sysconfig,os,sys; sys.exit(0 if os.path.exists(os.path.j
   python3 -m pip install --quiet --disable-pip-version-check --no-deps example-robot-data==6.0.0
 fi
 
+# The independent MCAP reader used by the recording test.
+if ! python3 -c "import mcap.reader" 2>/dev/null; then
+  python3 -m pip install --quiet --disable-pip-version-check mcap==1.6.0
+fi
+
 cargo test --workspace --all-targets
 cargo test --workspace --doc
 scripts/loom.sh

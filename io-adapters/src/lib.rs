@@ -8,6 +8,8 @@ pub mod bench_scene;
 pub mod commands;
 pub mod obstacles_file;
 pub mod plant;
+pub mod recorder;
 pub mod robot_description;
+pub mod runtime;
 pub mod timing;
 pub mod udp_link;

@@ -22,6 +22,8 @@ enum Command {
     Bench(commands::bench::BenchCommand),
     /// The simulated robot as a separate process over UDP (loopback).
     Plant(commands::plant::PlantArgs),
+    /// Replay a recording through the core and check the commands are bit-identical.
+    Replay(commands::replay::ReplayArgs),
 }
 
 fn main() {
@@ -31,6 +33,7 @@ fn main() {
         Command::Ik(a) => commands::ik::run(a),
         Command::Bench(a) => commands::bench::run(a),
         Command::Plant(a) => commands::plant::run(a),
+        Command::Replay(a) => commands::replay::run(a),
     };
     if let Err(e) = result {
         eprintln!("teleop: {}", e.message);

@@ -28,6 +28,8 @@ pub struct PlantConfig {
     pub block_width_m: f64,
     /// Seed of the noise.
     pub seed: u64,
+    /// Consecutive missing commands that abort the motion (Franka: 20).
+    pub max_missed: u32,
 }
 
 impl Default for PlantConfig {
@@ -40,6 +42,7 @@ impl Default for PlantConfig {
             reflex_checks: true,
             block_width_m: 0.0,
             seed: 1,
+            max_missed: MAX_MISSED_COMMANDS,
         }
     }
 }
@@ -133,6 +136,7 @@ pub struct SimPlant {
     received: u64,
     missed_in_a_row: u32,
     missed_total: u64,
+    gap_pending: bool,
     reflex: Option<Reflex>,
     delay: [JointVector; DELAY_CAP],
     delay_head: usize,
@@ -162,6 +166,7 @@ impl SimPlant {
             received: 0,
             missed_in_a_row: 0,
             missed_total: 0,
+            gap_pending: false,
             reflex: None,
             delay: [*q0; DELAY_CAP],
             delay_head: 0,
@@ -236,6 +241,22 @@ impl SimPlant {
         None
     }
 
+    /// Over a link, `k` commands never arrived (a sequence gap): count them
+    /// as missed and restart the derivative history at the next command (the
+    /// robot cannot difference across samples it never saw). The abort rule
+    /// counts them as consecutive misses.
+    pub fn note_gap(&mut self, k: u64) {
+        if self.received == 0 || self.reflex.is_some() || k == 0 {
+            return;
+        }
+        self.missed_total += k;
+        self.missed_in_a_row += k.min(u32::MAX as u64) as u32;
+        if self.missed_in_a_row >= self.cfg.max_missed.max(1) {
+            self.reflex = Some(Reflex::CommunicationConstraints);
+        }
+        self.gap_pending = true;
+    }
+
     /// One period: `command` is the sample received this period (`None` if
     /// the packet was lost). Returns the measured state. No allocation.
     pub fn step(&mut self, command: Option<&JointVector>) -> RobotState {
@@ -250,6 +271,15 @@ impl SimPlant {
             }
             (Some(c), None) => {
                 self.missed_in_a_row = 0;
+                if self.gap_pending {
+                    // Restart the differences at this sample (velocity from the gap-spanning step).
+                    self.gap_pending = false;
+                    for j in 0..self.dof {
+                        self.a_prev[j] = 0.0;
+                        self.v_prev[j] = 0.0;
+                        self.c_prev[j] = c[j];
+                    }
+                }
                 if self.cfg.reflex_checks {
                     if let Some(r) = self.check(c) {
                         self.reflex = Some(r);
@@ -277,7 +307,7 @@ impl SimPlant {
             (None, None) => {
                 self.missed_in_a_row += 1;
                 self.missed_total += 1;
-                if self.missed_in_a_row >= MAX_MISSED_COMMANDS {
+                if self.missed_in_a_row >= self.cfg.max_missed.max(1) {
                     self.reflex = Some(Reflex::CommunicationConstraints);
                 }
             }

@@ -288,6 +288,35 @@ impl UdpPlantServer {
         newest
     }
 
+    /// Drain the socket into `out` (cleared first): every valid new command, in
+    /// sequence order. Never blocks.
+    pub fn poll_all(&mut self, out: &mut Vec<CommandPacket>) {
+        out.clear();
+        let mut buf = [0u8; 512];
+        loop {
+            match self.sock.recv_from(&mut buf) {
+                Ok((n, from)) => match CommandPacket::decode(&buf[..n]) {
+                    Some(c) if c.seq > self.last_seq => {
+                        self.peer = Some(from);
+                        self.stats.received += 1;
+                        out.push(c);
+                    }
+                    Some(_) => self.stats.stale += 1,
+                    None => self.stats.malformed += 1,
+                },
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
+                Err(_) => break,
+            }
+        }
+        out.sort_by_key(|c| c.seq);
+        out.dedup_by_key(|c| c.seq);
+    }
+
+    /// Mark `seq` as applied (the highest command the plant has stepped with).
+    pub fn set_applied(&mut self, seq: u64) {
+        self.last_seq = self.last_seq.max(seq);
+    }
+
     /// Send the state to the controller (the last sender). Never blocks.
     pub fn reply(&mut self, s: &StatePacket) {
         if let Some(peer) = self.peer {

@@ -22,6 +22,7 @@ use crate::target::validate_pose;
 pub const SAFE_POSTURE_WEIGHT: f64 = 10.0;
 
 /// A raw operator sample as the VR adapter publishes it (validated here).
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct OperatorSample {
     /// Sender's sequence number.
@@ -41,6 +42,7 @@ pub struct OperatorSample {
 }
 
 /// Measured robot state as the robot adapter publishes it.
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RobotState {
     /// Measurement time, nanoseconds (monotonic).
@@ -61,6 +63,7 @@ impl RobotState {
 }
 
 /// Everything the core is configured with.
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CoreConfig {
     /// The optimizer.

@@ -26,6 +26,7 @@ pub mod spsc;
 pub mod supervisor;
 mod sync;
 pub mod target;
+pub mod telemetry;
 
 // The fixed-rate executor and its real-time set-up (Linux, `std` feature):
 // not part of the no_std core, and the only modules here that use `std`.

@@ -21,6 +21,7 @@ use crate::math::sqrt;
 use crate::model::{JointVector, RobotModel, MAX_JOINTS};
 
 /// Fractions of the robot's published limits used by the shaper.
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ShapingConfig {
     /// The hard limits the emitted sequence respects, as fractions of the

@@ -89,6 +89,21 @@ impl Reason {
             Self::Reset => "SUP-09",
         }
     }
+    /// The requirement ID of a reason's wire code (`Reason as u8`).
+    pub const fn requirement_of(code: u8) -> &'static str {
+        match code {
+            0 => "SUP-07",
+            1 | 2 => "SUP-01",
+            3 => "SUP-02",
+            4 => "SUP-03",
+            5 => "SUP-04b",
+            6 | 7 => "SUP-06",
+            8 => "SUP-08",
+            9 => "SUP-09",
+            _ => "unknown",
+        }
+    }
+
     /// Name for logs and recordings.
     pub const fn name(self) -> &'static str {
         match self {
@@ -118,6 +133,7 @@ pub struct Transition {
 }
 
 /// Timeouts and thresholds (nanoseconds, metres, radians).
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SupervisorConfig {
     /// SUP-02.

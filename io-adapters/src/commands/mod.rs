@@ -4,6 +4,7 @@ pub mod bench;
 pub mod fk;
 pub mod ik;
 pub mod plant;
+pub mod replay;
 
 use crate::robot_description::{
     load_builtin, load_urdf_file, BuiltinRobot, CollisionSource, DynamicLimits, LoadOptions, LoadedRobot,

@@ -34,6 +34,9 @@ pub struct PlantArgs {
     /// Width of the block the gripper closes on, metres.
     #[arg(long, default_value_t = 0.05)]
     block_width_m: f64,
+    /// Consecutive missing commands that abort the motion (Franka: 20).
+    #[arg(long, default_value_t = crate::plant::MAX_MISSED_COMMANDS)]
+    max_missed: u32,
     /// Stop after this many seconds (default: run until SIGINT/SIGTERM).
     #[arg(long)]
     duration_s: Option<f64>,
@@ -94,6 +97,7 @@ pub fn run(args: &PlantArgs) -> Result<(), CliError> {
         noise_rad: args.noise_rad,
         delay_cycles: args.delay_cycles.min(60),
         block_width_m: args.block_width_m,
+        max_missed: args.max_missed,
         ..Default::default()
     };
     let mut plant = SimPlant::new(&model, cfg, &q0);
@@ -106,16 +110,27 @@ pub fn run(args: &PlantArgs) -> Result<(), CliError> {
     let end = args.duration_s.map(|d| t_start + (d * 1e9) as u64);
     let mut next = t_start + period;
     let mut started = false;
+    let mut cmds = Vec::with_capacity(64);
+    let mut last = rt_core::control_core::RobotState::at_rest(0, q0);
     while !stop.load(Ordering::SeqCst) && end.is_none_or(|e| monotonic_ns() < e) {
         sleep_until_ns(next);
         next += period;
-        let cmd = server.poll();
-        if let Some(c) = &cmd {
+        // Every command that arrived, in order: the plant steps once per
+        // command (the link's timing jitter is not the robot's motion).
+        server.poll_all(&mut cmds);
+        for c in &cmds {
+            if started {
+                plant.note_gap(c.seq.saturating_sub(server.last_seq() + 1));
+            }
             started = true;
             plant.set_gripper(c.gripper);
+            last = plant.step(Some(&c.q_rad));
+            server.set_applied(c.seq);
         }
-        // Before the first command the plant just reports its state.
-        let st = if started { plant.step(cmd.as_ref().map(|c| &c.q_rad)) } else { plant.step(None) };
+        if cmds.is_empty() && started {
+            last = plant.step(None);
+        }
+        let st = last;
         let pkt = StatePacket {
             seq: server.last_seq(),
             stamp_ns: st.stamp_ns,

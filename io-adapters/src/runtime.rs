@@ -1,0 +1,390 @@
+//! A running controller: the real-time core on the fixed-rate executor, fed
+//! by wait-free slots (operator target, obstacles) that non-real-time threads
+//! fill, talking to the robot (the simulated plant in-process or over UDP),
+//! with a watchdog, and a recorder thread draining the telemetry queue into
+//! an MCAP file.
+//!
+//! Set-up and tear-down are not real-time; the cycle itself reads the slots,
+//! runs [`rt_core::control_core::ControlCore::cycle`], sends the command and
+//! pushes one telemetry record, allocating nothing.
+
+use crate::plant::{PlantConfig, SimPlant};
+use crate::recorder::Recorder;
+use crate::udp_link::{to_robot_state, LinkStats, UdpRobotLink};
+use rt_core::control_core::{ControlCore, CoreConfig, CycleInput, OperatorSample, RobotState};
+use rt_core::executor::{monotonic_ns, CycleInfo, Executor, ExecutorConfig, ExecutorStats};
+use rt_core::math::Transform;
+use rt_core::model::{JointVector, RobotModel};
+use rt_core::obstacles::ObstacleBuffer;
+use rt_core::rt_setup::RtSettings;
+use rt_core::slot::Slot;
+use rt_core::spsc::Spsc;
+use rt_core::telemetry::{CycleRecord, RecordingClock, TELEMETRY_QUEUE_LEN};
+use rt_core::watchdog::{Watchdog, WatchdogConfig};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Where the robot is.
+#[derive(Clone, Debug)]
+pub enum PlantLink {
+    /// The simulated plant, stepped inside the control cycle.
+    InProcess(PlantConfig),
+    /// A plant (simulated or real bridge) over UDP.
+    Udp(SocketAddr),
+}
+
+/// What the operator does at time `t_s` (seconds since start): target,
+/// deadman, clutch, gripper; `None`: no message this time.
+pub type OperatorScript = Box<dyn FnMut(f64) -> Option<(Transform, bool, bool, bool)> + Send>;
+/// The obstacles perception reports at time `t_s`; `None`: no update.
+pub type ObstacleScript = Box<dyn FnMut(f64) -> Option<ObstacleBuffer> + Send>;
+
+/// A session's settings.
+pub struct SessionConfig {
+    /// Robot name for the recording (`fr3`, `panda`).
+    pub robot: String,
+    /// The model (with collision spheres).
+    pub model: RobotModel,
+    /// The core's configuration.
+    pub core: CoreConfig,
+    /// Start configuration (the plant's initial state).
+    pub q0: JointVector,
+    /// Duration, seconds.
+    pub duration_s: f64,
+    /// The robot.
+    pub plant: PlantLink,
+    /// MCAP output.
+    pub record: Option<PathBuf>,
+    /// Real-time settings of the control thread.
+    pub rt: RtSettings,
+    /// Period, ns.
+    pub period_ns: u64,
+    /// Watchdog: checks without a heartbeat before it trips.
+    pub watchdog_stall_periods: u32,
+    /// Operator message rate, Hz.
+    pub operator_hz: f64,
+    /// Perception rate, Hz.
+    pub perception_hz: f64,
+}
+
+/// What a session did.
+#[derive(Clone, Debug, Default)]
+pub struct SessionReport {
+    /// Executor statistics (cycles, missed periods, jitter, compute).
+    pub executor: Option<ExecutorStats>,
+    /// Telemetry records dropped because the queue was full.
+    pub telemetry_dropped: u64,
+    /// Records the recorder wrote.
+    pub records_written: u64,
+    /// MCAP messages written.
+    pub mcap_messages: u64,
+    /// Cycles per supervisor state (Idle, Tracking, Hold, SafePosture, Fault).
+    pub cycles_per_state: [u64; 5],
+    /// Transitions (cycle, from, to, reason) as codes.
+    pub transitions: Vec<(u64, u8, u8, u8)>,
+    /// Smallest solver clearance seen (m).
+    pub min_clearance_m: f64,
+    /// UDP link counters (UDP plant only).
+    pub link: Option<LinkStats>,
+    /// Plant counters from its state packets: received, missed.
+    pub plant_received: u64,
+    /// Commands the plant reported missing.
+    pub plant_missed: u64,
+    /// Plant reflex code at the end (0: none).
+    pub plant_reflex: u8,
+    /// Whether the watchdog tripped.
+    pub watchdog_tripped: bool,
+    /// Commands sent, for limit checks (first `dof` values each).
+    pub commands: Vec<Vec<f64>>,
+    /// Errors from the recorder, if any.
+    pub recorder_error: Option<String>,
+}
+
+enum Robot {
+    Sim { plant: SimPlant, last_cmd: Option<JointVector> },
+    Udp { link: UdpRobotLink, last: Option<RobotState> },
+}
+
+struct RtCycle {
+    core: ControlCore,
+    operator: rt_core::slot::SlotReader<'static, OperatorSample>,
+    obstacles: rt_core::slot::SlotReader<'static, ObstacleBuffer>,
+    telemetry: rt_core::spsc::SpscProducer<'static, CycleRecord, TELEMETRY_QUEUE_LEN>,
+    robot: Robot,
+    watchdog_fault: Arc<AtomicBool>,
+    end_ns: u64,
+    dof: usize,
+    last_plant: (u64, u64, u8),
+}
+
+struct Mono;
+impl rt_core::solver::Clock for Mono {
+    fn now_ns(&self) -> u64 {
+        monotonic_ns()
+    }
+}
+
+impl rt_core::executor::Cycle for RtCycle {
+    fn cycle(&mut self, info: &CycleInfo) -> bool {
+        let now = info.woke_ns;
+        // Read.
+        let state = match &mut self.robot {
+            Robot::Sim { plant, last_cmd } => {
+                let mut s = plant.step(last_cmd.as_ref());
+                s.stamp_ns = now;
+                Some(s)
+            }
+            Robot::Udp { link, last } => {
+                if let Some(p) = link.poll() {
+                    *last = Some(to_robot_state(&p, now));
+                    self.last_plant = (p.received_total, p.missed_total, p.reflex);
+                }
+                *last
+            }
+        };
+        let (op, _) = self.operator.latest();
+        let op = if op.seq == 0 { None } else { Some(op.value) };
+        let (obs, _) = self.obstacles.latest();
+        let obstacles = &obs.value;
+        let wd = self.watchdog_fault.load(Ordering::Relaxed);
+        // Update.
+        let clock = RecordingClock::new(&Mono);
+        let input =
+            CycleInput { now_ns: now, operator: op.as_ref(), robot: state.as_ref(), obstacles, watchdog_fault: wd };
+        let out = self.core.cycle(&input, &clock);
+        // Write.
+        match &mut self.robot {
+            Robot::Sim { last_cmd, .. } => *last_cmd = Some(out.q_cmd),
+            Robot::Udp { link, .. } => {
+                link.send(now, self.dof, &out.q_cmd, op.map(|o| o.gripper).unwrap_or(false));
+            }
+        }
+        let mut rec = CycleRecord::new(info.index, now, op.as_ref(), state.as_ref(), obstacles.seq, wd, &out);
+        let (reads, n) = clock.take();
+        rec.clock_reads = reads;
+        rec.n_clock_reads = n;
+        rec.jitter_ns = info.woke_ns.saturating_sub(info.scheduled_ns);
+        rec.compute_ns = monotonic_ns().saturating_sub(info.woke_ns);
+        let _ = self.telemetry.try_push(rec);
+        now < self.end_ns
+    }
+}
+
+/// Run a session to its end. Not real-time (spawns and joins the threads).
+pub fn run_session(
+    cfg: SessionConfig,
+    mut operator: OperatorScript,
+    mut obstacles: ObstacleScript,
+) -> Result<SessionReport, String> {
+    // The slots and the queue live for the process (the control thread is 'static).
+    let op_slot: &'static Slot<OperatorSample> = Box::leak(Box::new(Slot::new(OperatorSample {
+        seq: 0,
+        stamp_ns: 0,
+        deadman: false,
+        clutch: false,
+        gripper: false,
+        position: [0.0; 3],
+        quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
+    })));
+    let obs_slot: &'static Slot<ObstacleBuffer> = Box::leak(Box::new(Slot::new(ObstacleBuffer::new())));
+    let queue: &'static Spsc<CycleRecord, TELEMETRY_QUEUE_LEN> = Box::leak(Box::new(Spsc::new()));
+
+    let dof = cfg.model.dof();
+    let mut q_start = cfg.q0;
+    let robot = match &cfg.plant {
+        PlantLink::InProcess(pc) => Robot::Sim { plant: SimPlant::new(&cfg.model, *pc, &cfg.q0), last_cmd: None },
+        PlantLink::Udp(addr) => {
+            let mut link = UdpRobotLink::connect(*addr).map_err(|e| format!("plant {addr}: {e}"))?;
+            // Ask for a state (a command is only sent once the core runs):
+            // the plant answers every period after it hears from us, so wait for it.
+            let t0 = monotonic_ns();
+            let mut first = None;
+            while first.is_none() && monotonic_ns() - t0 < 3_000_000_000 {
+                link.send(monotonic_ns(), dof, &cfg.q0, false);
+                std::thread::sleep(Duration::from_millis(5));
+                first = link.poll();
+            }
+            let p = first.ok_or_else(|| format!("plant {addr}: no state within 3 s"))?;
+            q_start = p.q_rad;
+            Robot::Udp { link, last: None }
+        }
+    };
+    let core = ControlCore::new(&cfg.model, cfg.core, &q_start).map_err(|e| e.to_string())?;
+    let watchdog_fault = Arc::new(AtomicBool::new(false));
+    let start = monotonic_ns();
+    let end_ns = start + (cfg.duration_s * 1e9) as u64;
+    let cycle = RtCycle {
+        core,
+        operator: op_slot.reader().ok_or("operator slot reader taken")?,
+        obstacles: obs_slot.reader().ok_or("obstacle slot reader taken")?,
+        telemetry: queue.producer().ok_or("telemetry producer taken")?,
+        robot,
+        watchdog_fault: watchdog_fault.clone(),
+        end_ns,
+        dof,
+        last_plant: (0, 0, 0),
+    };
+
+    // Recorder thread.
+    let (obs_tx, obs_rx) = crossbeam_channel::bounded::<ObstacleBuffer>(256);
+    let stop_rec = Arc::new(AtomicBool::new(false));
+    let rec_path = cfg.record.clone();
+    let rec_model = cfg.model.clone();
+    let (rec_robot, rec_q0, rec_core) = (cfg.robot.clone(), q_start, cfg.core);
+    let stop_r = stop_rec.clone();
+    let recorder = std::thread::Builder::new()
+        .name("recorder".into())
+        .spawn(move || -> (SessionReport, Option<String>) {
+            let mut rep = SessionReport { min_clearance_m: f64::INFINITY, ..Default::default() };
+            let mut consumer = queue.consumer().expect("one consumer");
+            let mut rec = match &rec_path {
+                Some(p) => match Recorder::create(p, &rec_model, &rec_robot, &rec_q0, &rec_core) {
+                    Ok(r) => Some(r),
+                    Err(e) => return (rep, Some(e)),
+                },
+                None => None,
+            };
+            let mut err = None;
+            loop {
+                let done = stop_r.load(Ordering::Acquire);
+                while let Ok(b) = obs_rx.try_recv() {
+                    if let Some(r) = rec.as_mut() {
+                        if let Err(e) = r.obstacles(&b) {
+                            err.get_or_insert(e);
+                        }
+                    }
+                }
+                let mut any = false;
+                while let Some(c) = consumer.pop() {
+                    any = true;
+                    rep.records_written += 1;
+                    rep.cycles_per_state[(c.state as usize).min(4)] += 1;
+                    if let Some((a, b, r)) = c.transition {
+                        rep.transitions.push((c.cycle, a, b, r));
+                    }
+                    if c.min_clearance_m < rep.min_clearance_m {
+                        rep.min_clearance_m = c.min_clearance_m;
+                    }
+                    rep.commands.push(c.q_cmd[..rec_model.dof()].to_vec());
+                    if let Some(r) = rec.as_mut() {
+                        if let Err(e) = r.cycle(&c) {
+                            err.get_or_insert(e);
+                        }
+                    }
+                }
+                if done && !any {
+                    break;
+                }
+                if !any {
+                    std::thread::sleep(Duration::from_millis(2));
+                }
+            }
+            if let Some(r) = rec {
+                match r.finish() {
+                    Ok(n) => rep.mcap_messages = n,
+                    Err(e) => {
+                        err.get_or_insert(e);
+                    }
+                }
+            }
+            (rep, err)
+        })
+        .map_err(|e| e.to_string())?;
+
+    // Operator and perception threads (non-real-time producers).
+    let stop_prod = Arc::new(AtomicBool::new(false));
+    let sp = stop_prod.clone();
+    let op_period = Duration::from_secs_f64(1.0 / cfg.operator_hz.max(1.0));
+    let op_thread = std::thread::spawn(move || {
+        let mut w = op_slot.writer().expect("one writer");
+        let mut seq = 0u64;
+        while !sp.load(Ordering::Relaxed) {
+            let now = monotonic_ns();
+            let t = (now.saturating_sub(start)) as f64 * 1e-9;
+            if let Some((target, deadman, clutch, gripper)) = operator(t) {
+                seq += 1;
+                let q = target.quaternion_xyzw();
+                let sample = OperatorSample {
+                    seq,
+                    stamp_ns: now,
+                    deadman,
+                    clutch,
+                    gripper,
+                    position: [target.pos.x, target.pos.y, target.pos.z],
+                    quaternion_xyzw: q,
+                };
+                w.publish(now, sample);
+            }
+            std::thread::sleep(op_period);
+        }
+    });
+    let sp = stop_prod.clone();
+    let per_period = Duration::from_secs_f64(1.0 / cfg.perception_hz.max(1.0));
+    let obs_thread = std::thread::spawn(move || {
+        let mut w = obs_slot.writer().expect("one writer");
+        let mut seq = 0u64;
+        while !sp.load(Ordering::Relaxed) {
+            let now = monotonic_ns();
+            let t = (now.saturating_sub(start)) as f64 * 1e-9;
+            if let Some(mut b) = obstacles(t) {
+                seq += 1;
+                b.seq = seq;
+                b.stamp_ns = now;
+                // The recorder gets its copy first, so every buffer a cycle can see is recorded.
+                let _ = obs_tx.send(b);
+                w.write_in_place(now, |slot| *slot = b);
+            }
+            std::thread::sleep(per_period);
+        }
+    });
+
+    // The control thread and its watchdog.
+    let exec_cfg = ExecutorConfig { period_ns: cfg.period_ns, rt: cfg.rt.clone(), ..ExecutorConfig::default() };
+    let handle = Executor::spawn(&exec_cfg, cycle).map_err(|e| e.to_string())?;
+    let heartbeat: Arc<AtomicU64> = handle.heartbeat_counter();
+    let wf = watchdog_fault.clone();
+    let stop_signal = handle.stop_signal();
+    let wd_cfg = WatchdogConfig {
+        period_ns: cfg.period_ns,
+        stall_periods: cfg.watchdog_stall_periods,
+        ..WatchdogConfig::default()
+    };
+    let watchdog = Watchdog::spawn(heartbeat, &wd_cfg, move || {
+        // SUP-08: latch the fault (the core stops the arm on its next cycle;
+        // a robot that stops hearing commands stops itself after 20 periods).
+        wf.store(true, Ordering::SeqCst);
+        let _ = &stop_signal;
+    })
+    .map_err(|e| e.to_string())?;
+    while !handle.is_finished() {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let stats = handle.stats();
+    let tripped = watchdog.faulted();
+    watchdog.stop();
+    let cyc = handle.join().map_err(|e| e.to_string())?;
+    stop_prod.store(true, Ordering::SeqCst);
+    let _ = op_thread.join();
+    let _ = obs_thread.join();
+    stop_rec.store(true, Ordering::Release);
+    let (mut rep, err) = recorder.join().map_err(|_| "recorder thread panicked".to_string())?;
+    rep.executor = Some(stats);
+    rep.telemetry_dropped = queue.dropped();
+    rep.watchdog_tripped = tripped || watchdog_fault.load(Ordering::SeqCst);
+    rep.recorder_error = err;
+    if let Robot::Udp { link, .. } = &cyc.robot {
+        rep.link = Some(link.stats());
+    }
+    rep.plant_received = cyc.last_plant.0;
+    rep.plant_missed = cyc.last_plant.1;
+    rep.plant_reflex = cyc.last_plant.2;
+    if let Robot::Sim { plant, .. } = &cyc.robot {
+        rep.plant_received = plant.received();
+        rep.plant_missed = plant.missed_total();
+        rep.plant_reflex = crate::udp_link::reflex_code(plant.reflex());
+    }
+    Ok(rep)
+}
