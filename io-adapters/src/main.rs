@@ -22,6 +22,8 @@ enum Command {
     Bench(commands::bench::BenchCommand),
     /// The simulated robot as a separate process over UDP (loopback).
     Plant(commands::plant::PlantArgs),
+    /// The whole system in simulation: pick-and-place in scenarios A, B, C.
+    Demo(commands::demo::DemoArgs),
     /// Replay a recording through the core and check the commands are bit-identical.
     Replay(commands::replay::ReplayArgs),
 }
@@ -34,6 +36,7 @@ fn main() {
         Command::Bench(a) => commands::bench::run(a),
         Command::Plant(a) => commands::plant::run(a),
         Command::Replay(a) => commands::replay::run(a),
+        Command::Demo(a) => commands::demo::run(a),
     };
     if let Err(e) = result {
         eprintln!("teleop: {}", e.message);

@@ -39,8 +39,9 @@ pub enum PlantLink {
 /// What the operator does at time `t_s` (seconds since start): target,
 /// deadman, clutch, gripper; `None`: no message this time.
 pub type OperatorScript = Box<dyn FnMut(f64) -> Option<(Transform, bool, bool, bool)> + Send>;
-/// The obstacles perception reports at time `t_s`; `None`: no update.
-pub type ObstacleScript = Box<dyn FnMut(f64) -> Option<ObstacleBuffer> + Send>;
+/// The obstacles perception reports at time `t_s`, given the newest measured
+/// robot state (for the self-filter); `None`: no update.
+pub type ObstacleScript = Box<dyn FnMut(f64, &RobotState) -> Option<ObstacleBuffer> + Send>;
 
 /// A session's settings.
 pub struct SessionConfig {
@@ -113,6 +114,7 @@ struct RtCycle {
     operator: rt_core::slot::SlotReader<'static, OperatorSample>,
     obstacles: rt_core::slot::SlotReader<'static, ObstacleBuffer>,
     telemetry: rt_core::spsc::SpscProducer<'static, CycleRecord, TELEMETRY_QUEUE_LEN>,
+    state_out: rt_core::slot::SlotWriter<'static, RobotState>,
     robot: Robot,
     watchdog_fault: Arc<AtomicBool>,
     end_ns: u64,
@@ -156,8 +158,14 @@ impl rt_core::executor::Cycle for RtCycle {
             CycleInput { now_ns: now, operator: op.as_ref(), robot: state.as_ref(), obstacles, watchdog_fault: wd };
         let out = self.core.cycle(&input, &clock);
         // Write.
+        if let Some(s) = &state {
+            self.state_out.publish(now, *s);
+        }
         match &mut self.robot {
-            Robot::Sim { last_cmd, .. } => *last_cmd = Some(out.q_cmd),
+            Robot::Sim { last_cmd, plant } => {
+                *last_cmd = Some(out.q_cmd);
+                plant.set_gripper(op.map(|o| o.gripper).unwrap_or(false));
+            }
             Robot::Udp { link, .. } => {
                 link.send(now, self.dof, &out.q_cmd, op.map(|o| o.gripper).unwrap_or(false));
             }
@@ -191,6 +199,7 @@ pub fn run_session(
     })));
     let obs_slot: &'static Slot<ObstacleBuffer> = Box::leak(Box::new(Slot::new(ObstacleBuffer::new())));
     let queue: &'static Spsc<CycleRecord, TELEMETRY_QUEUE_LEN> = Box::leak(Box::new(Spsc::new()));
+    let state_slot: &'static Slot<RobotState> = Box::leak(Box::new(Slot::new(RobotState::at_rest(0, cfg.q0))));
 
     let dof = cfg.model.dof();
     let mut q_start = cfg.q0;
@@ -221,6 +230,7 @@ pub fn run_session(
         operator: op_slot.reader().ok_or("operator slot reader taken")?,
         obstacles: obs_slot.reader().ok_or("obstacle slot reader taken")?,
         telemetry: queue.producer().ok_or("telemetry producer taken")?,
+        state_out: state_slot.writer().ok_or("state slot writer taken")?,
         robot,
         watchdog_fault: watchdog_fault.clone(),
         end_ns,
@@ -325,11 +335,13 @@ pub fn run_session(
     let per_period = Duration::from_secs_f64(1.0 / cfg.perception_hz.max(1.0));
     let obs_thread = std::thread::spawn(move || {
         let mut w = obs_slot.writer().expect("one writer");
+        let mut state = state_slot.reader().expect("one reader");
         let mut seq = 0u64;
         while !sp.load(Ordering::Relaxed) {
             let now = monotonic_ns();
             let t = (now.saturating_sub(start)) as f64 * 1e-9;
-            if let Some(mut b) = obstacles(t) {
+            let robot_state = state.latest().0.value;
+            if let Some(mut b) = obstacles(t, &robot_state) {
                 seq += 1;
                 b.seq = seq;
                 b.stamp_ns = now;

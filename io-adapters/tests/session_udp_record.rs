@@ -86,7 +86,7 @@ fn udp_plant_session_records_every_channel_and_replays_bit_identically() {
         let off = Vec3::new(0.04 * (a.cos() - 1.0), 0.04 * a.sin(), 0.0);
         Some((Transform::new(start.rot, start.pos + off), deadman, false, phase > 2.0))
     });
-    let obstacles = Box::new(move |t: f64| {
+    let obstacles = Box::new(move |t: f64, _: &rt_core::control_core::RobotState| {
         let mut b = ObstacleBuffer::new();
         b.push(Obstacle {
             id: 0,
@@ -213,7 +213,7 @@ fn replay_reports_the_first_divergence_of_a_tampered_recording() {
         let p = Transform::new(start.rot, start.pos + Vec3::new(0.0, 0.03 * (t * 3.0).sin(), 0.0));
         Some((p, t > 0.05, false, false))
     });
-    let rep = run_session(cfg, operator, Box::new(|_| None)).unwrap();
+    let rep = run_session(cfg, operator, Box::new(|_, _| None)).unwrap();
     assert_eq!(rep.plant_reflex, 0);
     let bytes = read_file(&file).unwrap();
     assert_eq!(replay(&bytes).unwrap().first_divergence, None);

@@ -1,6 +1,7 @@
 //! The `teleop` subcommands. Not real-time.
 
 pub mod bench;
+pub mod demo;
 pub mod fk;
 pub mod ik;
 pub mod plant;

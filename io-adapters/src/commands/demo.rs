@@ -1,0 +1,69 @@
+//! `teleop demo`: the whole system in simulation (see [`crate::demo`]).
+//!
+//! Contract: prints a table like the paper's Table 1; `--json` prints
+//! `{"scenarios": [{"name", "latency_us": {"min", "avg", "p99", "p999", "max"},
+//! "tracking_rmse_m", "min_clearance_m", "collisions", "deadline_misses", ...}]}`.
+//! Writes an MCAP per scenario and SVG plots into `--out DIR`.
+
+use super::CliError;
+use crate::demo::{default_out, demo_model, run_scenario, table, DemoConfig, Scenario};
+use std::path::PathBuf;
+
+/// Arguments of `teleop demo`.
+#[derive(clap::Args, Debug)]
+pub struct DemoArgs {
+    /// Which scenario: a, b, c or all.
+    #[arg(long, default_value = "all")]
+    scenario: String,
+    /// Seconds per scenario (default: the pick-and-place script's length, about 19 s).
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Output directory for the MCAP recordings and plots.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print the results as one JSON object.
+    #[arg(long)]
+    json: bool,
+    /// Obstacles from ground truth instead of the simulated cameras and perception.
+    #[arg(long)]
+    ground_truth: bool,
+}
+
+/// Run `teleop demo`.
+pub fn run(args: &DemoArgs) -> Result<(), CliError> {
+    let scenarios = match args.scenario.to_ascii_lowercase().as_str() {
+        "a" => vec![Scenario::A],
+        "b" => vec![Scenario::B],
+        "c" => vec![Scenario::C],
+        "all" => vec![Scenario::A, Scenario::B, Scenario::C],
+        other => return Err(CliError::usage(format!("--scenario: '{other}' is not a, b, c or all"))),
+    };
+    if let Some(d) = args.duration_s {
+        if !(d > 0.5 && d <= 3600.0) {
+            return Err(CliError::usage(format!("--duration-s: {d} is out of range (0.5, 3600]")));
+        }
+    }
+    let model = demo_model().map_err(CliError::runtime)?;
+    let perception = if args.ground_truth { None } else { crate::demo_perception::factory() };
+    let cfg = DemoConfig {
+        out: args.out.clone().unwrap_or_else(default_out),
+        duration_s: args.duration_s,
+        perception,
+        progress: true,
+    };
+    let mut results = Vec::new();
+    for sc in scenarios {
+        eprintln!("scenario {} ({})...", sc.name(), sc.description());
+        let r = run_scenario(sc, &model, &cfg).map_err(CliError::runtime)?;
+        results.push(r);
+    }
+    if args.json {
+        println!("{}", serde_json::json!({"scenarios": results}));
+    } else {
+        print!("{}", table(&results));
+        for r in &results {
+            println!("{}: {} | plots {}", r.name, r.recording, r.plots.join(", "));
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,412 @@
+//! The simulated teleoperation demo: the paper's pick-and-place in three
+//! scenarios (A obstacle-free, B a static obstacle across the path, C an
+//! obstacle on a conveyor), the whole system running in real time: the core
+//! at 1 kHz on the executor, the simulated plant, a scripted operator at
+//! 90 Hz, and perception at 30 Hz. Not real-time itself (set-up, metrics,
+//! plots).
+
+use crate::plant::PlantConfig;
+use crate::recorder::{read_file, replay_inputs};
+use crate::runtime::{run_session, ObstacleScript, PlantLink, SessionConfig, SessionReport};
+use rt_core::control_core::{CoreConfig, RobotState};
+use rt_core::geometry::{Box3, HalfSpace, Primitive};
+use rt_core::kinematics::{forward_kinematics, sphere_centers, Kinematics};
+use rt_core::math::{Mat3, Transform, Vec3};
+use rt_core::model::{JointVector, RobotModel, MAX_JOINTS, MAX_SPHERES};
+use rt_core::obstacles::{Obstacle, ObstacleBuffer};
+use rt_core::rt_setup::RtSettings;
+use rt_core::solver::READY_Q;
+use std::path::{Path, PathBuf};
+
+/// The three scenarios.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Scenario {
+    /// Obstacle-free.
+    A,
+    /// A static box across the nominal carry path.
+    B,
+    /// A box on a conveyor crossing the carry path.
+    C,
+}
+
+impl Scenario {
+    /// `A`, `B`, `C`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::A => "A",
+            Self::B => "B",
+            Self::C => "C",
+        }
+    }
+    /// A description for the table.
+    pub fn description(self) -> &'static str {
+        match self {
+            Self::A => "obstacle-free",
+            Self::B => "static obstacle across the path",
+            Self::C => "obstacle moving on a conveyor",
+        }
+    }
+}
+
+/// Pick and place positions of the TCP, metres (the block is 5 cm wide).
+pub const PICK: [f64; 3] = [0.50, -0.25, 0.09];
+/// See [`PICK`].
+pub const PLACE: [f64; 3] = [0.50, 0.25, 0.09];
+/// Carry height of the TCP.
+pub const CARRY_Z: f64 = 0.25;
+
+/// One segment of the operator's script.
+#[derive(Clone, Copy, Debug)]
+struct Segment {
+    to: [f64; 3],
+    duration_s: f64,
+    gripper: bool,
+    deadman: bool,
+}
+
+/// The operator's pick-and-place script: approach, grasp, lift, carry (with
+/// an abrupt stop and a pause with the deadman released), place, retreat.
+pub struct OperatorScript {
+    start: Transform,
+    segments: Vec<Segment>,
+}
+
+fn min_jerk(s: f64) -> f64 {
+    let s = s.clamp(0.0, 1.0);
+    s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+}
+
+impl OperatorScript {
+    /// The script from the arm's start pose.
+    pub fn pick_and_place(start: Transform) -> Self {
+        let p = start.pos;
+        let home = [p.x, p.y, p.z];
+        let above_pick = [PICK[0], PICK[1], CARRY_Z];
+        let above_place = [PLACE[0], PLACE[1], CARRY_Z];
+        let mid = [PICK[0], 0.5 * (PICK[1] + PLACE[1]) - 0.15, CARRY_Z];
+        let seg = |to, duration_s, gripper, deadman| Segment { to, duration_s, gripper, deadman };
+        let segments = vec![
+            seg(home, 0.5, false, false),       // engage: deadman first seen released
+            seg(home, 0.5, false, true),        // press the deadman at the arm's pose
+            seg(above_pick, 2.0, false, true),  // approach
+            seg(PICK, 1.5, false, true),        // descend
+            seg(PICK, 0.8, true, true),         // grasp
+            seg(above_pick, 1.5, true, true),   // lift
+            seg(mid, 1.4, true, true),          // carry ... then an abrupt stop:
+            seg(mid, 0.6, true, true),          // stopped
+            seg(mid, 1.0, true, false),         // pause: deadman released (Hold)
+            seg(mid, 0.5, true, true),          // re-engage at the held pose
+            seg(above_place, 1.4, true, true),  // carry on
+            seg(PLACE, 1.5, true, true),        // descend
+            seg(PLACE, 0.8, false, true),       // release
+            seg(above_place, 1.5, false, true), // retreat
+            seg(home, 2.5, false, true),        // home
+            seg(home, 1.0, false, true),
+        ];
+        Self { start, segments }
+    }
+
+    /// Total duration of the script.
+    pub fn duration_s(&self) -> f64 {
+        self.segments.iter().map(|s| s.duration_s).sum()
+    }
+
+    /// Target, deadman, clutch, gripper at time `t_s` (the script holds its last pose after the end).
+    pub fn at(&self, t_s: f64) -> (Transform, bool, bool, bool) {
+        let mut t0 = 0.0;
+        let mut from = [self.start.pos.x, self.start.pos.y, self.start.pos.z];
+        for s in &self.segments {
+            if t_s < t0 + s.duration_s {
+                let a = min_jerk((t_s - t0) / s.duration_s);
+                let p = Vec3::new(
+                    from[0] + a * (s.to[0] - from[0]),
+                    from[1] + a * (s.to[1] - from[1]),
+                    from[2] + a * (s.to[2] - from[2]),
+                );
+                return (Transform::new(self.start.rot, p), s.deadman, false, s.gripper);
+            }
+            t0 += s.duration_s;
+            from = s.to;
+        }
+        let last = self.segments.last().map(|s| s.to).unwrap_or(from);
+        (Transform::new(self.start.rot, Vec3::new(last[0], last[1], last[2])), true, false, false)
+    }
+
+    /// When the gripper opens at the place position (the placement instant).
+    pub fn release_time_s(&self) -> f64 {
+        let mut t0 = 0.0;
+        for (i, s) in self.segments.iter().enumerate() {
+            if i > 0 && !s.gripper && self.segments[i - 1].gripper {
+                return t0 + 0.3;
+            }
+            t0 += s.duration_s;
+        }
+        t0
+    }
+}
+
+/// The true obstacles of a scenario at time `t_s` (the table always).
+pub fn scene_truth(sc: Scenario, t_s: f64) -> ObstacleBuffer {
+    let mut b = ObstacleBuffer::new();
+    let table = Primitive::HalfSpace(HalfSpace { normal: Vec3::new(0.0, 0.0, 1.0), offset: 0.0 });
+    b.push(Obstacle { id: 0, primitive: table, velocity: Vec3::zeros() }).expect("fits");
+    match sc {
+        Scenario::A => {}
+        Scenario::B => {
+            let wall = Box3 {
+                center: Vec3::new(0.50, 0.0, 0.12),
+                half_extents: Vec3::new(0.10, 0.03, 0.12),
+                rot: Mat3::identity(),
+            };
+            b.push(Obstacle { id: 1, primitive: Primitive::Box(wall), velocity: Vec3::zeros() }).expect("fits");
+        }
+        Scenario::C => {
+            // A 10 cm box on a belt along x at y = 0 (from x = 0.3 m, clear of
+            // the robot's base), 0.2 m/s, a new one every 4 s.
+            let v = 0.2;
+            let phase = (t_s - 6.0).rem_euclid(4.0);
+            let x = 0.30 + v * phase;
+            let bx = Box3 {
+                center: Vec3::new(x, 0.0, 0.15),
+                half_extents: Vec3::new(0.05, 0.05, 0.05),
+                rot: Mat3::identity(),
+            };
+            b.push(Obstacle { id: 1, primitive: Primitive::Box(bx), velocity: Vec3::new(v, 0.0, 0.0) }).expect("fits");
+        }
+    }
+    b
+}
+
+/// Results of one scenario (the JSON contract of `teleop demo --json`).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ScenarioResult {
+    /// `A`, `B` or `C`.
+    pub name: String,
+    /// What it is.
+    pub description: String,
+    /// Per-cycle compute latency, microseconds.
+    pub latency_us: crate::timing::Percentiles,
+    /// RMS tip error against the operator target while tracking unobstructed, metres.
+    pub tracking_rmse_m: f64,
+    /// Smallest true clearance between robot spheres and obstacles, metres.
+    pub min_clearance_m: f64,
+    /// Cycles with a negative true clearance.
+    pub collisions: u64,
+    /// Periods the executor skipped.
+    pub deadline_misses: u64,
+    /// Supervisor transitions (cycle, from, to, reason).
+    pub transitions: Vec<String>,
+    /// Cycles run.
+    pub cycles: u64,
+    /// TCP distance from the place position at the release, metres.
+    pub placement_error_m: f64,
+    /// Whether the block was placed (TCP within 1 cm at the release).
+    pub placement_reached: bool,
+    /// Whether the plant raised a reflex (a limit violation it saw).
+    pub plant_reflex: u8,
+    /// Telemetry records dropped.
+    pub telemetry_dropped: u64,
+    /// Wake-up jitter, microseconds.
+    pub jitter_us: crate::timing::Percentiles,
+    /// The MCAP file.
+    pub recording: String,
+    /// The plots.
+    pub plots: Vec<String>,
+}
+
+/// Demo settings.
+pub struct DemoConfig {
+    /// Output directory.
+    pub out: PathBuf,
+    /// Seconds per scenario (default: the script's length).
+    pub duration_s: Option<f64>,
+    /// Obstacles from perception (simulated cameras) when `Some`; ground truth otherwise.
+    pub perception: Option<Box<dyn Fn(Scenario, &RobotModel) -> ObstacleScript>>,
+    /// Print progress to stderr.
+    pub progress: bool,
+}
+
+/// The FR3 model the demo runs.
+pub fn demo_model() -> Result<RobotModel, String> {
+    use crate::robot_description::{load_builtin, BuiltinRobot, CollisionSource, LoadOptions};
+    let opts = LoadOptions {
+        base: None,
+        tip: "fr3_hand_tcp".into(),
+        collision: CollisionSource::Urdf { tolerance_m: crate::commands::DEFAULT_SPHERE_TOLERANCE_M },
+        dynamic_limits: None,
+    };
+    Ok(load_builtin(BuiltinRobot::Fr3, &opts).map_err(|e| e.to_string())?.model)
+}
+
+fn clearance(model: &RobotModel, kin: &mut Kinematics, q: &JointVector, obstacles: &ObstacleBuffer) -> f64 {
+    forward_kinematics(model, q, kin);
+    let mut c = [Vec3::zeros(); MAX_SPHERES];
+    sphere_centers(model, kin, &mut c);
+    let mut best = f64::INFINITY;
+    for (k, s) in model.spheres().iter().enumerate() {
+        if s.frame == 0 {
+            continue;
+        }
+        for o in obstacles.as_slice() {
+            if matches!(o.primitive, Primitive::HalfSpace(_)) && s.frame <= 1 {
+                continue;
+            }
+            best = best.min(o.primitive.distance_to_sphere(&c[k], s.radius).distance);
+        }
+    }
+    best
+}
+
+/// Run one scenario.
+pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Result<ScenarioResult, String> {
+    let mut q0 = [0.0; MAX_JOINTS];
+    q0[..7].copy_from_slice(&READY_Q);
+    let mut kin = Kinematics::new();
+    forward_kinematics(model, &q0, &mut kin);
+    let start = kin.world_t_tip;
+    let script = OperatorScript::pick_and_place(start);
+    let duration = cfg.duration_s.unwrap_or(script.duration_s() + 0.5);
+    std::fs::create_dir_all(&cfg.out).map_err(|e| format!("{}: {e}", cfg.out.display()))?;
+    let file = cfg.out.join(format!("scenario_{}.mcap", sc.name().to_lowercase()));
+    let mut core = CoreConfig::default();
+    // This shared VM stalls threads for tens of ms now and then; a real
+    // robot PC keeps the 3 ms default.
+    core.supervisor.state_timeout_ns = 200_000_000;
+    let session = SessionConfig {
+        robot: "fr3".into(),
+        model: model.clone(),
+        core,
+        q0,
+        duration_s: duration,
+        plant: PlantLink::InProcess(PlantConfig { block_width_m: 0.05, ..Default::default() }),
+        record: Some(file.clone()),
+        rt: RtSettings::none(),
+        period_ns: 1_000_000,
+        watchdog_stall_periods: 1000,
+        operator_hz: 90.0,
+        perception_hz: 30.0,
+    };
+    let op_script = OperatorScript::pick_and_place(start);
+    let operator = Box::new(move |t: f64| Some(op_script.at(t)));
+    let obstacles: ObstacleScript = match &cfg.perception {
+        Some(make) => make(sc, model),
+        None => Box::new(move |t: f64, _: &RobotState| Some(scene_truth(sc, t))),
+    };
+    let progress = cfg.progress;
+    let name = sc.name();
+    let ticker = std::thread::spawn(move || {
+        let t0 = std::time::Instant::now();
+        while progress && t0.elapsed().as_secs_f64() < duration {
+            std::thread::sleep(std::time::Duration::from_secs(2));
+            eprintln!("  scenario {name}: {:.0} / {:.0} s", t0.elapsed().as_secs_f64().min(duration), duration);
+        }
+    });
+    let rep: SessionReport = run_session(session, operator, obstacles)?;
+    let _ = ticker.join();
+    if let Some(e) = rep.recorder_error {
+        return Err(format!("recorder: {e}"));
+    }
+    // Metrics from the recording.
+    let bytes = read_file(&file)?;
+    let inp = replay_inputs(&bytes)?;
+    let t_start = inp.cycles.first().map(|c| c.now_ns).unwrap_or(0);
+    let (mut se, mut n_track) = (0.0, 0u64);
+    let mut min_c = f64::INFINITY;
+    let mut collisions = 0;
+    let mut compute = Vec::with_capacity(inp.cycles.len());
+    let mut jitter = Vec::with_capacity(inp.cycles.len());
+    let release = script.release_time_s();
+    let mut placement_error = f64::INFINITY;
+    let mut series = Vec::with_capacity(inp.cycles.len() / 10 + 1);
+    let influence = core.solver.collision_influence_m;
+    for r in &inp.cycles {
+        let t = (r.now_ns - t_start) as f64 * 1e-9;
+        compute.push(r.compute_ns);
+        jitter.push(r.jitter_ns);
+        let truth = scene_truth(sc, t);
+        let c = clearance(model, &mut kin, &r.q_cmd, &truth);
+        min_c = min_c.min(c);
+        if c < 0.0 {
+            collisions += 1;
+        }
+        let tip = kin.world_t_tip.pos;
+        let target = r.operator.map(|o| Vec3::new(o.position[0], o.position[1], o.position[2]));
+        if r.state == 1 && c >= influence {
+            if let Some(tp) = target {
+                se += (tip - tp).norm_squared();
+                n_track += 1;
+            }
+        }
+        if (t - release).abs() < 0.0006 {
+            placement_error = (tip - Vec3::new(PLACE[0], PLACE[1], PLACE[2])).norm();
+        }
+        if r.cycle % 10 == 0 {
+            series.push((t, tip, target.unwrap_or(tip)));
+        }
+    }
+    let names = ["Idle", "Tracking", "Hold", "SafePosture", "Fault"];
+    let transitions = rep
+        .transitions
+        .iter()
+        .map(|(c, a, b, r)| {
+            format!(
+                "{:.3}s {}->{} ({})",
+                *c as f64 * 1e-3,
+                names.get(*a as usize).unwrap_or(&"?"),
+                names.get(*b as usize).unwrap_or(&"?"),
+                rt_core::supervisor::Reason::requirement_of(*r)
+            )
+        })
+        .collect();
+    let plots = crate::plots::write_scenario_plots(&cfg.out, sc.name(), &series, &scene_truth(sc, 0.0))?;
+    let ex = rep.executor.unwrap_or_default();
+    Ok(ScenarioResult {
+        name: sc.name().into(),
+        description: sc.description().into(),
+        latency_us: crate::timing::percentiles_us(&compute),
+        tracking_rmse_m: if n_track > 0 { (se / n_track as f64).sqrt() } else { f64::NAN },
+        min_clearance_m: min_c,
+        collisions,
+        deadline_misses: ex.missed_periods,
+        transitions,
+        cycles: inp.cycles.len() as u64,
+        placement_error_m: placement_error,
+        placement_reached: placement_error < 0.01,
+        plant_reflex: rep.plant_reflex,
+        telemetry_dropped: rep.telemetry_dropped,
+        jitter_us: crate::timing::percentiles_us(&jitter),
+        recording: file.display().to_string(),
+        plots: plots.iter().map(|p| p.display().to_string()).collect(),
+    })
+}
+
+/// The table like the paper's Table 1.
+pub fn table(results: &[ScenarioResult]) -> String {
+    let mut s = String::new();
+    s.push_str("scenario                               | latency us: min     avg     p99   p99.9     max | track rmse mm | min clear mm | collisions | misses | placed | transitions\n");
+    s.push_str("---------------------------------------|------------------------------------------------|---------------|--------------|------------|--------|--------|------------\n");
+    for r in results {
+        s.push_str(&format!(
+            "{:<38} | {:>14.1} {:>7.1} {:>7.1} {:>7.1} {:>7.1} | {:>13.3} | {:>12.1} | {:>10} | {:>6} | {:>6} | {}\n",
+            format!("{} {}", r.name, r.description),
+            r.latency_us.min,
+            r.latency_us.avg,
+            r.latency_us.p99,
+            r.latency_us.p999,
+            r.latency_us.max,
+            r.tracking_rmse_m * 1e3,
+            r.min_clearance_m * 1e3,
+            r.collisions,
+            r.deadline_misses,
+            if r.placement_reached { "yes" } else { "no" },
+            r.transitions.len()
+        ));
+    }
+    s.push_str("paper (GPU, 25-30 Hz): A 14/20/63 ms, B 29/35/106 ms, C 30/38/111 ms (min/avg/max planning latency)\n");
+    s
+}
+
+/// Where the demo writes by default.
+pub fn default_out() -> PathBuf {
+    Path::new("out").join("demo")
+}

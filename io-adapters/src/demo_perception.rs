@@ -1,0 +1,12 @@
+//! How the demo gets its obstacles: from perception over simulated cameras
+//! when that pipeline is available. Not real-time.
+
+use crate::demo::Scenario;
+use crate::runtime::ObstacleScript;
+use rt_core::model::RobotModel;
+
+/// A factory of per-scenario obstacle scripts backed by perception, or
+/// `None` to use ground truth.
+pub fn factory() -> Option<Box<dyn Fn(Scenario, &RobotModel) -> ObstacleScript>> {
+    None
+}
