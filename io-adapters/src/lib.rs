@@ -6,8 +6,11 @@
 
 pub mod bench_scene;
 pub mod commands;
+pub mod demo;
+pub mod demo_perception;
 pub mod obstacles_file;
 pub mod plant;
+pub mod plots;
 pub mod recorder;
 pub mod robot_description;
 pub mod runtime;
