@@ -5,10 +5,12 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod bench_scene;
+pub mod certify;
 pub mod commands;
 pub mod demo;
 pub mod demo_perception;
 pub mod obstacles_file;
+pub mod perception;
 pub mod plant;
 pub mod plots;
 pub mod recorder;

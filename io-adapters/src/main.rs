@@ -24,8 +24,12 @@ enum Command {
     Plant(commands::plant::PlantArgs),
     /// The whole system in simulation: pick-and-place in scenarios A, B, C.
     Demo(commands::demo::DemoArgs),
+    /// The fallback certification suite: every supervisor requirement against its bound.
+    Certify(commands::certify::CertifyArgs),
     /// Replay a recording through the core and check the commands are bit-identical.
     Replay(commands::replay::ReplayArgs),
+    /// Depth frames (a frames directory or an MCAP recording) to obstacle primitives, as JSON.
+    Perceive(commands::perceive::PerceiveArgs),
 }
 
 fn main() {
@@ -36,7 +40,9 @@ fn main() {
         Command::Bench(a) => commands::bench::run(a),
         Command::Plant(a) => commands::plant::run(a),
         Command::Replay(a) => commands::replay::run(a),
+        Command::Perceive(a) => commands::perceive::run(a),
         Command::Demo(a) => commands::demo::run(a),
+        Command::Certify(a) => commands::certify::run(a),
     };
     if let Err(e) = result {
         eprintln!("teleop: {}", e.message);

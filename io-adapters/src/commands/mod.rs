@@ -1,9 +1,11 @@
 //! The `teleop` subcommands. Not real-time.
 
 pub mod bench;
+pub mod certify;
 pub mod demo;
 pub mod fk;
 pub mod ik;
+pub mod perceive;
 pub mod plant;
 pub mod replay;
 

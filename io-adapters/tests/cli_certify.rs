@@ -1,0 +1,26 @@
+//! `teleop certify` writes a Markdown and a JSON report with every
+//! requirement passing.
+
+#[test]
+fn certification_report_lists_every_requirement_and_all_pass() {
+    let dir = std::env::temp_dir().join(format!("teleop-cert-{}", std::process::id()));
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["certify", "--trials", "4", "--out", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("certification.json")).unwrap()).unwrap();
+    assert_eq!(v["all_pass"], true);
+    let reqs = v["requirements"].as_array().unwrap();
+    for id in ["SUP-01", "SUP-02", "SUP-03", "SUP-04a", "SUP-04b", "SUP-05", "SUP-06", "SUP-07", "SUP-08", "SUP-09"] {
+        let r = reqs.iter().find(|r| r["id"] == id).unwrap_or_else(|| panic!("{id} missing"));
+        for key in ["stimulus", "bound_cycles", "worst_cycles", "trials", "pass"] {
+            assert!(r.get(key).is_some(), "{id}.{key}");
+        }
+        assert!(r["worst_cycles"].as_f64().unwrap() <= r["bound_cycles"].as_f64().unwrap(), "{id}: {r}");
+        assert_eq!(r["limit_violations"], 0);
+    }
+    let md = std::fs::read_to_string(dir.join("certification.md")).unwrap();
+    assert!(md.contains("| SUP-08 |") && md.contains("All requirements pass."));
+}
