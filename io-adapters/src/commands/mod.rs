@@ -5,7 +5,6 @@ pub mod certify;
 pub mod demo;
 pub mod fk;
 pub mod ik;
-pub mod perceive;
 pub mod plant;
 pub mod replay;
 
