@@ -214,6 +214,9 @@ pub struct ScenarioResult {
     pub plots: Vec<String>,
 }
 
+/// Builds the obstacle source (perception) of a scenario.
+pub type PerceptionFactory = Box<dyn Fn(Scenario, &RobotModel) -> ObstacleScript>;
+
 /// Demo settings.
 pub struct DemoConfig {
     /// Output directory.
@@ -221,7 +224,7 @@ pub struct DemoConfig {
     /// Seconds per scenario (default: the script's length).
     pub duration_s: Option<f64>,
     /// Obstacles from perception (simulated cameras) when `Some`; ground truth otherwise.
-    pub perception: Option<Box<dyn Fn(Scenario, &RobotModel) -> ObstacleScript>>,
+    pub perception: Option<PerceptionFactory>,
     /// Print progress to stderr.
     pub progress: bool,
 }
@@ -285,6 +288,7 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
         watchdog_stall_periods: 1000,
         operator_hz: 90.0,
         perception_hz: 30.0,
+        stop: None,
     };
     let op_script = OperatorScript::pick_and_place(start);
     let operator = Box::new(move |t: f64| Some(op_script.at(t)));

@@ -1,12 +1,10 @@
 //! How the demo gets its obstacles: from perception over simulated cameras
 //! when that pipeline is available. Not real-time.
 
-use crate::demo::Scenario;
-use crate::runtime::ObstacleScript;
-use rt_core::model::RobotModel;
+use crate::demo::PerceptionFactory;
 
 /// A factory of per-scenario obstacle scripts backed by perception, or
 /// `None` to use ground truth.
-pub fn factory() -> Option<Box<dyn Fn(Scenario, &RobotModel) -> ObstacleScript>> {
+pub fn factory() -> Option<PerceptionFactory> {
     None
 }

@@ -20,10 +20,15 @@ enum Command {
     /// Benchmarks (solve cycle latency, IK success and time), as JSON.
     #[command(subcommand)]
     Bench(commands::bench::BenchCommand),
+    /// Calibration: VR-to-robot registration, ee_T_controller, camera extrinsics, the calibration file.
+    #[command(subcommand)]
+    Calibrate(commands::calibrate::CalibrateCommand),
     /// The simulated robot as a separate process over UDP (loopback).
     Plant(commands::plant::PlantArgs),
     /// The whole system in simulation: pick-and-place in scenarios A, B, C.
     Demo(commands::demo::DemoArgs),
+    /// The deployable service: core, robot link, operator input, perception, recorder, watchdog.
+    Serve(commands::serve::ServeArgs),
     /// The fallback certification suite: every supervisor requirement against its bound.
     Certify(commands::certify::CertifyArgs),
     /// Replay a recording through the core and check the commands are bit-identical.
@@ -36,10 +41,12 @@ fn main() {
         Command::Fk(a) => commands::fk::run(a),
         Command::Ik(a) => commands::ik::run(a),
         Command::Bench(a) => commands::bench::run(a),
+        Command::Calibrate(a) => commands::calibrate::run(a),
         Command::Plant(a) => commands::plant::run(a),
         Command::Replay(a) => commands::replay::run(a),
         Command::Demo(a) => commands::demo::run(a),
         Command::Certify(a) => commands::certify::run(a),
+        Command::Serve(a) => commands::serve::run(a),
     };
     if let Err(e) = result {
         eprintln!("teleop: {}", e.message);

@@ -23,7 +23,7 @@ fn range(v: impl Iterator<Item = f64>) -> (f64, f64) {
         lo = lo.min(x);
         hi = hi.max(x);
     }
-    if !(hi > lo) {
+    if hi.is_nan() || lo.is_nan() || hi <= lo {
         return (lo - 0.05, lo + 0.05);
     }
     let pad = (hi - lo) * 0.08;

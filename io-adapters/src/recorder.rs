@@ -426,16 +426,16 @@ impl Recorder {
         }
         let p = Vec3::new(r.target[0], r.target[1], r.target[2]);
         self.put(5, t, &json!({"timestamp": time_json(t), "frame_id": "world", "pose": pose_json(&p, [r.target[3], r.target[4], r.target[5], r.target[6]])}))?;
-        if r.cycle % 10 == 0 || r.cycle % 50 == 0 {
+        if r.cycle.is_multiple_of(10) || r.cycle.is_multiple_of(50) {
             forward_kinematics(&self.model, &r.q_cmd, &mut self.kin);
         }
-        if r.cycle % 10 == 0 {
+        if r.cycle.is_multiple_of(10) {
             let tip = self.kin.world_t_tip;
             let q = tip.quaternion_xyzw();
             self.put(6, t, &json!({"timestamp": time_json(t), "parent_frame_id": "world", "child_frame_id": "tcp",
                 "translation": {"x": tip.pos.x, "y": tip.pos.y, "z": tip.pos.z}, "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}}))?;
         }
-        if r.cycle % 50 == 0 && !self.model.spheres().is_empty() {
+        if r.cycle.is_multiple_of(50) && !self.model.spheres().is_empty() {
             let mut c = [Vec3::zeros(); MAX_SPHERES];
             sphere_centers(&self.model, &self.kin, &mut c);
             let mut e = entity(t, "robot_spheres");
@@ -446,7 +446,7 @@ impl Recorder {
             let _ = link_pose;
             self.put(9, t, &json!({"deletions": [], "entities": [e]}))?;
         }
-        if self.last_state != Some(r.state) || r.cycle % 100 == 0 {
+        if self.last_state != Some(r.state) || r.cycle.is_multiple_of(100) {
             self.last_state = Some(r.state);
             self.put(10, t, &json!({"cycle": r.cycle, "state": state_name(r.state), "speed_scale": r.speed_scale}))?;
         }

@@ -69,6 +69,9 @@ pub struct SessionConfig {
     pub operator_hz: f64,
     /// Perception rate, Hz.
     pub perception_hz: f64,
+    /// Set to end the session cleanly: the operator is withdrawn (Hold), the
+    /// arm comes to rest within the limits, then the loop ends.
+    pub stop: Option<Arc<AtomicBool>>,
 }
 
 /// What a session did.
@@ -105,7 +108,7 @@ pub struct SessionReport {
 }
 
 enum Robot {
-    Sim { plant: SimPlant, last_cmd: Option<JointVector> },
+    Sim { plant: Box<SimPlant>, last_cmd: Option<JointVector> },
     Udp { link: UdpRobotLink, last: Option<RobotState> },
 }
 
@@ -120,6 +123,11 @@ struct RtCycle {
     end_ns: u64,
     dof: usize,
     last_plant: (u64, u64, u8),
+    stop: Option<Arc<AtomicBool>>,
+    stopping_since: Option<u64>,
+    still_cycles: u32,
+    prev_cmd: JointVector,
+    over: Arc<AtomicBool>,
 }
 
 struct Mono;
@@ -148,7 +156,17 @@ impl rt_core::executor::Cycle for RtCycle {
             }
         };
         let (op, _) = self.operator.latest();
-        let op = if op.seq == 0 { None } else { Some(op.value) };
+        let mut op = if op.seq == 0 { None } else { Some(op.value) };
+        if self.stopping_since.is_none() && self.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed)) {
+            self.stopping_since = Some(now);
+        }
+        if self.stopping_since.is_some() {
+            // Shutting down: the operator is withdrawn, so the core holds and the arm comes to rest.
+            if let Some(o) = op.as_mut() {
+                o.deadman = false;
+                o.seq |= 1 << 63;
+            }
+        }
         let (obs, _) = self.obstacles.latest();
         let obstacles = &obs.value;
         let wd = self.watchdog_fault.load(Ordering::Relaxed);
@@ -177,7 +195,20 @@ impl rt_core::executor::Cycle for RtCycle {
         rec.jitter_ns = info.woke_ns.saturating_sub(info.scheduled_ns);
         rec.compute_ns = monotonic_ns().saturating_sub(info.woke_ns);
         let _ = self.telemetry.try_push(rec);
-        now < self.end_ns
+        // At rest: under 1 urad per cycle (1 mrad/s) on every joint.
+        let moved = (0..self.dof).any(|j| (out.q_cmd[j] - self.prev_cmd[j]).abs() > 1e-6);
+        self.prev_cmd = out.q_cmd;
+        self.still_cycles = if moved { 0 } else { self.still_cycles.saturating_add(1) };
+        let go_on = match self.stopping_since {
+            // Done once the arm has been at rest for 100 cycles (or after 5 s).
+            Some(t) => self.still_cycles < 100 && now.saturating_sub(t) < 5_000_000_000,
+            None => now < self.end_ns,
+        };
+        if !go_on {
+            // The loop ends on purpose: the watchdog must not call it a stall.
+            self.over.store(true, Ordering::SeqCst);
+        }
+        go_on
     }
 }
 
@@ -204,7 +235,7 @@ pub fn run_session(
     let dof = cfg.model.dof();
     let mut q_start = cfg.q0;
     let robot = match &cfg.plant {
-        PlantLink::InProcess(pc) => Robot::Sim { plant: SimPlant::new(&cfg.model, *pc, &cfg.q0), last_cmd: None },
+        PlantLink::InProcess(pc) => Robot::Sim { plant: Box::new(SimPlant::new(&cfg.model, *pc, &cfg.q0)), last_cmd: None },
         PlantLink::Udp(addr) => {
             let mut link = UdpRobotLink::connect(*addr).map_err(|e| format!("plant {addr}: {e}"))?;
             // Ask for a state (a command is only sent once the core runs):
@@ -223,8 +254,9 @@ pub fn run_session(
     };
     let core = ControlCore::new(&cfg.model, cfg.core, &q_start).map_err(|e| e.to_string())?;
     let watchdog_fault = Arc::new(AtomicBool::new(false));
+    let over = Arc::new(AtomicBool::new(false));
     let start = monotonic_ns();
-    let end_ns = start + (cfg.duration_s * 1e9) as u64;
+    let end_ns = if cfg.duration_s.is_finite() { start + (cfg.duration_s * 1e9) as u64 } else { u64::MAX };
     let cycle = RtCycle {
         core,
         operator: op_slot.reader().ok_or("operator slot reader taken")?,
@@ -236,6 +268,11 @@ pub fn run_session(
         end_ns,
         dof,
         last_plant: (0, 0, 0),
+        stop: cfg.stop.clone(),
+        stopping_since: None,
+        still_cycles: 0,
+        prev_cmd: q_start,
+        over: over.clone(),
     };
 
     // Recorder thread.
@@ -364,10 +401,13 @@ pub fn run_session(
         stall_periods: cfg.watchdog_stall_periods,
         ..WatchdogConfig::default()
     };
+    let over_wd = over.clone();
     let watchdog = Watchdog::spawn(heartbeat, &wd_cfg, move || {
         // SUP-08: latch the fault (the core stops the arm on its next cycle;
         // a robot that stops hearing commands stops itself after 20 periods).
-        wf.store(true, Ordering::SeqCst);
+        if !over_wd.load(Ordering::SeqCst) {
+            wf.store(true, Ordering::SeqCst);
+        }
         let _ = &stop_signal;
     })
     .map_err(|e| e.to_string())?;
@@ -375,7 +415,6 @@ pub fn run_session(
         std::thread::sleep(Duration::from_millis(20));
     }
     let stats = handle.stats();
-    let tripped = watchdog.faulted();
     watchdog.stop();
     let cyc = handle.join().map_err(|e| e.to_string())?;
     stop_prod.store(true, Ordering::SeqCst);
@@ -385,7 +424,7 @@ pub fn run_session(
     let (mut rep, err) = recorder.join().map_err(|_| "recorder thread panicked".to_string())?;
     rep.executor = Some(stats);
     rep.telemetry_dropped = queue.dropped();
-    rep.watchdog_tripped = tripped || watchdog_fault.load(Ordering::SeqCst);
+    rep.watchdog_tripped = watchdog_fault.load(Ordering::SeqCst);
     rep.recorder_error = err;
     if let Robot::Udp { link, .. } = &cyc.robot {
         rep.link = Some(link.stats());

@@ -76,6 +76,7 @@ fn udp_plant_session_records_every_channel_and_replays_bit_identically() {
         watchdog_stall_periods: 1000,
         operator_hz: 90.0,
         perception_hz: 30.0,
+        stop: None,
     };
     // The operator engages at the arm's pose, circles, releases the deadman for a while, re-engages.
     let operator = Box::new(move |t: f64| {
@@ -208,6 +209,7 @@ fn replay_reports_the_first_divergence_of_a_tampered_recording() {
         watchdog_stall_periods: 1000,
         operator_hz: 90.0,
         perception_hz: 30.0,
+        stop: None,
     };
     let operator = Box::new(move |t: f64| {
         let p = Transform::new(start.rot, start.pos + Vec3::new(0.0, 0.03 * (t * 3.0).sin(), 0.0));

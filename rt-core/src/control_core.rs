@@ -64,6 +64,7 @@ impl RobotState {
 
 /// Everything the core is configured with.
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(default, deny_unknown_fields))]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CoreConfig {
     /// The optimizer.

@@ -44,17 +44,52 @@ pub enum QpStatus {
     Failed,
 }
 
+/// Hildreth's multipliers: a warm start going in, the solution's coming out.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Duals {
+    /// Per joint: the lower and the upper bound's multiplier.
+    pub boxes: [[f64; 2]; MAX_JOINTS],
+    /// Per row, in the order given.
+    pub rows: [f64; MAX_ROWS],
+}
+
+impl Duals {
+    /// All zero (a cold start).
+    pub const ZERO: Duals = Duals { boxes: [[0.0; 2]; MAX_JOINTS], rows: [0.0; MAX_ROWS] };
+}
+
 /// Solve the QP; writes the step into `x`. `sweeps` bounds Hildreth's passes.
 pub fn solve(h: &MatN, g: &VecN, lb: &VecN, ub: &VecN, rows: &[Row], sweeps: usize, x: &mut VecN) -> QpStatus {
+    let mut duals = Duals::ZERO;
+    solve_warm(h, g, lb, ub, rows, sweeps, x, &mut duals)
+}
+
+/// [`solve`] with Hildreth started from `duals` (any non-negative values;
+/// those of a similar problem make it converge in fewer sweeps), which are
+/// left at the solution's (zero for the box-only method).
+#[allow(clippy::too_many_arguments)]
+pub fn solve_warm(
+    h: &MatN,
+    g: &VecN,
+    lb: &VecN,
+    ub: &VecN,
+    rows: &[Row],
+    sweeps: usize,
+    x: &mut VecN,
+    duals: &mut Duals,
+) -> QpStatus {
     x.fill(0.0);
     if !g.iter().all(|v| v.is_finite()) {
+        *duals = Duals::ZERO;
         return QpStatus::Failed;
     }
     if rows.is_empty() {
+        *duals = Duals::ZERO;
         // The first pass factors all of `H`: it also checks definiteness.
         return solve_box(h, g, lb, ub, x);
     }
     let Some(chol) = Cholesky::new(*h) else {
+        *duals = Duals::ZERO;
         return QpStatus::Failed;
     };
     let hinv = chol.inverse();
@@ -64,11 +99,31 @@ pub fn solve(h: &MatN, g: &VecN, lb: &VecN, ub: &VecN, rows: &[Row], sweeps: usi
     let n_rows = rows.len().min(MAX_ROWS);
     let mut lam_box = [[0.0f64; 2]; MAX_JOINTS];
     let mut lam = [0.0f64; MAX_ROWS];
-    let mut u = [VecN::zeros(); MAX_ROWS];
-    let mut m = [0.0f64; MAX_ROWS];
+    // Only the rows given (no zeroing of the unused capacity).
+    let mut u: heapless::Vec<VecN, MAX_ROWS> = heapless::Vec::new();
+    let mut m: heapless::Vec<f64, MAX_ROWS> = heapless::Vec::new();
+    for r in &rows[..n_rows] {
+        let uk = hinv * r.c;
+        let mk = r.c.dot(&uk).max(1e-300);
+        // Cannot fail: at most MAX_ROWS rows.
+        let _ = u.push(uk);
+        let _ = m.push(mk);
+    }
+    // The warm start: x = x0 + H^-1 (sum of the multipliers' rows).
+    for j in 0..MAX_JOINTS {
+        let (lo, hi) = (duals.boxes[j][0], duals.boxes[j][1]);
+        let (lo, hi) = (if lo > 0.0 { lo } else { 0.0 }, if hi > 0.0 { hi } else { 0.0 });
+        if lo != hi {
+            *x += hinv.column(j) * (lo - hi);
+        }
+        lam_box[j] = [lo, hi];
+    }
     for k in 0..n_rows {
-        u[k] = hinv * rows[k].c;
-        m[k] = rows[k].c.dot(&u[k]).max(1e-300);
+        let l = duals.rows[k];
+        if l > 0.0 {
+            *x += u[k] * l;
+            lam[k] = l;
+        }
     }
     let mut rhs_scale = 0.0f64;
     for r in &rows[..n_rows] {
@@ -125,8 +180,11 @@ pub fn solve(h: &MatN, g: &VecN, lb: &VecN, ub: &VecN, rows: &[Row], sweeps: usi
     }
     if !x.iter().all(|v| v.is_finite()) {
         x.fill(0.0);
+        *duals = Duals::ZERO;
         return QpStatus::Failed;
     }
+    duals.boxes = lam_box;
+    duals.rows = lam;
     status
 }
 

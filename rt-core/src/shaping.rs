@@ -22,6 +22,7 @@ use crate::model::{JointVector, RobotModel, MAX_JOINTS};
 
 /// Fractions of the robot's published limits used by the shaper.
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(default, deny_unknown_fields))]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ShapingConfig {
     /// The hard limits the emitted sequence respects, as fractions of the

@@ -32,16 +32,17 @@
 //! [`Solver::step`] is wait-free and allocation-free; its work is bounded by
 //! `max_iterations * (dof^2 + spheres + candidate pairs)` plus a bounded QP.
 //! It checks the time budget between iterations and returns its best
-//! box-feasible iterate when a budget ends, saying which.
+//! box-feasible iterate when a budget ends, saying which; a cycle ends early
+//! once an accepted step is negligible. The broad phase is reused across
+//! cycles while the obstacles are unchanged and the box stays within its
+//! extra reach.
 
 use crate::geometry::Primitive;
-use crate::kinematics::{
-    directional_point_jacobian, forward_kinematics, sphere_centers, tip_jacobian, Jacobian, Kinematics,
-};
+use crate::kinematics::{forward_kinematics, sphere_centers, tip_jacobian, Jacobian, Kinematics};
 use crate::math::{so3_left_jacobian_inverse, so3_log, sqrt, Transform, Vec3};
 use crate::model::{JointKind, JointVector, RobotModel, MAX_FRAMES, MAX_JOINTS, MAX_SPHERES};
 use crate::obstacles::{ObstacleBuffer, MAX_OBSTACLES};
-use crate::qp::{self, MatN, QpStatus, Row, VecN, MAX_ROWS};
+use crate::qp::{self, Duals, MatN, QpStatus, Row, VecN, MAX_ROWS};
 use nalgebra::{Cholesky, Matrix6, Vector6};
 
 /// Most (sphere, obstacle) candidate pairs kept by the broad phase per cycle.
@@ -49,6 +50,8 @@ pub const MAX_CANDIDATES: usize = 256;
 
 /// Weights, margins and budgets of the optimizer. All lengths in metres,
 /// angles in radians, times in seconds unless the name says otherwise.
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(default, deny_unknown_fields))]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SolverConfig {
     /// Position tracking weight (1/m^2).
@@ -75,6 +78,10 @@ pub struct SolverConfig {
     pub rest_q: JointVector,
     /// Smoothness weight (acceleration of the desired configuration).
     pub w_smoothness: f64,
+    /// Damping of the desired configuration's velocity (`q - q_prev`): with
+    /// smoothness (inertia) and posture (spring) alone, motion in the
+    /// arm's null space would ring; this makes it settle.
+    pub w_damping: f64,
     /// Manipulability weight.
     pub w_manipulability: f64,
     /// Manipulability below which the cost acts.
@@ -132,6 +139,7 @@ impl Default for SolverConfig {
             w_posture: 1.0e-2,
             rest_q,
             w_smoothness: 10.0,
+            w_damping: 2.0,
             w_manipulability: 1.0e-4,
             manipulability_threshold: 0.03,
             w_collision: 1.0e2,
@@ -169,7 +177,7 @@ impl SolverConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;
         let pos = |v: f64| v.is_finite() && v > 0.0;
-        let checks: [(&'static str, bool, &'static str); 24] = [
+        let checks: [(&'static str, bool, &'static str); 25] = [
             ("w_position", pos(self.w_position), "finite and > 0"),
             ("w_orientation", nonneg(self.w_orientation), "finite and >= 0"),
             ("w_joint_limit", nonneg(self.w_joint_limit), "finite and >= 0"),
@@ -190,6 +198,7 @@ impl SolverConfig {
             ("w_posture", nonneg(self.w_posture), "finite and >= 0"),
             ("rest_q", self.rest_q.iter().all(|v| v.is_finite()), "finite"),
             ("w_smoothness", nonneg(self.w_smoothness), "finite and >= 0"),
+            ("w_damping", nonneg(self.w_damping), "finite and >= 0"),
             ("w_manipulability", nonneg(self.w_manipulability), "finite and >= 0"),
             ("manipulability_threshold", pos(self.manipulability_threshold), "finite and > 0"),
             ("w_collision", nonneg(self.w_collision), "finite and >= 0"),
@@ -332,6 +341,19 @@ const IK_STALL_ITERATIONS: u32 = 20;
 /// motion (metres per radian): the arm's reach, as in the broad phase.
 const MOTION_BOUND_M: f64 = 1.3;
 
+/// A cycle stops once an accepted step moved no joint by more than this: the
+/// iterations contract (each step a fraction of the last), so the rest of
+/// the way is smaller still, and the next cycle continues from here.
+const CYCLE_STEP_TOL_RAD: f64 = 2e-5;
+
+/// Extra reach of the broad phase (metres), so that its candidates serve the
+/// following cycles while the command moves less than this.
+const BROAD_PHASE_SLACK_M: f64 = 0.05;
+
+/// Row and column of each entry of a packed upper triangle of a 6 x 6 matrix.
+const TRI_A: [usize; 21] = [0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 4, 4, 5];
+const TRI_B: [usize; 21] = [0, 1, 2, 3, 4, 5, 1, 2, 3, 4, 5, 2, 3, 4, 5, 3, 4, 5, 4, 5, 5];
+
 /// Which problem an iteration solves.
 #[derive(Clone, Copy, PartialEq, Eq)]
 enum Mode {
@@ -351,6 +373,9 @@ struct Eval {
     rows: [Row; MAX_ROWS],
     row_dist: [f64; MAX_ROWS],
     row_key: [u16; MAX_ROWS],
+    /// Each row's wrench `(u, p x u)` and the joints it acts through.
+    row_w: [[f64; 6]; MAX_ROWS],
+    row_frame: [u8; MAX_ROWS],
     n_rows: usize,
     pos_err: f64,
     rot_err: f64,
@@ -368,6 +393,8 @@ impl Eval {
             rows: [Row { c: VecN::zeros(), d: 0.0 }; MAX_ROWS],
             row_dist: [0.0; MAX_ROWS],
             row_key: [0; MAX_ROWS],
+            row_w: [[0.0; 6]; MAX_ROWS],
+            row_frame: [0; MAX_ROWS],
             n_rows: 0,
             pos_err: f64::INFINITY,
             rot_err: f64::INFINITY,
@@ -406,6 +433,23 @@ pub struct Solver {
     /// `frame_spheres[frame_start[f]..frame_start[f + 1]]` are frame `f`'s spheres.
     frame_start: [u8; MAX_FRAMES + 1],
     predicted: ObstacleBuffer,
+    /// The per-cycle input `predicted` was made from, and its lookahead.
+    obs_input: ObstacleBuffer,
+    obs_dt: f64,
+    /// `predicted` is the prediction of `obs_input` (else recompute).
+    obs_valid: bool,
+    /// The candidates cover every pair that can come within the influence
+    /// distance while points stay within `bp_reach - influence` of `q_ref`.
+    bp_valid: bool,
+    bp_reach: [f64; MAX_FRAMES],
+    /// `lever[f][j]`: how far any sphere centre of frame `f` moves per unit
+    /// of joint `j` (metres per radian), from the link lengths.
+    lever: [[f64; MAX_JOINTS]; MAX_FRAMES],
+    /// The last per-cycle QP's multipliers, rows named by their (frame,
+    /// obstacle) key: the next QP's warm start.
+    duals: Duals,
+    dual_keys: [u16; MAX_ROWS],
+    n_duals: usize,
     /// The accepted iterate's and the trial's evaluations.
     evs: [Eval; 2],
     lambda: f64,
@@ -430,6 +474,42 @@ fn frame_bounds(model: &RobotModel) -> [(Vec3, f64); MAX_FRAMES] {
             r = r.max((s.center_frame - c).norm() + s.radius);
         }
         out[f] = (c, r);
+    }
+    out
+}
+
+/// `out[f][j]`: a bound on how far any sphere centre of frame `f` moves per
+/// unit of joint `j < f`, whatever the configuration: the link offsets from
+/// joint `j`'s axis to the frame plus the farthest sphere centre (prismatic
+/// joints: 1, and their travel in between), at most [`MOTION_BOUND_M`].
+fn lever_bounds(model: &RobotModel) -> [[f64; MAX_JOINTS]; MAX_FRAMES] {
+    let n = model.dof();
+    let joints = model.joints();
+    let mut ext = [0.0f64; MAX_FRAMES];
+    for s in model.spheres() {
+        let f = s.frame as usize;
+        if f < MAX_FRAMES {
+            ext[f] = ext[f].max(s.center_frame.norm());
+        }
+    }
+    let mut out = [[0.0; MAX_JOINTS]; MAX_FRAMES];
+    for f in 1..=n {
+        for j in 0..f {
+            let l = if joints[j].kind == JointKind::Prismatic {
+                1.0
+            } else {
+                let mut r = ext[f];
+                for m in (j + 1)..f {
+                    r += joints[m].origin.pos.norm();
+                    if joints[m].kind == JointKind::Prismatic {
+                        r += joints[m].limits.q_min.abs().max(joints[m].limits.q_max.abs());
+                    }
+                }
+                r
+            };
+            // Not finite (e.g. an unbounded prismatic joint): the arm's reach.
+            out[f][j] = if l.is_finite() { l.min(MOTION_BOUND_M) } else { MOTION_BOUND_M };
+        }
     }
     out
 }
@@ -475,6 +555,15 @@ impl Solver {
             frame_spheres,
             frame_start,
             predicted: ObstacleBuffer::new(),
+            obs_input: ObstacleBuffer::new(),
+            obs_dt: 0.0,
+            obs_valid: false,
+            bp_valid: false,
+            bp_reach: [0.0; MAX_FRAMES],
+            lever: lever_bounds(model),
+            duals: Duals::ZERO,
+            dual_keys: [0; MAX_ROWS],
+            n_duals: 0,
             evs: [Eval::empty(); 2],
             lambda: cfg.damping,
         })
@@ -524,8 +613,21 @@ impl Solver {
     pub fn step(&mut self, model: &RobotModel, input: &StepInput<'_>, clock: &dyn Clock) -> (JointVector, SolveReport) {
         let t0 = clock.now_ns();
         let (lb, ub) = self.cycle_box(model, input);
-        self.predict_obstacles(input);
-        self.broad_phase(model, input.q_cmd, &lb, &ub);
+        let changed = self.predict_obstacles(input);
+        // The broad phase is kept while the obstacles are the same and this
+        // cycle's box stays within the margin it was made with.
+        if changed || !self.bp_valid || !self.box_covered(model, &lb, &ub) {
+            self.broad_phase(model, input.q_cmd, &lb, &ub, BROAD_PHASE_SLACK_M);
+            self.bp_valid = self.candidates_dropped == 0;
+            if !self.bp_valid {
+                // Too many pairs with the margin: this cycle's box alone.
+                self.broad_phase(model, input.q_cmd, &lb, &ub, 0.0);
+            }
+        } else {
+            for c in self.candidates[..self.n_candidates].iter_mut() {
+                c.d0 = f64::NAN;
+            }
+        }
         let mut report = self.iterate(
             model,
             input.target,
@@ -596,9 +698,11 @@ impl Solver {
         self.q_prev2 = self.q_sol;
         self.lambda = self.cfg.damping;
         self.predicted = *obstacles;
+        self.obs_valid = false;
+        self.bp_valid = false;
         // The whole joint range is reachable: box-wide broad phase.
         let q = self.q_sol;
-        self.broad_phase(model, &q, &lb, &ub);
+        self.broad_phase(model, &q, &lb, &ub, 0.0);
         let report = self.iterate(
             model,
             target,
@@ -641,34 +745,71 @@ impl Solver {
         (lb, ub)
     }
 
-    /// Move obstacles along their velocity by the lookahead (prediction).
-    fn predict_obstacles(&mut self, input: &StepInput<'_>) {
-        self.predicted = *input.obstacles;
+    /// Move obstacles along their velocity by the lookahead (prediction),
+    /// unless they and the lookahead are as last cycle. Returns whether the
+    /// prediction changed.
+    fn predict_obstacles(&mut self, input: &StepInput<'_>) -> bool {
         let dt = input.obstacle_lookahead_s;
+        if self.obs_valid
+            && self.obs_dt.to_bits() == dt.to_bits()
+            && self.obs_input.frame == input.obstacles.frame
+            && self.obs_input.as_slice() == input.obstacles.as_slice()
+        {
+            return false;
+        }
+        self.obs_input = *input.obstacles;
+        self.obs_dt = dt;
+        self.obs_valid = true;
+        self.predicted = *input.obstacles;
         if dt > 0.0 && dt.is_finite() {
             self.predicted.translate_by_velocity(dt);
         }
+        true
+    }
+
+    /// For each frame, how far from `q_ref` its sphere centres may move
+    /// anywhere inside the box (joint excursions times lever bounds, at most
+    /// 2 m), plus the influence distance.
+    fn box_reach(&self, model: &RobotModel, q_ref: &JointVector, lb: &VecN, ub: &VecN) -> [f64; MAX_FRAMES] {
+        let mut excursion = [0.0; MAX_JOINTS];
+        for i in 0..model.dof() {
+            excursion[i] = (ub[i] - q_ref[i]).abs().max((q_ref[i] - lb[i]).abs());
+        }
+        let mut out = [0.0; MAX_FRAMES];
+        for f in 0..=model.dof() {
+            let mut m = 0.0;
+            for j in 0..f {
+                m += self.lever[f][j] * excursion[j];
+            }
+            out[f] = m.min(2.0) + self.cfg.collision_influence_m;
+        }
+        out
+    }
+
+    /// Whether the candidates (made around `q_ref`) cover this box.
+    fn box_covered(&self, model: &RobotModel, lb: &VecN, ub: &VecN) -> bool {
+        let need = self.box_reach(model, &self.q_ref, lb, ub);
+        (0..=model.dof()).all(|f| need[f] <= self.bp_reach[f])
     }
 
     /// Collect (sphere, obstacle) pairs that could come within the influence
-    /// distance anywhere inside the box this cycle.
-    fn broad_phase(&mut self, model: &RobotModel, q_ref: &JointVector, lb: &VecN, ub: &VecN) {
+    /// distance anywhere inside the box this cycle, or with points up to
+    /// `slack` farther away.
+    fn broad_phase(&mut self, model: &RobotModel, q_ref: &JointVector, lb: &VecN, ub: &VecN, slack: f64) {
         self.n_candidates = 0;
         self.candidates_dropped = 0;
+        let mut reach = self.box_reach(model, q_ref, lb, ub);
+        for r in reach.iter_mut() {
+            *r += slack;
+        }
+        self.bp_reach = reach;
+        self.q_ref = *q_ref;
         let obstacles = self.predicted.as_slice();
         if obstacles.is_empty() || model.spheres().is_empty() {
             return;
         }
         forward_kinematics(model, q_ref, &mut self.kin);
         sphere_centers(model, &self.kin, &mut self.centres);
-        // How far any point may move within the box: a conservative bound
-        // from the joint excursions times the arm's reach (1.3 m).
-        let mut excursion = 0.0;
-        for i in 0..model.dof() {
-            let d = (ub[i] - q_ref[i]).abs().max((q_ref[i] - lb[i]).abs());
-            excursion += d;
-        }
-        let reach = (excursion * 1.3).min(2.0) + self.cfg.collision_influence_m;
         let mut obs_bounds = [(Vec3::zeros(), -1.0f64); MAX_OBSTACLES];
         for (k, o) in obstacles.iter().enumerate() {
             if let Some(b) = o.primitive.bounding_sphere() {
@@ -678,6 +819,7 @@ impl Solver {
         let spheres = model.spheres();
         let reach2 = |gap_centre: f64| gap_centre * gap_centre;
         for f in 1..=model.dof() {
+            let reach = reach[f];
             let (c_local, r_frame) = self.frame_bound[f];
             if r_frame < 0.0 {
                 continue;
@@ -720,7 +862,6 @@ impl Solver {
                 }
             }
         }
-        self.q_ref = *q_ref;
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -784,10 +925,31 @@ impl Solver {
                     dub[i] = dub[i].clamp(0.0, IK_MAX_STEP_RAD);
                 }
             }
-            let qs = qp::solve(&h, &ev.g, &dlb, &dub, &ev.rows[..ev.n_rows], self.cfg.qp_sweeps as usize, &mut dq);
+            let rows = &ev.rows[..ev.n_rows];
+            let sweeps = self.cfg.qp_sweeps as usize;
+            // Per cycle, Hildreth starts from the last QP's multipliers of the
+            // same rows (IK: from zero).
+            let mut duals = Duals::ZERO;
+            if mode == Mode::Cycle {
+                duals.boxes = self.duals.boxes;
+                for k in 0..ev.n_rows {
+                    for m in 0..self.n_duals {
+                        if self.dual_keys[m] == ev.row_key[k] {
+                            duals.rows[k] = self.duals.rows[m];
+                            break;
+                        }
+                    }
+                }
+            }
+            let qs = qp::solve_warm(&h, &ev.g, &dlb, &dub, rows, sweeps, &mut dq, &mut duals);
             if qs == QpStatus::Failed {
                 status = SolveStatus::NonFinite;
                 break;
+            }
+            if mode == Mode::Cycle {
+                self.duals = duals;
+                self.dual_keys = ev.row_key;
+                self.n_duals = ev.n_rows;
             }
             // Decrease of the cost's Gauss-Newton model (cost = sum of w r^2, g and H halved).
             let predicted = -(2.0 * ev.g.dot(&dq) + (ev.h * dq).dot(&dq));
@@ -803,11 +965,13 @@ impl Solver {
                 break;
             }
             let step = dq.amax();
+            let mut accepted = false;
             match mode {
                 Mode::Cycle => {
                     if merit_new <= merit_old {
                         self.q_sol = q_try;
                         cur = 1 - cur;
+                        accepted = true;
                         self.lambda = (self.lambda * 0.3).max(1e-9);
                     } else {
                         self.lambda = (self.lambda * 8.0).min(1e3);
@@ -829,7 +993,7 @@ impl Solver {
                     }
                 }
             }
-            if step < 1e-10 {
+            if step < 1e-10 || (accepted && step < CYCLE_STEP_TOL_RAD) {
                 status = SolveStatus::Converged;
                 break;
             }
@@ -944,6 +1108,11 @@ impl Solver {
                 cost += cfg.w_smoothness * ra * ra;
                 h[(i, i)] += cfg.w_smoothness;
                 g[i] += cfg.w_smoothness * ra;
+                // Velocity damping of the desired configuration.
+                let rv = qi - self.q_prev[i];
+                cost += cfg.w_damping * rv * rv;
+                h[(i, i)] += cfg.w_damping;
+                g[i] += cfg.w_damping * rv;
             }
         }
 
@@ -986,18 +1155,47 @@ impl Solver {
             // the distances without computing them).
             let mut mv_ref = [0.0f64; MAX_FRAMES];
             let mut mv_first = [0.0f64; MAX_FRAMES];
+            let mut dq_ref = [0.0f64; MAX_JOINTS];
+            let mut dq_first = [0.0f64; MAX_JOINTS];
             for i in 0..n {
-                mv_ref[i + 1] = mv_ref[i] + MOTION_BOUND_M * (q[i] - self.q_ref[i]).abs();
-                mv_first[i + 1] = mv_first[i] + MOTION_BOUND_M * (q[i] - self.q_first[i]).abs();
+                dq_ref[i] = (q[i] - self.q_ref[i]).abs();
+                dq_first[i] = (q[i] - self.q_first[i]).abs();
+            }
+            for f in 1..=n {
+                let (mut a, mut b) = (0.0, 0.0);
+                for j in 0..f {
+                    a += self.lever[f][j] * dq_ref[j];
+                    b += self.lever[f][j] * dq_first[j];
+                }
+                mv_ref[f] = a;
+                mv_first[f] = b;
             }
             let d_hard = cfg.collision_margin_m + cfg.collision_buffer_m;
             let infl = cfg.collision_influence_m;
             let spheres = model.spheres();
             let obstacles = self.predicted.as_slice();
-            let mut a = [0.0; MAX_JOINTS];
             let rate = cfg.collision_damper_rate_per_s * cfg.cycle_s;
-            // The collision terms' Gauss-Newton Hessian (upper triangle).
-            let mut h_col = [[0.0f64; MAX_JOINTS]; MAX_JOINTS];
+            // A distance's gradient along `u` at point `p` of a frame after
+            // joint `j` is `w . s_j`, with the wrench `w = (u, p x u)` and the
+            // joint's twist `s_j` (origin velocity, angular velocity). The
+            // collision terms' Gauss-Newton Hessian `sum w_c a a^T` is then
+            // `S^T (sum w_c w w^T) S`, accumulated per frame as 6 x 6 sums.
+            let mut twist = [[0.0f64; 6]; MAX_JOINTS];
+            for (j, joint) in model.joints().iter().enumerate() {
+                let f = &self.kin.world_t_frame[j + 1];
+                let z = f.rot.column(2).into_owned();
+                twist[j] = match joint.kind {
+                    JointKind::Revolute | JointKind::Continuous => {
+                        let v = f.pos.cross(&z);
+                        [v.x, v.y, v.z, z.x, z.y, z.z]
+                    }
+                    JointKind::Prismatic => [z.x, z.y, z.z, 0.0, 0.0, 0.0],
+                };
+            }
+            // Upper triangles, packed (`TRI_A`, `TRI_B`).
+            let mut m_frame = [[0.0f64; 21]; MAX_FRAMES];
+            let mut g_frame = [[0.0f64; 6]; MAX_FRAMES];
+            let mut top = 0usize;
             // Smallest lower bound among the candidates not measured.
             let mut skipped_min = f64::INFINITY;
             for ci in 0..self.n_candidates {
@@ -1013,7 +1211,8 @@ impl Solver {
                     continue;
                 }
                 let o = &obstacles[c.obstacle as usize];
-                let sd = o.primitive.distance_to_sphere(&self.centres[c.sphere as usize], s.radius);
+                let p = self.centres[c.sphere as usize];
+                let sd = o.primitive.distance_to_sphere(&p, s.radius);
                 let d = sd.distance;
                 if !d.is_finite() {
                     ev.cost = f64::NAN;
@@ -1035,30 +1234,29 @@ impl Solver {
                 if d >= infl {
                     continue;
                 }
-                directional_point_jacobian(
-                    model,
-                    &self.kin,
-                    s.frame as usize,
-                    &self.centres[c.sphere as usize],
-                    &sd.gradient,
-                    &mut a,
-                );
-                let av = VecN::from_column_slice(&a);
+                let u = sd.gradient;
+                let pu = p.cross(&u);
+                let w = [u.x, u.y, u.z, pu.x, pu.y, pu.z];
                 let r = infl - d;
                 cost += cfg.w_collision * r * r;
-                for i in 0..n {
-                    let wa = cfg.w_collision * a[i];
-                    for j in i..n {
-                        h_col[i][j] += wa * a[j];
-                    }
-                    g[i] -= wa * r;
+                let fj = fr.min(n);
+                top = top.max(fj);
+                let mut ww = [0.0f64; 6];
+                for a in 0..6 {
+                    ww[a] = cfg.w_collision * w[a];
+                    g_frame[fj][a] += ww[a] * r;
+                }
+                let mf = &mut m_frame[fj];
+                for t in 0..21 {
+                    mf[t] += ww[TRI_A[t]] * w[TRI_B[t]];
                 }
                 if d < d_hard {
                     ev.violation += d_hard - d;
                 }
                 // Hard row for the closest sphere of each (frame, obstacle):
                 // a velocity damper on the distance at the cycle's start
-                // (in IK mode: directly the hard margin).
+                // (in IK mode: directly the hard margin). Its coefficients
+                // (`w . s_j`) are filled in once the closest is known.
                 let key = ((s.frame as u16) << 8) | c.obstacle as u16;
                 let d_req = match mode {
                     Mode::Ik => d_hard,
@@ -1066,13 +1264,12 @@ impl Solver {
                     Mode::Cycle => d0 + (d_hard - d0).min(cfg.collision_push_max_m),
                 };
                 let rhs = d_req - d;
-                let row = Row { c: av, d: rhs };
+                let mut slot = None;
                 let mut placed = false;
                 for k in 0..ev.n_rows {
                     if ev.row_key[k] == key {
                         if d < ev.row_dist[k] {
-                            ev.rows[k] = row;
-                            ev.row_dist[k] = d;
+                            slot = Some(k);
                         }
                         placed = true;
                         break;
@@ -1080,9 +1277,7 @@ impl Solver {
                 }
                 if !placed {
                     if ev.n_rows < MAX_ROWS {
-                        ev.rows[ev.n_rows] = row;
-                        ev.row_dist[ev.n_rows] = d;
-                        ev.row_key[ev.n_rows] = key;
+                        slot = Some(ev.n_rows);
                         ev.n_rows += 1;
                     } else {
                         // Replace the farthest row if this one is closer.
@@ -1093,20 +1288,64 @@ impl Solver {
                             }
                         }
                         if d < ev.row_dist[far] {
-                            ev.rows[far] = row;
-                            ev.row_dist[far] = d;
-                            ev.row_key[far] = key;
+                            slot = Some(far);
                         }
                     }
                 }
+                if let Some(k) = slot {
+                    ev.rows[k].d = rhs;
+                    ev.row_dist[k] = d;
+                    ev.row_key[k] = key;
+                    ev.row_w[k] = w;
+                    ev.row_frame[k] = fj as u8;
+                }
             }
-            for i in 0..n {
-                for j in i..n {
-                    h[(i, j)] += h_col[i][j];
-                    if j != i {
-                        h[(j, i)] += h_col[i][j];
+            // H_ij = s_i . (sum over frames after joint max(i, j) of M_f) s_j,
+            // g_j -= s_j . (sum over frames after joint j of G_f).
+            let mut c_sum = [0.0f64; 21];
+            let mut g_sum = [0.0f64; 6];
+            for j in (0..top).rev() {
+                for k in 0..21 {
+                    c_sum[k] += m_frame[j + 1][k];
+                }
+                for a in 0..6 {
+                    g_sum[a] += g_frame[j + 1][a];
+                }
+                let sj = &twist[j];
+                let mut t = [0.0f64; 6];
+                for k in 0..21 {
+                    let (a, b) = (TRI_A[k], TRI_B[k]);
+                    t[a] += c_sum[k] * sj[b];
+                    if a != b {
+                        t[b] += c_sum[k] * sj[a];
                     }
                 }
+                for i in 0..=j {
+                    let si = &twist[i];
+                    let mut v = 0.0;
+                    for a in 0..6 {
+                        v += si[a] * t[a];
+                    }
+                    h[(i, j)] += v;
+                    if i != j {
+                        h[(j, i)] += v;
+                    }
+                }
+                let mut gj = 0.0;
+                for a in 0..6 {
+                    gj += sj[a] * g_sum[a];
+                }
+                g[j] -= gj;
+            }
+            for k in 0..ev.n_rows {
+                let w = &ev.row_w[k];
+                let fj = ev.row_frame[k] as usize;
+                let mut c = VecN::zeros();
+                for j in 0..fj {
+                    let sj = &twist[j];
+                    c[j] = w[0] * sj[0] + w[1] * sj[1] + w[2] * sj[2] + w[3] * sj[3] + w[4] * sj[4] + w[5] * sj[5];
+                }
+                ev.rows[k].c = c;
             }
             // The reported clearance stays exact: measure the skipped
             // candidates that could still be the closest.

@@ -134,6 +134,7 @@ pub struct Transition {
 
 /// Timeouts and thresholds (nanoseconds, metres, radians).
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(default, deny_unknown_fields))]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SupervisorConfig {
     /// SUP-02.

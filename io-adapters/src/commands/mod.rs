@@ -1,12 +1,14 @@
 //! The `teleop` subcommands. Not real-time.
 
 pub mod bench;
+pub mod calibrate;
 pub mod certify;
 pub mod demo;
 pub mod fk;
 pub mod ik;
 pub mod plant;
 pub mod replay;
+pub mod serve;
 
 use crate::robot_description::{
     load_builtin, load_urdf_file, BuiltinRobot, CollisionSource, DynamicLimits, LoadOptions, LoadedRobot,

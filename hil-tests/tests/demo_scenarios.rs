@@ -1,0 +1,58 @@
+//! The demo's scenarios A, B, C as tests with pass criteria, in real time at
+//! 1 kHz against the simulated plant: no collision, clearance at or above the
+//! margin, tracking within bounds when unobstructed, every placement reached,
+//! and every emitted sample within the limits (the independent checker on
+//! the recorded commands, and the plant's own reflex checks). Then a stress
+//! run with the other core loaded.
+
+use hil_tests::limit_check::check;
+use io_adapters::demo::{demo_model, run_scenario, DemoConfig, Scenario};
+use io_adapters::recorder::{read_file, replay_inputs};
+use rt_core::solver::{SolverConfig, READY_Q};
+
+fn run(sc: Scenario, dir: &str) -> io_adapters::demo::ScenarioResult {
+    let model = demo_model().unwrap();
+    let out = std::env::temp_dir().join(format!("teleop-demo-{dir}-{}", std::process::id()));
+    let cfg = DemoConfig { out, duration_s: None, perception: io_adapters::demo_perception::factory(), progress: false };
+    let r = run_scenario(sc, &model, &cfg).unwrap();
+    eprintln!("{}", serde_json::to_string(&r).unwrap());
+    // Independent limit check of every recorded command.
+    let inp = replay_inputs(&read_file(std::path::Path::new(&r.recording)).unwrap()).unwrap();
+    let cmds: Vec<Vec<f64>> = inp.cycles.iter().map(|c| c.q_cmd[..7].to_vec()).collect();
+    check(&model, &cmds, 0.001, Some(&READY_Q)).unwrap_or_else(|v| panic!("{}: limit violated {v:?}", r.name));
+    r
+}
+
+fn assert_criteria(r: &io_adapters::demo::ScenarioResult) {
+    let margin = SolverConfig::default().collision_margin_m;
+    assert_eq!(r.collisions, 0, "{}: collisions", r.name);
+    assert!(r.min_clearance_m >= margin - 0.001, "{}: clearance {}", r.name, r.min_clearance_m);
+    assert!(r.tracking_rmse_m < 0.02, "{}: tracking rmse {}", r.name, r.tracking_rmse_m);
+    assert!(r.placement_reached, "{}: placement error {}", r.name, r.placement_error_m);
+    assert_eq!(r.plant_reflex, 0, "{}: the plant raised a reflex", r.name);
+    assert_eq!(r.telemetry_dropped, 0);
+    // Generous timing gates only (this shared VM stalls now and then).
+    assert!(r.latency_us.p99 < 500.0, "{}: p99 {}", r.name, r.latency_us.p99);
+    assert!((r.deadline_misses as f64) < r.cycles as f64 * 0.05, "{}: {} misses", r.name, r.deadline_misses);
+}
+
+#[test]
+fn scenarios_a_b_c_meet_their_criteria_then_a_under_load() {
+    for (sc, d) in [(Scenario::A, "a"), (Scenario::B, "b"), (Scenario::C, "c")] {
+        assert_criteria(&run(sc, d));
+    }
+    // Stress: load the other core with a busy thread for the run.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let s = stop.clone();
+    let hog = std::thread::spawn(move || {
+        let mut x = 0u64;
+        while !s.load(std::sync::atomic::Ordering::Relaxed) {
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+            std::hint::black_box(x);
+        }
+    });
+    let r = run(Scenario::C, "stress");
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    hog.join().unwrap();
+    assert_criteria(&r);
+}

@@ -1,0 +1,338 @@
+//! `teleop serve --config FILE`: the deployable service. The real-time core on
+//! the executor (SCHED_FIFO, memory lock, affinity as configured), the robot
+//! adapter (the simulated plant in-process or over UDP), the operator input,
+//! perception, the recorder and the watchdog. Clean start-up checks, clean
+//! shutdown on SIGINT/SIGTERM (the operator is withdrawn, the arm comes to
+//! rest within the limits, the recording is finished), and an exit code per
+//! failure kind:
+//!
+//! | code | meaning |
+//! |---|---|
+//! | 0 | ran and stopped cleanly |
+//! | 2 | configuration invalid (the message names the key) |
+//! | 3 | a real-time setting was refused under `policy = "enforce"` |
+//! | 4 | the robot could not be reached or loaded |
+//! | 5 | the session ended in Fault or the watchdog tripped |
+//! | 1 | any other runtime failure |
+//!
+//! The configuration reference is `docs/configuration.md`.
+
+use super::{CliError, RobotArgs};
+use crate::demo::{scene_truth, OperatorScript, Scenario};
+use crate::plant::PlantConfig;
+use crate::runtime::{run_session, ObstacleScript, OperatorScript as OpScript, PlantLink, SessionConfig};
+use rt_core::control_core::{CoreConfig, RobotState};
+use rt_core::kinematics::{forward_kinematics, Kinematics};
+use rt_core::model::MAX_JOINTS;
+use rt_core::rt_setup::{RtPolicy, RtSettings};
+use rt_core::solver::READY_Q;
+use serde::Deserialize;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+/// Arguments of `teleop serve`.
+#[derive(clap::Args, Debug)]
+pub struct ServeArgs {
+    /// The service configuration (TOML; see docs/configuration.md).
+    #[arg(long)]
+    config: PathBuf,
+    /// Check the configuration and the start-up conditions, then exit.
+    #[arg(long)]
+    check: bool,
+}
+
+/// The service configuration file.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServeConfig {
+    /// File format version (1).
+    pub version: u32,
+    /// The robot.
+    pub robot: RobotSection,
+    /// The robot link.
+    pub plant: PlantSection,
+    /// Real-time settings of the control thread.
+    #[serde(default)]
+    pub realtime: RealtimeSection,
+    /// Operator input.
+    #[serde(default)]
+    pub operator: SourceSection,
+    /// Perception.
+    #[serde(default)]
+    pub perception: SourceSection,
+    /// Recording.
+    #[serde(default)]
+    pub recording: RecordingSection,
+    /// Core configuration (solver, shaping, supervisor, safe_q), overrides of the defaults.
+    #[serde(default)]
+    pub core: CoreConfig,
+    /// Stop after this many seconds (default: run until SIGINT/SIGTERM).
+    pub duration_s: Option<f64>,
+}
+
+/// `[robot]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSection {
+    /// `fr3` or `panda` (or leave out and give `urdf`).
+    pub name: Option<String>,
+    /// A URDF file.
+    pub urdf: Option<PathBuf>,
+    /// Tip link.
+    pub tip: Option<String>,
+    /// Sphere file.
+    pub spheres: Option<PathBuf>,
+    /// Acceleration/jerk limits sidecar.
+    pub limits: Option<PathBuf>,
+}
+
+/// `[plant]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantSection {
+    /// `in-process` or `udp`.
+    pub kind: String,
+    /// UDP address of the robot's bridge (for `udp`; loopback by default).
+    pub address: Option<String>,
+    /// Allow a non-loopback address.
+    #[serde(default)]
+    pub allow_remote: bool,
+}
+
+/// `[realtime]`.
+#[derive(Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeSection {
+    /// SCHED_FIFO priority (1-99).
+    pub fifo_priority: Option<i32>,
+    /// CPUs of the control thread.
+    pub cpus: Option<Vec<usize>>,
+    /// mlockall.
+    #[serde(default)]
+    pub lock_memory: bool,
+    /// Stack to prefault, KiB.
+    #[serde(default)]
+    pub prefault_stack_kib: usize,
+    /// `enforce` or `warn` (default).
+    pub policy: Option<String>,
+    /// Period, microseconds (default 1000).
+    pub period_us: Option<u64>,
+    /// Watchdog bound, periods (default 10).
+    pub watchdog_stall_periods: Option<u32>,
+}
+
+/// `[operator]` / `[perception]`.
+#[derive(Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct SourceSection {
+    /// `none`, `scripted` (operator: the demo's pick-and-place) or
+    /// `simulated` (perception: scenario ground truth).
+    pub source: Option<String>,
+    /// Scenario for simulated perception: `a`, `b`, `c`.
+    pub scenario: Option<String>,
+}
+
+/// `[recording]`.
+#[derive(Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct RecordingSection {
+    /// MCAP output path.
+    pub path: Option<PathBuf>,
+}
+
+fn cfg_err(path: &Path, msg: impl std::fmt::Display) -> CliError {
+    CliError::usage(format!("{}: {msg}", path.display()))
+}
+
+/// Parse and validate a configuration. Errors name the key.
+pub fn load_config(path: &Path) -> Result<ServeConfig, CliError> {
+    let text = std::fs::read_to_string(path).map_err(|e| cfg_err(path, format!("cannot read: {e}")))?;
+    let cfg: ServeConfig = toml::from_str(&text).map_err(|e| cfg_err(path, e))?;
+    if cfg.version != 1 {
+        return Err(cfg_err(path, format!("version: {} is not supported (expected 1)", cfg.version)));
+    }
+    cfg.core.solver.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
+    cfg.core.shaping.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
+    cfg.core.supervisor.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
+    match cfg.plant.kind.as_str() {
+        "in-process" => {}
+        "udp" => {
+            let a = cfg
+                .plant
+                .address
+                .as_deref()
+                .ok_or_else(|| cfg_err(path, "plant.address: required for kind = \"udp\""))?;
+            let addr: SocketAddr = a.parse().map_err(|e| cfg_err(path, format!("plant.address: '{a}': {e}")))?;
+            if !addr.ip().is_loopback() && !cfg.plant.allow_remote {
+                return Err(cfg_err(
+                    path,
+                    format!("plant.address: {addr} is not loopback; set plant.allow_remote = true to use it"),
+                ));
+            }
+        }
+        other => return Err(cfg_err(path, format!("plant.kind: '{other}' (expected \"in-process\" or \"udp\")"))),
+    }
+    if let Some(p) = &cfg.realtime.policy {
+        if p != "enforce" && p != "warn" {
+            return Err(cfg_err(path, format!("realtime.policy: '{p}' (expected \"enforce\" or \"warn\")")));
+        }
+    }
+    if let Some(p) = cfg.realtime.period_us {
+        if !(100..=100_000).contains(&p) {
+            return Err(cfg_err(path, format!("realtime.period_us: {p} is outside 100..=100000")));
+        }
+    }
+    for (key, s) in [("operator.source", &cfg.operator.source), ("perception.source", &cfg.perception.source)] {
+        if let Some(v) = s {
+            let ok = matches!(
+                (key, v.as_str()),
+                (_, "none") | ("operator.source", "scripted") | ("perception.source", "simulated")
+            );
+            if !ok {
+                return Err(cfg_err(path, format!("{key}: '{v}' is not supported here")));
+            }
+        }
+    }
+    if let Some(d) = cfg.duration_s {
+        if !(d > 0.0 && d.is_finite()) {
+            return Err(cfg_err(path, format!("duration_s: {d} must be > 0")));
+        }
+    }
+    Ok(cfg)
+}
+
+/// Run `teleop serve`.
+pub fn run(args: &ServeArgs) -> Result<(), CliError> {
+    let cfg = load_config(&args.config)?;
+    let robot_args = RobotArgs {
+        robot: cfg.robot.name.clone(),
+        urdf: cfg.robot.urdf.clone(),
+        base: None,
+        tip: cfg.robot.tip.clone(),
+        spheres: cfg.robot.spheres.clone(),
+        limits: cfg.robot.limits.clone(),
+    };
+    let loaded = robot_args.load(true).map_err(|e| CliError { code: 4, message: format!("robot: {}", e.message) })?;
+    let model = loaded.model;
+    if !model.dynamic_limits_known() {
+        return Err(cfg_err(&args.config, "robot.limits: acceleration and jerk limits are required (give a sidecar)"));
+    }
+    let policy = if cfg.realtime.policy.as_deref() == Some("enforce") { RtPolicy::Enforce } else { RtPolicy::Warn };
+    let mut rt = RtSettings::none();
+    rt.policy = policy;
+    rt.fifo_priority = cfg.realtime.fifo_priority;
+    rt.lock_memory = cfg.realtime.lock_memory;
+    rt.prefault_stack_kib = cfg.realtime.prefault_stack_kib;
+    if let Some(c) = &cfg.realtime.cpus {
+        let mut v = heapless::Vec::new();
+        for x in c {
+            v.push(*x).map_err(|_| cfg_err(&args.config, "realtime.cpus: at most 16"))?;
+        }
+        rt.cpus = Some(v);
+    }
+    // Start-up check of the real-time settings on this thread, so a refusal is reported before anything moves.
+    match rt_core::rt_setup::apply(&RtSettings { fifo_priority: None, cpus: None, ..rt.clone() }) {
+        Ok(rep) => {
+            for w in &rep.warnings {
+                eprintln!("teleop serve: warning: {w}");
+            }
+        }
+        Err(e) => return Err(CliError { code: 3, message: format!("realtime: {e}") }),
+    }
+    let mut q0 = [0.0; MAX_JOINTS];
+    q0[..model.dof().min(7)].copy_from_slice(&READY_Q[..model.dof().min(7)]);
+    let plant = match cfg.plant.kind.as_str() {
+        "udp" => PlantLink::Udp(cfg.plant.address.as_deref().unwrap_or_default().parse().expect("validated")),
+        _ => PlantLink::InProcess(PlantConfig { block_width_m: 0.05, ..Default::default() }),
+    };
+    if args.check {
+        println!(
+            "{}",
+            serde_json::json!({"config": args.config.display().to_string(), "ok": true, "robot": loaded.robot_name})
+        );
+        return Ok(());
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = super::plant::install_stop_handlers();
+    let s2 = stop.clone();
+    std::thread::spawn(move || loop {
+        if flag.load(Ordering::SeqCst) {
+            s2.store(true, Ordering::SeqCst);
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    });
+    let mut kin = Kinematics::new();
+    forward_kinematics(&model, &q0, &mut kin);
+    let start = kin.world_t_tip;
+    let operator: OpScript = match cfg.operator.source.as_deref() {
+        Some("scripted") => {
+            let s = OperatorScript::pick_and_place(start);
+            Box::new(move |t: f64| Some(s.at(t)))
+        }
+        _ => Box::new(|_| None),
+    };
+    let scenario = match cfg.perception.scenario.as_deref() {
+        Some("b") => Scenario::B,
+        Some("c") => Scenario::C,
+        _ => Scenario::A,
+    };
+    let perception_on = cfg.perception.source.as_deref() == Some("simulated");
+    let obstacles: ObstacleScript = if perception_on {
+        Box::new(move |t: f64, _: &RobotState| Some(scene_truth(scenario, t)))
+    } else {
+        Box::new(|_, _| None)
+    };
+    let mut core = cfg.core;
+    if !perception_on {
+        core.supervisor.perception_required = false;
+    }
+    let session = SessionConfig {
+        robot: loaded.robot_name.clone(),
+        model: model.clone(),
+        core,
+        q0,
+        duration_s: cfg.duration_s.unwrap_or(f64::INFINITY),
+        plant,
+        record: cfg.recording.path.clone(),
+        rt,
+        period_ns: cfg.realtime.period_us.unwrap_or(1000) * 1000,
+        watchdog_stall_periods: cfg.realtime.watchdog_stall_periods.unwrap_or(10),
+        operator_hz: 90.0,
+        perception_hz: 30.0,
+        stop: Some(stop),
+    };
+    eprintln!("teleop serve: running ({}; SIGINT/SIGTERM stops)", loaded.robot_name);
+    let rep = run_session(session, operator, obstacles).map_err(|e| {
+        let code = if e.contains("plant") {
+            4
+        } else if e.contains("SCHED_FIFO") || e.contains("mlock") || e.contains("affinity") {
+            3
+        } else {
+            1
+        };
+        CliError { code, message: e }
+    })?;
+    let ex = rep.executor.unwrap_or_default();
+    let summary = serde_json::json!({
+        "cycles": ex.cycles,
+        "missed_periods": ex.missed_periods,
+        "jitter_p99_us": ex.jitter.p99_ns as f64 / 1e3,
+        "compute_p99_us": ex.compute.p99_ns as f64 / 1e3,
+        "cycles_per_state": rep.cycles_per_state,
+        "telemetry_dropped": rep.telemetry_dropped,
+        "watchdog_tripped": rep.watchdog_tripped,
+        "plant_reflex": rep.plant_reflex,
+        "recording": cfg.recording.path.as_ref().map(|p| p.display().to_string()),
+    });
+    println!("{summary}");
+    if let Some(e) = rep.recorder_error {
+        return Err(CliError::runtime(format!("recorder: {e}")));
+    }
+    if rep.watchdog_tripped || rep.cycles_per_state[4] > 0 || rep.plant_reflex != 0 {
+        return Err(CliError { code: 5, message: "the session ended in Fault (see the summary)".into() });
+    }
+    Ok(())
+}

@@ -1,0 +1,98 @@
+//! `teleop serve`: configuration errors name their key (exit 2), an
+//! unreachable robot is exit 4, and SIGINT stops cleanly with the arm at rest
+//! and the recording finished (exit 0).
+
+use std::process::{Command, Stdio};
+
+fn write(name: &str, text: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("teleop-serve-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    let p = d.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn serve(cfg: &std::path::Path) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_teleop")).args(["serve", "--config", cfg.to_str().unwrap()]).output().unwrap()
+}
+
+#[test]
+fn bad_configurations_name_their_key_with_exit_code_2() {
+    let base = "version = 1\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n";
+    for (extra, want) in [
+        ("[core.solver]\ncollision_margin_m = 2.0\n", "core.solver.collision_margin_m"),
+        ("[core.supervisor]\nvr_safe_timeout_ns = 1\n", "supervisor.vr_safe_timeout_ns"),
+        ("[core.solver]\nbogus = 1\n", "bogus"),
+        ("[realtime]\npolicy = \"sometimes\"\n", "realtime.policy"),
+        ("[realtime]\nperiod_us = 5\n", "realtime.period_us"),
+        ("[operator]\nsource = \"telepathy\"\n", "operator.source"),
+    ] {
+        let p = write("bad.toml", &format!("{base}{extra}"));
+        let o = serve(&p);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{extra}: {err}");
+        assert!(err.contains(want), "{extra}: {err}");
+    }
+    let p = write("v.toml", "version = 7\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n");
+    assert_eq!(serve(&p).status.code(), Some(2));
+    let p = write(
+        "remote.toml",
+        "version = 1\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"udp\"\naddress = \"10.1.2.3:47000\"\n",
+    );
+    let o = serve(&p);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("allow_remote"));
+}
+
+#[test]
+fn unreachable_robot_is_exit_code_4() {
+    let port = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let p = write(
+        "udp.toml",
+        &format!("version = 1\nduration_s = 1\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"udp\"\naddress = \"127.0.0.1:{port}\"\n"),
+    );
+    let o = serve(&p);
+    assert_eq!(o.status.code(), Some(4), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+#[test]
+fn sigint_stops_cleanly_with_the_arm_at_rest() {
+    let rec = std::env::temp_dir().join(format!("teleop-serve-{}.mcap", std::process::id()));
+    let p = write(
+        "run.toml",
+        &format!(
+            "version = 1\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n[operator]\nsource = \"scripted\"\n[recording]\npath = \"{}\"\n[core.supervisor]\nstate_timeout_ns = 200000000\n",
+            rec.display()
+        ),
+    );
+    let child = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["serve", "--config", p.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Let it engage and start moving (the script approaches the pick point from 1 s on).
+    std::thread::sleep(std::time::Duration::from_millis(2500));
+    // SAFETY: sending a signal to our own child process.
+    unsafe { libc_kill(child.id() as i32, 2) };
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
+    assert_eq!(summary["plant_reflex"], 0);
+    assert_eq!(summary["telemetry_dropped"], 0);
+    // The recording is complete and ends with the arm at rest, held.
+    let bytes = std::fs::read(&rec).unwrap();
+    let inp = io_adapters::recorder::replay_inputs(&bytes).unwrap();
+    let n = inp.cycles.len();
+    assert!(n > 2000);
+    let (a, b) = (&inp.cycles[n - 1], &inp.cycles[n - 50]);
+    // At rest: under 1 urad per cycle, as the runtime judges it.
+    assert!((0..7).all(|j| (a.q_cmd[j] - b.q_cmd[j]).abs() < 50e-6), "at rest at the end");
+    assert_eq!(a.state, 2, "held (Hold) at the end");
+    assert_eq!(io_adapters::recorder::replay(&bytes).unwrap().first_divergence, None);
+}
+
+extern "C" {
+    #[link_name = "kill"]
+    fn libc_kill(pid: i32, sig: i32) -> i32;
+}
