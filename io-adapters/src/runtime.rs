@@ -235,7 +235,9 @@ pub fn run_session(
     let dof = cfg.model.dof();
     let mut q_start = cfg.q0;
     let robot = match &cfg.plant {
-        PlantLink::InProcess(pc) => Robot::Sim { plant: Box::new(SimPlant::new(&cfg.model, *pc, &cfg.q0)), last_cmd: None },
+        PlantLink::InProcess(pc) => {
+            Robot::Sim { plant: Box::new(SimPlant::new(&cfg.model, *pc, &cfg.q0)), last_cmd: None }
+        }
         PlantLink::Udp(addr) => {
             let mut link = UdpRobotLink::connect(*addr).map_err(|e| format!("plant {addr}: {e}"))?;
             // Ask for a state (a command is only sent once the core runs):
