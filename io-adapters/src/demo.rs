@@ -83,7 +83,7 @@ impl OperatorScript {
         let home = [p.x, p.y, p.z];
         let above_pick = [PICK[0], PICK[1], CARRY_Z];
         let above_place = [PLACE[0], PLACE[1], CARRY_Z];
-        let mid = [PICK[0], 0.5 * (PICK[1] + PLACE[1]) - 0.15, CARRY_Z];
+        let mid = [PICK[0], 0.5 * (PICK[1] + PLACE[1]) - 0.21, CARRY_Z];
         let seg = |to, duration_s, gripper, deadman| Segment { to, duration_s, gripper, deadman };
         let segments = vec![
             seg(home, 0.5, false, false),       // engage: deadman first seen released
@@ -154,8 +154,8 @@ pub fn scene_truth(sc: Scenario, t_s: f64) -> ObstacleBuffer {
         Scenario::A => {}
         Scenario::B => {
             let wall = Box3 {
-                center: Vec3::new(0.50, 0.0, 0.12),
-                half_extents: Vec3::new(0.10, 0.03, 0.12),
+                center: Vec3::new(0.50, 0.0, 0.09),
+                half_extents: Vec3::new(0.10, 0.03, 0.09),
                 rot: Mat3::identity(),
             };
             b.push(Obstacle { id: 1, primitive: Primitive::Box(wall), velocity: Vec3::zeros() }).expect("fits");
@@ -283,7 +283,9 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
         duration_s: duration,
         plant: PlantLink::InProcess(PlantConfig { block_width_m: 0.05, ..Default::default() }),
         record: Some(file.clone()),
-        rt: RtSettings::none(),
+        // SCHED_FIFO where the process may (warn otherwise), so perception
+        // on the other thread cannot delay the control cycle.
+        rt: RtSettings::realtime(80, rt_core::rt_setup::RtPolicy::Warn),
         period_ns: 1_000_000,
         watchdog_stall_periods: 1000,
         operator_hz: 90.0,

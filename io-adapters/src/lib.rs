@@ -10,6 +10,7 @@ pub mod commands;
 pub mod demo;
 pub mod demo_perception;
 pub mod obstacles_file;
+pub mod perception;
 pub mod plant;
 pub mod plots;
 pub mod recorder;

@@ -33,6 +33,8 @@ enum Command {
     Certify(commands::certify::CertifyArgs),
     /// Replay a recording through the core and check the commands are bit-identical.
     Replay(commands::replay::ReplayArgs),
+    /// Depth frames (a frames directory or an MCAP recording) to obstacle primitives, as JSON.
+    Perceive(commands::perceive::PerceiveArgs),
 }
 
 fn main() {
@@ -44,6 +46,7 @@ fn main() {
         Command::Calibrate(a) => commands::calibrate::run(a),
         Command::Plant(a) => commands::plant::run(a),
         Command::Replay(a) => commands::replay::run(a),
+        Command::Perceive(a) => commands::perceive::run(a),
         Command::Demo(a) => commands::demo::run(a),
         Command::Certify(a) => commands::certify::run(a),
         Command::Serve(a) => commands::serve::run(a),

@@ -6,6 +6,7 @@ pub mod certify;
 pub mod demo;
 pub mod fk;
 pub mod ik;
+pub mod perceive;
 pub mod plant;
 pub mod replay;
 pub mod serve;
