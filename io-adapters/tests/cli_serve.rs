@@ -33,6 +33,15 @@ fn bad_configurations_name_their_key_with_exit_code_2() {
         assert_eq!(o.status.code(), Some(2), "{extra}: {err}");
         assert!(err.contains(want), "{extra}: {err}");
     }
+    let cal = write(
+        "cal.toml",
+        "version = 1\n[robot_T_vr]\nposition = [0.0, 0.0, 0.0]\nquaternion_xyzw = [0.0, 0.0, 0.0, 2.0]\n",
+    );
+    let p = write("calref.toml", &format!("{base}[calibration]\npath = \"{}\"\n", cal.display()));
+    let o = serve(&p);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("calibration.path") && err.contains("quaternion_xyzw"), "{err}");
     let p = write("v.toml", "version = 7\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n");
     assert_eq!(serve(&p).status.code(), Some(2));
     let p = write(

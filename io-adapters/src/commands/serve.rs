@@ -65,6 +65,9 @@ pub struct ServeConfig {
     /// Recording.
     #[serde(default)]
     pub recording: RecordingSection,
+    /// The calibration file (robot_T_vr, ee_T_controller, cameras); validated at start-up.
+    #[serde(default)]
+    pub calibration: CalibrationSection,
     /// Core configuration (solver, shaping, supervisor, safe_q), overrides of the defaults.
     #[serde(default)]
     pub core: CoreConfig,
@@ -134,6 +137,14 @@ pub struct SourceSection {
     pub scenario: Option<String>,
 }
 
+/// `[calibration]`.
+#[derive(Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationSection {
+    /// Path of the calibration TOML (`calibration/example.toml`, docs/calibration.md).
+    pub path: Option<PathBuf>,
+}
+
 /// `[recording]`.
 #[derive(Debug, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
@@ -194,6 +205,11 @@ pub fn load_config(path: &Path) -> Result<ServeConfig, CliError> {
                 return Err(cfg_err(path, format!("{key}: '{v}' is not supported here")));
             }
         }
+    }
+    if let Some(p) = &cfg.calibration.path {
+        // Relative to the configuration file.
+        let full = if p.is_absolute() { p.clone() } else { path.parent().unwrap_or(Path::new(".")).join(p) };
+        calibration::file::CalibrationFile::load(&full).map_err(|e| cfg_err(path, format!("calibration.path: {e}")))?;
     }
     if let Some(d) = cfg.duration_s {
         if !(d > 0.0 && d.is_finite()) {
@@ -326,6 +342,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         "watchdog_tripped": rep.watchdog_tripped,
         "plant_reflex": rep.plant_reflex,
         "recording": cfg.recording.path.as_ref().map(|p| p.display().to_string()),
+        "calibration": cfg.calibration.path.as_ref().map(|p| p.display().to_string()),
     });
     println!("{summary}");
     if let Some(e) = rep.recorder_error {
