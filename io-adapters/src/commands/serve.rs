@@ -131,7 +131,8 @@ pub struct RealtimeSection {
 #[serde(deny_unknown_fields)]
 pub struct SourceSection {
     /// `none`, `scripted` (operator: the demo's pick-and-place) or
-    /// `simulated` (perception: scenario ground truth).
+    /// `simulated` (perception: simulated cameras over the scenario's scene,
+    /// through the perception pipeline).
     pub source: Option<String>,
     /// Scenario for simulated perception: `a`, `b`, `c`.
     pub scenario: Option<String>,
@@ -297,7 +298,11 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     };
     let perception_on = cfg.perception.source.as_deref() == Some("simulated");
     let obstacles: ObstacleScript = if perception_on {
-        Box::new(move |t: f64, _: &RobotState| Some(scene_truth(scenario, t)))
+        // Simulated cameras over the scenario's scene, through the real perception pipeline.
+        crate::demo_perception::perception_script(scenario, &model).unwrap_or_else(|e| {
+            eprintln!("teleop serve: perception unavailable ({e}); using the scene's ground truth");
+            Box::new(move |t: f64, _: &RobotState| Some(scene_truth(scenario, t)))
+        })
     } else {
         Box::new(|_, _| None)
     };
