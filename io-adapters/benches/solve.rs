@@ -3,7 +3,6 @@
 //! cold-cache figure inside a real 1 ms loop is `teleop bench solve`.
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use io_adapters::bench_scene::{circle_target, obstacle_scene};
-use io_adapters::robot_description::{load_builtin, BuiltinRobot, CollisionSource, LoadOptions};
 use rt_core::controller::{Controller, UpdateMode};
 use rt_core::kinematics::{forward_kinematics, Kinematics};
 use rt_core::model::MAX_JOINTS;
@@ -11,13 +10,7 @@ use rt_core::shaping::ShapingConfig;
 use rt_core::solver::{NoClock, SolverConfig, READY_Q};
 
 fn bench(c: &mut Criterion) {
-    let opts = LoadOptions {
-        base: None,
-        tip: "fr3_hand_tcp".into(),
-        collision: CollisionSource::Urdf { tolerance_m: 0.005 },
-        dynamic_limits: None,
-    };
-    let model = load_builtin(BuiltinRobot::Fr3, &opts).unwrap().model;
+    let model = io_adapters::demo::demo_model().unwrap();
     let mut q0 = [0.0; MAX_JOINTS];
     q0[..7].copy_from_slice(&READY_Q);
     let mut kin = Kinematics::new();

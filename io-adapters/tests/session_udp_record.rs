@@ -4,7 +4,6 @@
 //! Duration: `TELEOP_SESSION_SECONDS` (default 60).
 
 use io_adapters::recorder::{read_file, replay, summarize, CHANNELS};
-use io_adapters::robot_description::{load_builtin, BuiltinRobot, CollisionSource, LoadOptions};
 use io_adapters::runtime::{run_session, PlantLink, SessionConfig};
 use rt_core::control_core::CoreConfig;
 use rt_core::geometry::{HalfSpace, Primitive, Sphere};
@@ -44,13 +43,7 @@ fn udp_plant_session_records_every_channel_and_replays_bit_identically() {
         .expect("teleop plant starts");
     std::thread::sleep(std::time::Duration::from_millis(300));
 
-    let opts = LoadOptions {
-        base: None,
-        tip: "fr3_hand_tcp".into(),
-        collision: CollisionSource::Urdf { tolerance_m: 0.005 },
-        dynamic_limits: None,
-    };
-    let model = load_builtin(BuiltinRobot::Fr3, &opts).unwrap().model;
+    let model = io_adapters::demo::demo_model().unwrap();
     let mut q0 = [0.0; MAX_JOINTS];
     q0[..7].copy_from_slice(&READY_Q);
     let mut kin = Kinematics::new();
@@ -178,13 +171,7 @@ fn udp_plant_session_records_every_channel_and_replays_bit_identically() {
 #[test]
 fn replay_reports_the_first_divergence_of_a_tampered_recording() {
     // A short in-process session, then one recorded command changed.
-    let opts = LoadOptions {
-        base: None,
-        tip: "fr3_hand_tcp".into(),
-        collision: CollisionSource::Urdf { tolerance_m: 0.005 },
-        dynamic_limits: None,
-    };
-    let model = load_builtin(BuiltinRobot::Fr3, &opts).unwrap().model;
+    let model = io_adapters::demo::demo_model().unwrap();
     let mut q0 = [0.0; MAX_JOINTS];
     q0[..7].copy_from_slice(&READY_Q);
     let mut kin = Kinematics::new();
