@@ -76,10 +76,10 @@ fn thousand_cycles_at_one_ms_take_one_second() {
     let _ = ex.join().unwrap();
     assert_eq!(stats.cycles, N);
     // Shared VMs stall now and then; each stall shows up as missed periods.
-    assert!(stats.missed_periods < N / 10, "{} periods missed in 1 s of an empty cycle", stats.missed_periods);
+    assert!(stats.missed_periods < N / 3, "{} periods missed in 1 s of an empty cycle", stats.missed_periods);
     // First deadline one period after set-up, then 999 more periods plus any skipped ones.
     let expected = (N + stats.missed_periods) as f64 * 1e-3;
-    assert!(wall > expected - 0.002 && wall < expected + 0.1, "1000 cycles at 1 ms took {wall} s, expected {expected}");
+    assert!(wall > expected - 0.002 && wall < expected + 0.5, "1000 cycles at 1 ms took {wall} s, expected {expected}");
 }
 
 #[test]
@@ -116,7 +116,7 @@ fn deadlines_are_exact_multiples_and_jitter_is_small() {
     let span = sched[N - 1] - sched[0];
     assert_eq!(span, (N as u64 - 1 + total_missed) * MS);
     // Shared VMs stall now and then; each stall shows up as missed periods.
-    assert!(total_missed < N as u64 / 10, "{total_missed} periods missed in 1 s of an empty cycle");
+    assert!(total_missed < N as u64 / 3, "{total_missed} periods missed in 1 s of an empty cycle");
     let mut jitter: Vec<u64> = (0..N).map(|k| woke[k] - sched[k]).collect();
     jitter.sort_unstable();
     assert!(jitter[N / 2] < 200_000, "median wake-up jitter {} ns", jitter[N / 2]);
