@@ -3,10 +3,9 @@
 //! what the scenario tests assert on. Not real-time.
 
 use rt_core::controller::{Controller, UpdateMode};
-use rt_core::geometry::Primitive;
-use rt_core::kinematics::{forward_kinematics, sphere_centers, Kinematics};
+use rt_core::kinematics::{forward_kinematics, Kinematics};
 use rt_core::math::{Transform, Vec3};
-use rt_core::model::{JointVector, RobotModel, MAX_JOINTS, MAX_SPHERES};
+use rt_core::model::{JointVector, RobotModel, MAX_JOINTS};
 use rt_core::obstacles::ObstacleBuffer;
 use rt_core::shaping::ShapingConfig;
 use rt_core::solver::{pose_error, NoClock, SolveReport, SolverConfig, READY_Q};
@@ -41,23 +40,7 @@ pub fn tip_pose(model: &RobotModel, q: &JointVector) -> Transform {
 /// brute force (every sphere, every obstacle). The table half-space is not
 /// checked against the base and the first link, which stand on it.
 pub fn clearance(model: &RobotModel, q: &JointVector, obstacles: &ObstacleBuffer) -> f64 {
-    let mut kin = Kinematics::new();
-    forward_kinematics(model, q, &mut kin);
-    let mut c = [Vec3::zeros(); MAX_SPHERES];
-    sphere_centers(model, &kin, &mut c);
-    let mut best = f64::INFINITY;
-    for (k, s) in model.spheres().iter().enumerate() {
-        if s.frame == 0 {
-            continue;
-        }
-        for o in obstacles.as_slice() {
-            if matches!(o.primitive, Primitive::HalfSpace(_)) && s.frame <= 1 {
-                continue;
-            }
-            best = best.min(o.primitive.distance_to_sphere(&c[k], s.radius).distance);
-        }
-    }
-    best
+    io_adapters::demo::clearance(model, &mut Kinematics::new(), q, obstacles)
 }
 
 /// What a run recorded, one entry per cycle.

@@ -241,7 +241,11 @@ pub fn demo_model() -> Result<RobotModel, String> {
     Ok(load_builtin(BuiltinRobot::Fr3, &opts).map_err(|e| e.to_string())?.model)
 }
 
-fn clearance(model: &RobotModel, kin: &mut Kinematics, q: &JointVector, obstacles: &ObstacleBuffer) -> f64 {
+/// Smallest signed distance between any robot sphere at `q` and any
+/// obstacle, by brute force (every sphere, every obstacle); the table
+/// half-space is not checked against the base and the first link, which
+/// stand on it. Not real-time. Leaves `kin` at `q`.
+pub fn clearance(model: &RobotModel, kin: &mut Kinematics, q: &JointVector, obstacles: &ObstacleBuffer) -> f64 {
     forward_kinematics(model, q, kin);
     let mut c = [Vec3::zeros(); MAX_SPHERES];
     sphere_centers(model, kin, &mut c);
