@@ -139,34 +139,9 @@ impl Sim {
         (s, target)
     }
     fn limits_ok(&self) -> bool {
-        limit_check(&self.model, &self.cmds, &self.q0)
+        crate::limit_check::check(&self.model, &self.cmds, PERIOD_NS as f64 * 1e-9, Some(&self.q0[..self.model.dof()]))
+            .is_ok()
     }
-}
-
-/// Differentiate the samples (backward differences, 1 ms, at rest before the
-/// first) and compare with the published limits. True when all hold.
-pub fn limit_check(model: &RobotModel, samples: &[Vec<f64>], q0: &JointVector) -> bool {
-    let n = model.dof();
-    let mut pq: Vec<f64> = q0[..n].to_vec();
-    let mut pv = vec![0.0; n];
-    let mut pa = vec![0.0; n];
-    for s in samples {
-        for j in 0..n {
-            let l = &model.joints()[j].limits;
-            let v = (s[j] - pq[j]) / 1e-3;
-            let a = (v - pv[j]) / 1e-3;
-            let jk = (a - pa[j]) / 1e-3;
-            let ok =
-                s[j] > l.q_min && s[j] < l.q_max && v.abs() < l.qd_max && a.abs() < l.qdd_max && jk.abs() < l.jerk_max;
-            if !ok {
-                return false;
-            }
-            pq[j] = s[j];
-            pv[j] = v;
-            pa[j] = a;
-        }
-    }
-    true
 }
 
 struct RacingClock(Cell<u64>);

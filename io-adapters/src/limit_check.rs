@@ -2,7 +2,11 @@
 //!
 //! It knows nothing of the shaper: it differentiates the samples the way the
 //! robot does (backward differences at the period, starting at rest at the
-//! first sample) and compares with the robot's published limits.
+//! first sample) and compares with the robot's published limits. Used by
+//! the hil-tests and by `teleop certify`. Not real-time.
+
+// Limit checks are written `!(x < limit)` on purpose: a NaN must fail them.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 use rt_core::model::RobotModel;
 
