@@ -94,9 +94,9 @@ const grid = new THREE.GridHelper(4, 40, 0x555a63, 0x33373e);
 scene.add(grid);
 
 const camera = new THREE.PerspectiveCamera(50, window.innerWidth / window.innerHeight, 0.02, 50);
-camera.position.set(1.45, 1.05, 1.35);
+camera.position.set(1.26, 1.05, 1.52); // the robot right of the HUD
 const controls = new OrbitControls(camera, renderer.domElement);
-controls.target.set(0.25, 0.35, 0);
+controls.target.set(0.06, 0.35, 0.17);
 controls.update();
 
 // robot frame (z-up) -> three.js (y-up)
