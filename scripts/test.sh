@@ -15,6 +15,11 @@ if ! python3 -c "import mcap.reader" 2>/dev/null; then
   python3 -m pip install --quiet --disable-pip-version-check mcap==1.6.0
 fi
 
+# pyzmq: the second, independent ZMQ client of the operator-link test.
+if ! python3 -c "import zmq" 2>/dev/null; then
+  python3 -m pip install --quiet --disable-pip-version-check pyzmq==27.1.0
+fi
+
 cargo test --workspace --all-targets
 cargo test --workspace --doc
 scripts/loom.sh

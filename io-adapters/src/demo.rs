@@ -295,6 +295,8 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
         operator_hz: 90.0,
         perception_hz: 30.0,
         stop: None,
+        operator_link: None,
+        live: None,
     };
     let op_script = OperatorScript::pick_and_place(start);
     let operator = Box::new(move |t: f64| Some(op_script.at(t)));

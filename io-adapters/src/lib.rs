@@ -11,6 +11,7 @@ pub mod demo;
 pub mod demo_perception;
 pub mod limit_check;
 pub mod obstacles_file;
+pub mod operator;
 pub mod perception;
 pub mod plant;
 pub mod plots;

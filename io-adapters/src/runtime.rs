@@ -72,6 +72,11 @@ pub struct SessionConfig {
     /// Set to end the session cleanly: the operator is withdrawn (Hold), the
     /// arm comes to rest within the limits, then the loop ends.
     pub stop: Option<Arc<AtomicBool>>,
+    /// A live operator link (ZMQ / WebSocket): it gets the operator slot's
+    /// writer and the operator script is not used.
+    pub operator_link: Option<Arc<crate::operator::link::OperatorLink>>,
+    /// The live view the recorder keeps current (the operator page, the clutch latch).
+    pub live: Option<Arc<crate::operator::live::LiveView>>,
 }
 
 /// What a session did.
@@ -282,6 +287,7 @@ pub fn run_session(
     let stop_rec = Arc::new(AtomicBool::new(false));
     let rec_path = cfg.record.clone();
     let rec_model = cfg.model.clone();
+    let live = cfg.live.clone();
     let (rec_robot, rec_q0, rec_core) = (cfg.robot.clone(), q_start, cfg.core);
     let stop_r = stop_rec.clone();
     let recorder = std::thread::Builder::new()
@@ -300,6 +306,9 @@ pub fn run_session(
             loop {
                 let done = stop_r.load(Ordering::Acquire);
                 while let Ok(b) = obs_rx.try_recv() {
+                    if let Some(l) = &live {
+                        l.update_obstacles(&b);
+                    }
                     if let Some(r) = rec.as_mut() {
                         if let Err(e) = r.obstacles(&b) {
                             err.get_or_insert(e);
@@ -318,6 +327,9 @@ pub fn run_session(
                         rep.min_clearance_m = c.min_clearance_m;
                     }
                     rep.commands.push(c.q_cmd[..rec_model.dof()].to_vec());
+                    if let Some(l) = &live {
+                        l.update_from_record(&c);
+                    }
                     if let Some(r) = rec.as_mut() {
                         if let Err(e) = r.cycle(&c) {
                             err.get_or_insert(e);
@@ -347,7 +359,14 @@ pub fn run_session(
     let stop_prod = Arc::new(AtomicBool::new(false));
     let sp = stop_prod.clone();
     let op_period = Duration::from_secs_f64(1.0 / cfg.operator_hz.max(1.0));
+    let op_link = cfg.operator_link.clone();
+    if let Some(link) = &op_link {
+        link.attach(op_slot.writer().ok_or("operator slot writer taken")?);
+    }
     let op_thread = std::thread::spawn(move || {
+        if op_link.is_some() {
+            return;
+        }
         let mut w = op_slot.writer().expect("one writer");
         let mut seq = 0u64;
         while !sp.load(Ordering::Relaxed) {

@@ -19,6 +19,13 @@
 
 use super::{CliError, RobotArgs};
 use crate::demo::{scene_truth, OperatorScript, Scenario};
+use crate::operator::link::LinkConfig;
+use crate::operator::live::LiveView;
+use crate::operator::mapping::{MappingConfig, MappingMode};
+use crate::operator::message::Hand;
+use crate::operator::web::DEFAULT_HTTP_ADDR;
+use crate::operator::zmq_input::DEFAULT_ZMQ_ENDPOINT;
+use crate::operator::{check_security, EndpointConfig};
 use crate::plant::PlantConfig;
 use crate::runtime::{run_session, ObstacleScript, OperatorScript as OpScript, PlantLink, SessionConfig};
 use rt_core::control_core::{CoreConfig, RobotState};
@@ -58,7 +65,7 @@ pub struct ServeConfig {
     pub realtime: RealtimeSection,
     /// Operator input.
     #[serde(default)]
-    pub operator: SourceSection,
+    pub operator: OperatorSection,
     /// Perception.
     #[serde(default)]
     pub perception: SourceSection,
@@ -138,6 +145,118 @@ pub struct SourceSection {
     pub scenario: Option<String>,
 }
 
+/// `[operator]`.
+#[derive(Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct OperatorSection {
+    /// `none` (default: the arm holds), `scripted` (the demo's
+    /// pick-and-place) or `live` (VR messages over ZMQ and WebSocket).
+    pub source: Option<String>,
+    /// Live: the ZMQ SUB endpoint to bind (default `tcp://127.0.0.1:5555`; `""`: none).
+    pub zmq: Option<String>,
+    /// Live: the HTTP + WebSocket address (default `127.0.0.1:8787`; `""`: none).
+    pub http: Option<String>,
+    /// Live: the operator page's files (`web/`), relative to this file.
+    pub web_root: Option<PathBuf>,
+    /// Live: `clutch` (default) or `absolute`.
+    pub mapping: Option<String>,
+    /// Live, clutch mapping: controller translation scale (default 1).
+    pub motion_scale: Option<f64>,
+    /// Live: `right` (default) or `left`.
+    pub hand: Option<String>,
+    /// Live: the pairing token (or the `TELEOP_OPERATOR_TOKEN` environment variable).
+    pub token: Option<String>,
+    /// Live: allow binding off loopback (needs the token).
+    #[serde(default)]
+    pub allow_remote: bool,
+    /// Live: control passes on after the holder is silent this long (default 500 ms).
+    pub control_timeout_ms: Option<u64>,
+    /// Live: largest controller speed between messages, m/s (default 3).
+    pub max_speed_m_s: Option<f64>,
+    /// Live: largest controller angular speed, rad/s (default 12).
+    pub max_angular_speed_rad_s: Option<f64>,
+    /// Live: target workspace, lower corner (robot frame, m).
+    pub workspace_min_m: Option<[f64; 3]>,
+    /// Live: target workspace, upper corner (robot frame, m).
+    pub workspace_max_m: Option<[f64; 3]>,
+    /// Live: messages per second per connection (default 500).
+    pub max_rate_hz: Option<f64>,
+    /// Live: burst above the rate, messages (default 100).
+    pub burst: Option<f64>,
+}
+
+/// The live operator link's settings from `[operator]` and the calibration
+/// file. Errors name the key.
+pub fn live_link_config(
+    cfg: &ServeConfig,
+    config_path: &Path,
+    robot_name: &str,
+) -> Result<(EndpointConfig, LinkConfig), CliError> {
+    let o = &cfg.operator;
+    let key = |k: &str, m: String| cfg_err(config_path, format!("operator.{k}: {m}"));
+    let base = config_path.parent().unwrap_or(Path::new("."));
+    let mode: MappingMode = o.mapping.as_deref().unwrap_or("clutch").parse().map_err(|e| key("mapping", e))?;
+    let mut mapping = MappingConfig { mode, motion_scale: o.motion_scale.unwrap_or(1.0), ..Default::default() };
+    match &cfg.calibration.path {
+        Some(p) => {
+            let full = if p.is_absolute() { p.clone() } else { base.join(p) };
+            let c = calibration::file::CalibrationFile::load(&full)
+                .map_err(|e| cfg_err(config_path, format!("calibration.path: {e}")))?;
+            mapping.robot_t_vr = c.robot_t_vr.to_transform();
+            mapping.ee_t_controller = c.ee_t_controller.to_transform();
+            mapping.vr_scale = c.vr_scale;
+        }
+        None if mode == MappingMode::Absolute => {
+            return Err(key("mapping", "\"absolute\" needs the calibration ([calibration] path)".into()))
+        }
+        None => {}
+    }
+    let hand = match o.hand.as_deref().unwrap_or("right") {
+        "right" => Hand::Right,
+        "left" => Hand::Left,
+        h => return Err(key("hand", format!("'{h}' (expected \"right\" or \"left\")"))),
+    };
+    let d = LinkConfig::default();
+    let token = o.token.clone().or_else(|| std::env::var("TELEOP_OPERATOR_TOKEN").ok().filter(|t| !t.is_empty()));
+    let link = LinkConfig {
+        mapping,
+        hand,
+        token,
+        control_timeout_ns: o.control_timeout_ms.map(|m| m.saturating_mul(1_000_000)).unwrap_or(d.control_timeout_ns),
+        max_speed_m_s: o.max_speed_m_s.unwrap_or(d.max_speed_m_s),
+        max_angular_speed_rad_s: o.max_angular_speed_rad_s.unwrap_or(d.max_angular_speed_rad_s),
+        workspace_min_m: o.workspace_min_m.unwrap_or(d.workspace_min_m),
+        workspace_max_m: o.workspace_max_m.unwrap_or(d.workspace_max_m),
+        max_rate_hz: o.max_rate_hz.unwrap_or(d.max_rate_hz),
+        burst: o.burst.unwrap_or(d.burst),
+    };
+    // The error names the key, e.g. "motion_scale: -1 must be > 0".
+    link.validate().map_err(|e| cfg_err(config_path, format!("operator.{e}")))?;
+    let zmq = match o.zmq.as_deref() {
+        None => Some(DEFAULT_ZMQ_ENDPOINT.to_string()),
+        Some("") => None,
+        Some(z) => Some(z.to_string()),
+    };
+    let http = match o.http.as_deref() {
+        None => Some(DEFAULT_HTTP_ADDR.parse().expect("a valid default")),
+        Some("") => None,
+        Some(h) => Some(h.parse::<SocketAddr>().map_err(|e| key("http", format!("'{h}': {e}")))?),
+    };
+    let web_root = match &o.web_root {
+        Some(p) => {
+            let full = if p.is_absolute() { p.clone() } else { base.join(p) };
+            if !full.join("index.html").is_file() {
+                return Err(key("web_root", format!("{}: no index.html there", full.display())));
+            }
+            Some(full)
+        }
+        None => None,
+    };
+    let ep = EndpointConfig { zmq, http, web_root, allow_remote: o.allow_remote, robot_name: robot_name.to_string() };
+    check_security(&ep, &link).map_err(|e| cfg_err(config_path, format!("operator.{e}")))?;
+    Ok((ep, link))
+}
+
 /// `[calibration]`.
 #[derive(Debug, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
@@ -200,7 +319,10 @@ pub fn load_config(path: &Path) -> Result<ServeConfig, CliError> {
         if let Some(v) = s {
             let ok = matches!(
                 (key, v.as_str()),
-                (_, "none") | ("operator.source", "scripted") | ("perception.source", "simulated")
+                (_, "none")
+                    | ("operator.source", "scripted")
+                    | ("operator.source", "live")
+                    | ("perception.source", "simulated")
             );
             if !ok {
                 return Err(cfg_err(path, format!("{key}: '{v}' is not supported here")));
@@ -211,6 +333,9 @@ pub fn load_config(path: &Path) -> Result<ServeConfig, CliError> {
         // Relative to the configuration file.
         let full = if p.is_absolute() { p.clone() } else { path.parent().unwrap_or(Path::new(".")).join(p) };
         calibration::file::CalibrationFile::load(&full).map_err(|e| cfg_err(path, format!("calibration.path: {e}")))?;
+    }
+    if cfg.operator.source.as_deref() == Some("live") {
+        live_link_config(&cfg, path, cfg.robot.name.as_deref().unwrap_or("robot"))?;
     }
     if let Some(d) = cfg.duration_s {
         if !(d > 0.0 && d.is_finite()) {
@@ -306,6 +431,23 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     } else {
         Box::new(|_, _| None)
     };
+    // The live operator link: its endpoints start before the core, so a
+    // bind failure is reported before anything moves.
+    let live_endpoints = if cfg.operator.source.as_deref() == Some("live") {
+        let (ep, link_cfg) = live_link_config(&cfg, &args.config, &loaded.robot_name)?;
+        let live = Arc::new(LiveView::new(model.clone()));
+        let e = crate::operator::start(&ep, link_cfg, Some(live.clone()))
+            .map_err(|e| CliError::runtime(format!("operator: {e}")))?;
+        if let Some(z) = &e.zmq {
+            eprintln!("teleop serve: operator ZMQ SUB bound at {}", z.endpoint);
+        }
+        if let Some(w) = &e.web {
+            eprintln!("teleop serve: operator page and WebSocket at http://{}/", w.local_addr);
+        }
+        Some((e, live))
+    } else {
+        None
+    };
     let mut core = cfg.core;
     if !perception_on {
         core.supervisor.perception_required = false;
@@ -324,6 +466,8 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         operator_hz: 90.0,
         perception_hz: 30.0,
         stop: Some(stop),
+        operator_link: live_endpoints.as_ref().map(|(e, _)| e.link.clone()),
+        live: live_endpoints.as_ref().map(|(_, l)| l.clone()),
     };
     eprintln!("teleop serve: running ({}; SIGINT/SIGTERM stops)", loaded.robot_name);
     let rep = run_session(session, operator, obstacles).map_err(|e| {
@@ -336,8 +480,15 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         };
         CliError { code, message: e }
     })?;
+    let operator_counters = live_endpoints.map(|(e, _)| {
+        let c = e.link.counters();
+        drop(e.zmq);
+        drop(e.web);
+        c
+    });
     let ex = rep.executor.unwrap_or_default();
     let summary = serde_json::json!({
+        "operator": operator_counters,
         "cycles": ex.cycles,
         "missed_periods": ex.missed_periods,
         "jitter_p99_us": ex.jitter.p99_ns as f64 / 1e3,
