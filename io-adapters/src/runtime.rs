@@ -108,6 +108,8 @@ pub struct SessionReport {
     pub watchdog_tripped: bool,
     /// Commands sent, for limit checks (first `dof` values each).
     pub commands: Vec<Vec<f64>>,
+    /// The cycle time of each command, nanoseconds (monotonic).
+    pub command_stamps_ns: Vec<u64>,
     /// Errors from the recorder, if any.
     pub recorder_error: Option<String>,
 }
@@ -327,6 +329,7 @@ pub fn run_session(
                         rep.min_clearance_m = c.min_clearance_m;
                     }
                     rep.commands.push(c.q_cmd[..rec_model.dof()].to_vec());
+                    rep.command_stamps_ns.push(c.now_ns);
                     if let Some(l) = &live {
                         l.update_from_record(&c);
                     }

@@ -26,7 +26,9 @@ pub fn zmq_endpoint_is_local(endpoint: &str) -> Result<bool, String> {
         .strip_prefix("tcp://")
         .ok_or_else(|| format!("'{endpoint}': expected tcp://HOST:PORT, ipc:// or inproc://"))?;
     let (host, port) = rest.rsplit_once(':').ok_or_else(|| format!("'{endpoint}': no port"))?;
-    port.parse::<u16>().map_err(|_| format!("'{endpoint}': port '{port}' is not a number"))?;
+    if port != "*" {
+        port.parse::<u16>().map_err(|_| format!("'{endpoint}': port '{port}' is not a number or *"))?;
+    }
     let host = host.trim_start_matches('[').trim_end_matches(']');
     Ok(match host {
         "localhost" => true,
@@ -131,5 +133,6 @@ mod tests {
         assert_eq!(zmq_endpoint_is_local("tcp://192.168.1.5:5555"), Ok(false));
         assert!(zmq_endpoint_is_local("udp://x:1").unwrap_err().contains("udp://x:1"));
         assert!(zmq_endpoint_is_local("tcp://127.0.0.1:abc").unwrap_err().contains("abc"));
+        assert_eq!(zmq_endpoint_is_local("tcp://127.0.0.1:*"), Ok(true));
     }
 }
