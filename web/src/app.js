@@ -27,6 +27,7 @@ const teleop = {
   supervisorSeen: [],
   sent: 0,
   lastSent: null,
+  maxSendGapMs: 0, // the longest interval between two VR messages (a test may reset it)
   xrActive: false,
   emulated: false,
   rejected: [],
@@ -299,7 +300,10 @@ function onMessage(m) {
       setText('hud-control', m.control ?? '?', controlClass(m.control));
       setText('hud-gripper', m.gripper_closed ? 'closed' : 'open');
       if (m.tip && finite(m.tip.position, 3)) setText('hud-tip', fmt(m.tip.position));
-      setText('hud-counters', m.counters ? JSON.stringify(m.counters) : '–');
+      if (m.counters && typeof m.counters === 'object') {
+        const nz = Object.entries(m.counters).filter(([, v]) => v !== 0).map(([k, v]) => `${k} ${v}`);
+        setText('hud-counters', nz.length ? nz.join(' · ') : 'all zero');
+      }
       break;
     }
     case 'refused':
@@ -376,6 +380,7 @@ function streamController(frame) {
     buttons: { deadman: held.deadman, clutch: held.clutch, gripper: held.gripper },
   };
   if (send(msg)) {
+    if (Number.isFinite(lastSendAt)) teleop.maxSendGapMs = Math.max(teleop.maxSendGapMs, now - lastSendAt);
     seq = msg.seq;
     lastSendAt = now;
     teleop.sent++;
@@ -434,13 +439,27 @@ window.addEventListener('resize', () => {
   renderer.setSize(window.innerWidth, window.innerHeight);
 });
 
+// Frame timing (exponential averages, ms) for diagnosing a slow frame loop:
+// in VR the message rate is the frame rate.
+teleop.frameStats = { frames: 0, intervalMs: 0, maxIntervalMs: 0, renderMs: 0 };
+let lastFrameAt = null;
 renderer.setAnimationLoop((time, frame) => {
+  const t0 = performance.now();
   if (frame) {
     try { streamController(frame); } catch (e) { noteError(e); }
   } else {
     controls.update();
   }
   renderer.render(scene, camera);
+  const fs = teleop.frameStats;
+  if (lastFrameAt !== null) {
+    const dt = t0 - lastFrameAt;
+    fs.intervalMs += 0.1 * (dt - fs.intervalMs);
+    fs.maxIntervalMs = Math.max(fs.maxIntervalMs, dt);
+  }
+  fs.renderMs += 0.1 * (performance.now() - t0 - fs.renderMs);
+  fs.frames++;
+  lastFrameAt = t0;
 });
 
 connect();

@@ -26,7 +26,10 @@ const SHOT = process.env.WEBXR_SCREENSHOT || path.join(REPO, 'out', 'webxr.png')
 const TIMEOUT_S = Number(process.env.WEBXR_TIMEOUT_S || 90);
 
 const MOVE_M = 0.15; // controller displacement
-const MOVE_AXIS = [0, 1, 0]; // +y in the XR frame: up
+// +y in the XR frame (up); down instead when the tip is already high (a
+// service reused by an earlier run, WEBXR_EXTERNAL_SERVER=1).
+const MOVE_AXIS_UP = [0, 1, 0];
+const HIGH_TIP_Z_M = 0.65;
 const MOVE_S = 2.0;
 const MIN_TIP_MOVE_M = 0.05;
 const MIN_COSINE = 0.8;
@@ -161,8 +164,11 @@ async function run() {
       stamp_ns: window.__teleop.lastSent.stamp_ns,
     }));
 
+    const MOVE_AXIS = before.tip[2] > HIGH_TIP_Z_M ? MOVE_AXIS_UP.map((v) => -v) : MOVE_AXIS_UP;
+    log(`tip at ${JSON.stringify(before.tip.map((v) => +v.toFixed(4)))}; moving the controller ${MOVE_M} m along ${JSON.stringify(MOVE_AXIS)} (XR frame) over ${MOVE_S} s`);
     // Move the controller smoothly (minimum-jerk profile) over MOVE_S seconds.
     await page.evaluate(async ({ axis, dist, secs }) => {
+      window.__teleop.maxSendGapMs = 0;
       const c = window.__xrDevice.controllers.right;
       const p0 = [c.position.x, c.position.y, c.position.z];
       const t0 = performance.now();
@@ -194,6 +200,7 @@ async function run() {
       supervisor: window.__teleop.lastState.supervisor,
       seen: window.__teleop.supervisorSeen.slice(),
       sent: window.__teleop.sent,
+      maxGapMs: window.__teleop.maxSendGapMs,
       rejected: window.__teleop.rejected.slice(),
       counters: window.__teleop.lastState.counters,
     }));
@@ -206,7 +213,8 @@ async function run() {
     log(`grip moved ${norm(gripDelta).toFixed(4)} m (XR frame ${JSON.stringify(gripDelta.map((v) => +v.toFixed(4)))})`);
     log(`tip moved ${moved.toFixed(4)} m (robot frame ${JSON.stringify(tipDelta.map((v) => +v.toFixed(4)))}), expected direction ${JSON.stringify(expected.map((v) => +v.toFixed(4)))}, cosine ${cosine.toFixed(4)}`);
     const rateHz = (after.seq - before.seq) / ((after.stamp_ns - before.stamp_ns) * 1e-9);
-    log(`VR messages at ${rateHz.toFixed(1)} Hz during the motion`);
+    const fstats = await page.evaluate(() => window.__teleop.frameStats);
+    log(`VR messages at ${rateHz.toFixed(1)} Hz during the motion (longest gap ${after.maxGapMs.toFixed(0)} ms; XR frame interval ${fstats.intervalMs.toFixed(1)} ms)`);
     log(`supervisor now "${after.supervisor}", seen ${JSON.stringify(after.seen)}; messages sent ${after.sent}; counters ${JSON.stringify(after.counters)}`);
     check(after.rejected.length === 0, `the server rejected messages: ${JSON.stringify(after.rejected)}`);
     check(norm(gripDelta) > MOVE_M * 0.9, `the emulated controller moved only ${norm(gripDelta).toFixed(4)} m`);
