@@ -422,6 +422,21 @@ async function setupXR() {
   });
 }
 
+// The emulated headset renders into the page's canvas at the window's size,
+// in software; half the resolution (scaled up by CSS) is a quarter of the
+// work, which keeps the frame loop, and so the VR message rate, up on a busy
+// machine. iwer sizes the canvas whenever the session's render state changes,
+// so this is checked every frame.
+function halveEmulatedCanvas() {
+  const c = renderer.domElement;
+  if (c.width === window.innerWidth && c.height === window.innerHeight && c.width > 1) {
+    c.width = Math.round(window.innerWidth / 2);
+    c.height = Math.round(window.innerHeight / 2);
+    c.style.width = '100%';
+    c.style.height = '100%';
+  }
+}
+
 function onSessionEnd() {
   session = null;
   teleop.xrActive = false;
@@ -446,6 +461,7 @@ let lastFrameAt = null;
 renderer.setAnimationLoop((time, frame) => {
   const t0 = performance.now();
   if (frame) {
+    if (EMULATE) halveEmulatedCanvas();
     try { streamController(frame); } catch (e) { noteError(e); }
   } else {
     controls.update();
