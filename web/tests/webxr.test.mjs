@@ -93,7 +93,8 @@ async function waitFor(page, what, fn, arg, timeoutMs) {
       const x = window.__teleop;
       if (!x) return null;
       return { connected: x.connected, xrActive: x.xrActive, sent: x.sent, statesReceived: x.statesReceived,
-        supervisorSeen: x.supervisorSeen, control: x.lastState?.control, rejected: x.rejected, refused: x.refused, errors: x.errors };
+        supervisorSeen: x.supervisorSeen, control: x.lastState?.control, rejected: x.rejected, refused: x.refused, errors: x.errors,
+        frameStats: x.frameStats, maxSendGapMs: x.maxSendGapMs, counters: x.lastState?.counters };
     }).catch(() => null);
     throw new TestFailure(`timed out waiting for ${what}; page state: ${JSON.stringify(t)}`);
   }
