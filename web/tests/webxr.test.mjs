@@ -218,6 +218,11 @@ async function run() {
     log(`VR messages at ${rateHz.toFixed(1)} Hz during the motion (longest gap ${after.maxGapMs.toFixed(0)} ms; XR frame interval ${fstats.intervalMs.toFixed(1)} ms)`);
     log(`supervisor now "${after.supervisor}", seen ${JSON.stringify(after.seen)}; messages sent ${after.sent}; counters ${JSON.stringify(after.counters)}`);
     check(after.rejected.length === 0, `the server rejected messages: ${JSON.stringify(after.rejected)}`);
+    // The server's rejection counters for what the page must never send.
+    for (const k of ['malformed', 'non_finite', 'non_unit_quaternion', 'wrong_controller', 'out_of_order', 'jump', 'oversized']) {
+      const v = after.counters?.[k];
+      check(v === undefined || v === 0, `the server counted ${v} "${k}" message(s) from the page`);
+    }
     check(norm(gripDelta) > MOVE_M * 0.9, `the emulated controller moved only ${norm(gripDelta).toFixed(4)} m`);
     check(after.seen.includes('tracking'), 'the supervisor never reached "tracking"');
     check(moved >= MIN_TIP_MOVE_M, `the tip moved ${moved.toFixed(4)} m, less than ${MIN_TIP_MOVE_M} m`);
