@@ -464,3 +464,29 @@ fn a_pyzmq_publisher_drives_the_slot_and_its_bad_messages_are_counted() {
     assert!((Vec3::from(v.value.position) - expect).norm() < 1e-9);
     z.stop();
 }
+
+/// `teleop bench operator-link` (the contract's fields) on a short run.
+#[test]
+fn the_operator_link_bench_reports_both_transports() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["bench", "operator-link", "--messages", "300", "--rate-hz", "2000", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let t = v["transports"].as_array().unwrap();
+    assert_eq!(t.len(), 2);
+    for (r, name) in t.iter().zip(["zmq", "websocket"]) {
+        assert_eq!(r["transport"], name);
+        assert_eq!(r["received"], 300, "{r}");
+        let p = &r["arrival_to_slot_us"];
+        let (p50, p99) = (p["p50"].as_f64().unwrap(), p["p99"].as_f64().unwrap());
+        assert!(p50 > 0.0 && p50 <= p99 && p99 <= p["max"].as_f64().unwrap(), "{r}");
+    }
+    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["bench", "operator-link", "--messages", "0"])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--messages"));
+}

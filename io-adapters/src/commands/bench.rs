@@ -26,6 +26,8 @@ pub enum BenchCommand {
     Solve(SolveArgs),
     /// Single-pose IK success rate and time over random reachable targets.
     Ik(IkBenchArgs),
+    /// Operator-link latency over loopback ZMQ and WebSocket.
+    OperatorLink(super::bench_operator::OperatorBenchArgs),
 }
 
 /// Arguments of `teleop bench solve`.
@@ -75,6 +77,7 @@ pub fn run(cmd: &BenchCommand) -> Result<(), CliError> {
     match cmd {
         BenchCommand::Solve(a) => bench_solve(a),
         BenchCommand::Ik(a) => bench_ik(a),
+        BenchCommand::OperatorLink(a) => super::bench_operator::run(a),
     }
 }
 

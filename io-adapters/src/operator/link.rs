@@ -230,6 +230,7 @@ struct State {
     writer: Option<SlotWriter<'static, OperatorSample>>,
     published: u64,
     last_published: Option<OperatorSample>,
+    latency_log: Option<Vec<u64>>,
 }
 
 /// The operator link (see the module docs). Not real-time.
@@ -288,6 +289,7 @@ impl OperatorLink {
                 writer: None,
                 published: 0,
                 last_published: None,
+                latency_log: None,
             }),
         }
     }
@@ -305,6 +307,17 @@ impl OperatorLink {
     /// messages are validated and counted but go nowhere.
     pub fn attach(&self, writer: SlotWriter<'static, OperatorSample>) {
         self.lock().writer = Some(writer);
+    }
+
+    /// Record, per accepted message, the time from its arrival to its
+    /// publication in the slot (for `teleop bench operator-link`).
+    pub fn enable_latency_log(&self, capacity: usize) {
+        self.lock().latency_log = Some(Vec::with_capacity(capacity));
+    }
+
+    /// The recorded latencies, nanoseconds (empties the log).
+    pub fn take_latency_log(&self) -> Vec<u64> {
+        self.lock().latency_log.as_mut().map(std::mem::take).unwrap_or_default()
     }
 
     /// The counters.
@@ -515,6 +528,10 @@ impl OperatorLink {
             w.publish(arrival_ns, sample);
         }
         st.last_published = Some(sample);
+        if let Some(log) = st.latency_log.as_mut() {
+            // Arrival -> published (visible to the core's next read).
+            log.push(crate::timing::monotonic_ns().saturating_sub(arrival_ns));
+        }
         st.counters.accepted += 1;
         Ok(Published { sample, granted })
     }
