@@ -23,3 +23,7 @@ fi
 cargo test --workspace --all-targets
 cargo test --workspace --doc
 scripts/loom.sh
+
+# The WebXR operator page in headless Chromium with an emulated headset
+# (installs chromium and web/'s npm packages when missing).
+scripts/webxr-test.sh

@@ -428,6 +428,8 @@ impl OperatorLink {
         token_required: bool,
     ) -> Result<Published, Rejection> {
         let arm_tip = self.live.as_ref().and_then(|l| l.world_t_tip());
+        // Not Tracking (Idle, Hold, SafePosture, Fault): the clutch re-latches at the arm.
+        let following = self.live.as_ref().map(|l| l.supervisor() == Some(1)).unwrap_or(true);
         let mut st = self.lock();
         if msg.controller != self.cfg.hand {
             st.counters.wrong_controller += 1;
@@ -503,7 +505,7 @@ impl OperatorLink {
         let b = msg.buttons;
         // After a jump the operator must release the deadman before the arm follows again.
         let deadman = b.deadman && !st.jump_hold;
-        let mapped = st.mapper.map(&msg.vr_t_controller, deadman, b.clutch, b.gripper, arm_tip.as_ref());
+        let mapped = st.mapper.map(&msg.vr_t_controller, deadman, b.clutch, b.gripper, arm_tip.as_ref(), !following);
         let Some(target) = mapped.world_t_ee else {
             st.counters.not_ready += 1;
             return Err(Rejection::NotReady);

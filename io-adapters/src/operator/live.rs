@@ -109,6 +109,11 @@ impl LiveView {
         self.state.lock().unwrap_or_else(|e| e.into_inner()).clone()
     }
 
+    /// The supervisor state (`SupervisorState as u8`), once known.
+    pub fn supervisor(&self) -> Option<u8> {
+        self.state.lock().unwrap_or_else(|e| e.into_inner()).supervisor
+    }
+
     /// The measured tip pose, once known.
     pub fn world_t_tip(&self) -> Option<Transform> {
         self.state.lock().unwrap_or_else(|e| e.into_inner()).world_t_tip

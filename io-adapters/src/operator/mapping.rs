@@ -133,6 +133,9 @@ impl Mapper {
 
     /// Map one message. `arm_tip`: the arm's current tip pose (world frame),
     /// used to latch the clutch; when unknown, the last target is used.
+    /// `relatch`: the arm is not following (the supervisor holds), so the
+    /// clutch latches anew at the arm's pose: when it follows again it
+    /// starts from where it stands, whatever the hand did meanwhile.
     pub fn map(
         &mut self,
         vr_t_controller: &Transform,
@@ -140,6 +143,7 @@ impl Mapper {
         clutch: bool,
         gripper_button: bool,
         arm_tip: Option<&Transform>,
+        relatch: bool,
     ) -> Mapped {
         if gripper_button && !self.gripper_button {
             self.gripper_closed = !self.gripper_closed;
@@ -150,7 +154,7 @@ impl Mapper {
         let target = match self.cfg.mode {
             MappingMode::Absolute => Some(robot_t_controller.mul(&self.cfg.ee_t_controller.inverse())),
             MappingMode::Clutch => {
-                if engaged && !self.engaged {
+                if engaged && (!self.engaged || (relatch && arm_tip.is_some())) {
                     // Latch: the arm's pose now and the hand's pose now.
                     let base = arm_tip.copied().or(self.last_target);
                     self.latch = base.map(|world_t_ee0| Latch { robot_t_controller0: robot_t_controller, world_t_ee0 });
@@ -198,7 +202,7 @@ mod tests {
         };
         let mut m = Mapper::new(cfg);
         let vr_t_c = Transform::new(rot_from_axis_angle(&Vec3::x(), 0.3), Vec3::new(0.2, 0.1, 0.4));
-        let out = m.map(&vr_t_c, true, false, false, None);
+        let out = m.map(&vr_t_c, true, false, false, None, false);
         let t = out.world_t_ee.unwrap();
         // world_T_ee * ee_T_controller = robot_T_vr * vr_T_controller.
         let lhs = t.mul(&ee_t_controller);
@@ -213,18 +217,18 @@ mod tests {
         let mut m = Mapper::new(cfg);
         let arm = at(0.3, 0.0, 0.5);
         // Engage at the hand's pose (1, 1, 1): the target is the arm's pose.
-        let t0 = m.map(&at(1.0, 1.0, 1.0), true, false, false, Some(&arm)).world_t_ee.unwrap();
+        let t0 = m.map(&at(1.0, 1.0, 1.0), true, false, false, Some(&arm), false).world_t_ee.unwrap();
         assert!((t0.pos - arm.pos).norm() < 1e-12);
         // Move the hand 0.2 m in x: the target moves 0.1 m (scale 0.5).
-        let t1 = m.map(&at(1.2, 1.0, 1.0), true, false, false, Some(&arm)).world_t_ee.unwrap();
+        let t1 = m.map(&at(1.2, 1.0, 1.0), true, false, false, Some(&arm), false).world_t_ee.unwrap();
         assert!((t1.pos - Vec3::new(0.4, 0.0, 0.5)).norm() < 1e-12);
         // Re-grip: clutch held, hand back to the start, clutch released.
-        let held = m.map(&at(1.0, 1.0, 1.0), true, true, false, Some(&t1)).world_t_ee.unwrap();
+        let held = m.map(&at(1.0, 1.0, 1.0), true, true, false, Some(&t1), false).world_t_ee.unwrap();
         assert!((held.pos - t1.pos).norm() < 1e-12, "the target stays while the clutch is held");
-        let t2 = m.map(&at(1.0, 1.0, 1.0), true, false, false, Some(&t1)).world_t_ee.unwrap();
+        let t2 = m.map(&at(1.0, 1.0, 1.0), true, false, false, Some(&t1), false).world_t_ee.unwrap();
         assert!((t2.pos - t1.pos).norm() < 1e-12, "re-gripping does not move the arm");
         // And motion continues from there.
-        let t3 = m.map(&at(1.0, 1.2, 1.0), true, false, false, Some(&t1)).world_t_ee.unwrap();
+        let t3 = m.map(&at(1.0, 1.2, 1.0), true, false, false, Some(&t1), false).world_t_ee.unwrap();
         assert!((t3.pos - Vec3::new(0.4, 0.1, 0.5)).norm() < 1e-12);
     }
 
@@ -232,11 +236,24 @@ mod tests {
     fn clutch_rotation_is_applied_about_the_tip() {
         let mut m = Mapper::new(MappingConfig::default());
         let arm = at(0.3, 0.0, 0.5);
-        m.map(&at(0.0, 0.0, 0.0), true, false, false, Some(&arm));
+        m.map(&at(0.0, 0.0, 0.0), true, false, false, Some(&arm), false);
         let turned = Transform::new(rot_from_axis_angle(&Vec3::z(), 0.4), Vec3::zeros());
-        let t = m.map(&turned, true, false, false, Some(&arm)).world_t_ee.unwrap();
+        let t = m.map(&turned, true, false, false, Some(&arm), false).world_t_ee.unwrap();
         assert!((t.pos - arm.pos).norm() < 1e-12);
         assert!((t.rot - turned.rot).norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_hold_relatches_at_the_arm() {
+        let mut m = Mapper::new(MappingConfig::default());
+        let arm = at(0.3, 0.0, 0.5);
+        m.map(&at(0.0, 0.0, 0.0), true, false, false, Some(&arm), false);
+        // The core holds (say, a VR timeout) while the hand moves 0.2 m away.
+        let held = m.map(&at(0.2, 0.0, 0.0), true, false, false, Some(&arm), true).world_t_ee.unwrap();
+        assert!((held.pos - arm.pos).norm() < 1e-12, "while held the target stays at the arm");
+        // Following again: motion counts from the hand's pose at the last hold message.
+        let t = m.map(&at(0.25, 0.0, 0.0), true, false, false, Some(&arm), false).world_t_ee.unwrap();
+        assert!((t.pos - (arm.pos + Vec3::new(0.05, 0.0, 0.0))).norm() < 1e-12);
     }
 
     #[test]
@@ -244,14 +261,14 @@ mod tests {
         let mut m = Mapper::new(MappingConfig::default());
         let p = at(0.0, 0.0, 0.0);
         let presses = [false, true, true, false, true, false];
-        let closed: Vec<bool> = presses.iter().map(|&b| m.map(&p, false, false, b, None).gripper_closed).collect();
+        let closed: Vec<bool> = presses.iter().map(|&b| m.map(&p, false, false, b, None, false).gripper_closed).collect();
         assert_eq!(closed, [false, true, true, true, false, false]);
     }
 
     #[test]
     fn clutch_without_an_arm_pose_gives_no_target() {
         let mut m = Mapper::new(MappingConfig::default());
-        let out = m.map(&at(0.0, 0.0, 0.0), true, false, false, None);
+        let out = m.map(&at(0.0, 0.0, 0.0), true, false, false, None, false);
         assert!(out.world_t_ee.is_none() && !out.engaged);
     }
 }
