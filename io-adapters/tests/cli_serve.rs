@@ -105,3 +105,73 @@ extern "C" {
     #[link_name = "kill"]
     fn libc_kill(pid: i32, sig: i32) -> i32;
 }
+
+#[test]
+fn live_operator_settings_are_checked_and_name_their_key() {
+    let base = "version = 1\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n[operator]\nsource = \"live\"\n";
+    for (extra, want) in [
+        ("zmq = \"tcp://0.0.0.0:5555\"\n", "operator.zmq"),
+        ("http = \"0.0.0.0:8787\"\nallow_remote = true\n", "pairing token"),
+        ("zmq = \"udp://x\"\n", "operator.zmq"),
+        ("http = \"localhost\"\n", "operator.http"),
+        ("mapping = \"sideways\"\n", "operator.mapping"),
+        ("mapping = \"absolute\"\n", "calibration"),
+        ("motion_scale = -1.0\n", "operator.motion_scale"),
+        ("token = \"short\"\nallow_remote = true\n", "operator.token"),
+        ("workspace_min_m = [0.5, 0.0, 0.0]\nworkspace_max_m = [0.1, 1.0, 1.0]\n", "operator.workspace"),
+        ("web_root = \"/nonexistent\"\n", "operator.web_root"),
+        ("hand = \"third\"\n", "operator.hand"),
+        ("bogus = 1\n", "bogus"),
+    ] {
+        let p = write("live-bad.toml", &format!("{base}{extra}"));
+        let o = Command::new(env!("CARGO_BIN_EXE_teleop"))
+            .args(["serve", "--check", "--config", p.to_str().unwrap()])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{extra}: {err}");
+        assert!(err.contains(want), "{extra}: {err}");
+    }
+}
+
+/// `teleop serve` with the live link: the pyzmq publisher drives the arm.
+#[test]
+fn serve_follows_a_live_zmq_operator() {
+    let free = || std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let (zport, hport) = (free(), free());
+    let cal = concat!(env!("CARGO_MANIFEST_DIR"), "/../calibration/example.toml");
+    let p = write(
+        "live.toml",
+        &format!(
+            "version = 1\nduration_s = 6.0\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n\
+             [realtime]\npolicy = \"warn\"\nfifo_priority = 80\n\
+             [operator]\nsource = \"live\"\nzmq = \"tcp://127.0.0.1:{zport}\"\nhttp = \"127.0.0.1:{hport}\"\n\
+             [calibration]\npath = \"{cal}\"\n\
+             [core.supervisor]\nstate_timeout_ns = 200000000\nvr_hold_timeout_ns = 300000000\n"
+        ),
+    );
+    let child = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["serve", "--config", p.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/vr_publisher.py");
+    let pubr = Command::new("python3")
+        .args([script, "--endpoint", &format!("tcp://127.0.0.1:{zport}"), "--messages", "350", "--rate-hz", "90"])
+        .output()
+        .unwrap();
+    assert!(pubr.status.success(), "{}", String::from_utf8_lossy(&pubr.stderr));
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{err}");
+    let summary: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
+    let op = &summary["operator"];
+    assert!(op["accepted"].as_u64().unwrap() > 250, "{summary}");
+    assert_eq!(op["control_granted"], 1, "{summary}");
+    // The arm tracked the operator (cycles in Tracking) and never faulted.
+    assert!(summary["cycles_per_state"][1].as_u64().unwrap() > 1000, "{summary}");
+    assert_eq!(summary["cycles_per_state"][4], 0, "{summary}");
+}
