@@ -2,8 +2,9 @@
 //! 1 kHz against the simulated plant: no collision, clearance at or above the
 //! margin, tracking within bounds when unobstructed, every placement reached,
 //! and every emitted sample within the limits (the independent checker on
-//! the recorded commands, and the plant's own reflex checks). Then a stress
-//! run with the other core loaded.
+//! the recorded commands, and the plant's own reflex checks). B and C send
+//! the operator through the live operator link (ZMQ, WebSocket). Then a
+//! stress run with the other core loaded.
 
 use hil_tests::limit_check::check;
 use io_adapters::demo::{demo_model, run_scenario, DemoConfig, Scenario};
@@ -11,10 +12,20 @@ use io_adapters::recorder::{read_file, replay_inputs};
 use rt_core::solver::{SolverConfig, READY_Q};
 
 fn run(sc: Scenario, dir: &str) -> io_adapters::demo::ScenarioResult {
+    run_via(sc, dir, None)
+}
+
+/// `link`: the operator goes through the live operator link (`zmq`, `websocket`).
+fn run_via(sc: Scenario, dir: &str, link: Option<&str>) -> io_adapters::demo::ScenarioResult {
     let model = demo_model().unwrap();
     let out = std::env::temp_dir().join(format!("teleop-demo-{dir}-{}", std::process::id()));
-    let cfg =
-        DemoConfig { out, duration_s: None, perception: io_adapters::demo_perception::factory(), progress: false };
+    let cfg = DemoConfig {
+        out,
+        duration_s: None,
+        perception: io_adapters::demo_perception::factory(),
+        progress: false,
+        operator_link: link.map(str::to_string),
+    };
     let r = run_scenario(sc, &model, &cfg).unwrap();
     eprintln!("{}", serde_json::to_string(&r).unwrap());
     // Independent limit check of every recorded command.
@@ -39,8 +50,18 @@ fn assert_criteria(r: &io_adapters::demo::ScenarioResult) {
 
 #[test]
 fn scenarios_a_b_c_meet_their_criteria_then_a_under_load() {
-    for (sc, d) in [(Scenario::A, "a"), (Scenario::B, "b"), (Scenario::C, "c")] {
-        assert_criteria(&run(sc, d));
+    // B and C with the operator going through the live link over loopback ZMQ and WebSocket.
+    for (sc, d, link) in
+        [(Scenario::A, "a", None), (Scenario::B, "b", Some("zmq")), (Scenario::C, "c", Some("websocket"))]
+    {
+        let r = run_via(sc, d, link);
+        assert_criteria(&r);
+        if link.is_some() {
+            let c = r.operator_link.expect("link counters");
+            assert!(c.accepted > 1000, "{}: {c:?}", r.name);
+            assert_eq!(c.control_granted, 1, "{}: {c:?}", r.name);
+            assert_eq!(c.jump + c.out_of_order + c.outside_workspace + c.malformed + c.flood, 0, "{}: {c:?}", r.name);
+        }
     }
     // Stress: load the other core with a busy thread for the run.
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));

@@ -212,6 +212,9 @@ pub struct ScenarioResult {
     pub recording: String,
     /// The plots.
     pub plots: Vec<String>,
+    /// The operator link's counters, when the operator went through it
+    /// (`teleop demo --operator-link zmq|websocket`).
+    pub operator_link: Option<crate::operator::link::LinkCounters>,
 }
 
 /// Builds the obstacle source (perception) of a scenario.
@@ -227,6 +230,9 @@ pub struct DemoConfig {
     pub perception: Option<PerceptionFactory>,
     /// Print progress to stderr.
     pub progress: bool,
+    /// Send the operator's script through the live operator link over a
+    /// real loopback socket: `zmq` or `websocket` (`None`: straight into the slot).
+    pub operator_link: Option<String>,
 }
 
 /// The FR3 model the demo runs.
@@ -298,6 +304,16 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
         operator_link: None,
         live: None,
     };
+    let mut session = session;
+    let link = match cfg.operator_link.as_deref() {
+        Some(transport) => {
+            let l = DemoLink::start(transport, model, OperatorScript::pick_and_place(start), duration)?;
+            session.operator_link = Some(l.endpoints.link.clone());
+            session.live = Some(l.live.clone());
+            Some(l)
+        }
+        None => None,
+    };
     let op_script = OperatorScript::pick_and_place(start);
     let operator = Box::new(move |t: f64| Some(op_script.at(t)));
     let obstacles: ObstacleScript = match &cfg.perception {
@@ -315,6 +331,7 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
     });
     let rep: SessionReport = run_session(session, operator, obstacles)?;
     let _ = ticker.join();
+    let operator_link = link.map(|l| l.finish());
     if let Some(e) = rep.recorder_error {
         return Err(format!("recorder: {e}"));
     }
@@ -389,7 +406,99 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
         jitter_us: crate::timing::percentiles_us(&jitter),
         recording: file.display().to_string(),
         plots: plots.iter().map(|p| p.display().to_string()).collect(),
+        operator_link,
     })
+}
+
+/// The demo's operator through the live link: the pick-and-place script
+/// becomes VR messages (absolute mapping, identity calibration) sent over a
+/// real loopback ZMQ or WebSocket connection. Not real-time.
+struct DemoLink {
+    endpoints: crate::operator::Endpoints,
+    live: std::sync::Arc<crate::operator::live::LiveView>,
+    sender: std::thread::JoinHandle<Result<(), String>>,
+}
+
+impl DemoLink {
+    fn start(transport: &str, model: &RobotModel, script: OperatorScript, duration_s: f64) -> Result<Self, String> {
+        use crate::operator::link::LinkConfig;
+        use crate::operator::mapping::{MappingConfig, MappingMode};
+        use crate::operator::message::{to_json, Buttons};
+        let live = std::sync::Arc::new(crate::operator::live::LiveView::new(model.clone()));
+        let ep = crate::operator::EndpointConfig {
+            zmq: (transport == "zmq").then(|| "tcp://127.0.0.1:*".to_string()),
+            http: (transport == "websocket").then(|| "127.0.0.1:0".parse().expect("an address")),
+            web_root: None,
+            allow_remote: false,
+            robot_name: "fr3".into(),
+        };
+        if ep.zmq.is_none() && ep.http.is_none() {
+            return Err(format!("--operator-link: '{transport}' (expected zmq or websocket)"));
+        }
+        let link_cfg = LinkConfig {
+            mapping: MappingConfig { mode: MappingMode::Absolute, ..Default::default() },
+            ..Default::default()
+        };
+        let endpoints = crate::operator::start(&ep, link_cfg, Some(live.clone()))?;
+        let zmq_endpoint = endpoints.zmq.as_ref().map(|z| z.endpoint.clone());
+        let ws_url = endpoints.web.as_ref().map(|w| format!("ws://{}/ws", w.local_addr));
+        let lv = live.clone();
+        let sender = std::thread::spawn(move || -> Result<(), String> {
+            enum Tx {
+                Zmq(zmq::Socket),
+                Ws(Box<tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<std::net::TcpStream>>>),
+            }
+            let mut tx = match (zmq_endpoint, ws_url) {
+                (Some(e), _) => {
+                    let ctx = zmq::Context::new();
+                    let s = ctx.socket(zmq::PUB).map_err(|e| e.to_string())?;
+                    s.connect(&e).map_err(|e| e.to_string())?;
+                    Tx::Zmq(s)
+                }
+                (_, Some(u)) => Tx::Ws(Box::new(tungstenite::connect(u).map_err(|e| e.to_string())?.0)),
+                _ => return Err("no endpoint".into()),
+            };
+            // The script's clock starts with the session (the first recorded state).
+            let w0 = std::time::Instant::now();
+            while lv.world_t_tip().is_none() && w0.elapsed().as_secs_f64() < 30.0 {
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            let t0 = std::time::Instant::now();
+            let (mut seq, mut gripper) = (0u64, false);
+            while t0.elapsed().as_secs_f64() < duration_s {
+                let (target, deadman, clutch, closed) = script.at(t0.elapsed().as_secs_f64());
+                seq += 1;
+                // The button is a press: one message with it down toggles the gripper.
+                let press = closed != gripper;
+                gripper = closed;
+                let b = Buttons { deadman, clutch, gripper: press };
+                let m = to_json(
+                    seq,
+                    crate::timing::monotonic_ns(),
+                    [target.pos.x, target.pos.y, target.pos.z],
+                    target.quaternion_xyzw(),
+                    b,
+                );
+                match &mut tx {
+                    Tx::Zmq(s) => s.send(m.as_str(), 0).map_err(|e| e.to_string())?,
+                    Tx::Ws(ws) => ws.send(tungstenite::Message::text(m)).map_err(|e| e.to_string())?,
+                }
+                std::thread::sleep(std::time::Duration::from_micros(11_111));
+            }
+            if let Tx::Ws(ws) = &mut tx {
+                let _ = ws.close(None);
+            }
+            Ok(())
+        });
+        Ok(Self { endpoints, live, sender })
+    }
+
+    fn finish(self) -> crate::operator::link::LinkCounters {
+        if let Ok(Err(e)) = self.sender.join() {
+            eprintln!("demo operator link: {e}");
+        }
+        self.endpoints.link.counters()
+    }
 }
 
 /// The table like the paper's Table 1.

@@ -27,6 +27,10 @@ pub struct DemoArgs {
     /// Obstacles from ground truth instead of the simulated cameras and perception.
     #[arg(long)]
     ground_truth: bool,
+    /// Send the operator through the live operator link over a loopback
+    /// socket: `zmq` or `websocket` (default: straight into the slot).
+    #[arg(long)]
+    operator_link: Option<String>,
 }
 
 /// Run `teleop demo`.
@@ -50,7 +54,13 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
         duration_s: args.duration_s,
         perception,
         progress: true,
+        operator_link: args.operator_link.clone(),
     };
+    if let Some(t) = &args.operator_link {
+        if t != "zmq" && t != "websocket" {
+            return Err(CliError::usage(format!("--operator-link: '{t}' (expected zmq or websocket)")));
+        }
+    }
     let mut results = Vec::new();
     for sc in scenarios {
         eprintln!("scenario {} ({})...", sc.name(), sc.description());
