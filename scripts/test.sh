@@ -15,6 +15,16 @@ if ! python3 -c "import mcap.reader" 2>/dev/null; then
   python3 -m pip install --quiet --disable-pip-version-check mcap==1.6.0
 fi
 
+# Mesa's lavapipe (a Vulkan driver that runs on the CPU) for the wgpu tests
+# of the batched GPU IK (io-adapters/tests/gpu_ik.rs, cli_gpu_ik.rs); they fail
+# without an adapter unless TELEOP_GPU_TESTS=skip.
+if ! dpkg -s mesa-vulkan-drivers >/dev/null 2>&1; then
+  sudo=""
+  if [ "$(id -u)" != 0 ]; then sudo="sudo"; fi
+  $sudo apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq mesa-vulkan-drivers
+fi
+
 cargo test --workspace --all-targets
 cargo test --workspace --doc
 scripts/loom.sh

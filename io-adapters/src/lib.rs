@@ -9,6 +9,7 @@ pub mod certify;
 pub mod commands;
 pub mod demo;
 pub mod demo_perception;
+pub mod gpu_ik;
 pub mod limit_check;
 pub mod obstacles_file;
 pub mod perception;

@@ -26,6 +26,8 @@ pub enum BenchCommand {
     Solve(SolveArgs),
     /// Single-pose IK success rate and time over random reachable targets.
     Ik(IkBenchArgs),
+    /// Batched multi-seed IK: the GPU (wgpu) against its CPU fallback on one batch.
+    GpuIk(super::bench_gpu::GpuIkBenchArgs),
 }
 
 /// Arguments of `teleop bench solve`.
@@ -75,6 +77,7 @@ pub fn run(cmd: &BenchCommand) -> Result<(), CliError> {
     match cmd {
         BenchCommand::Solve(a) => bench_solve(a),
         BenchCommand::Ik(a) => bench_ik(a),
+        BenchCommand::GpuIk(a) => super::bench_gpu::run(a),
     }
 }
 

@@ -5,8 +5,23 @@
 //! target. Success: within 1 mm and 0.01 rad, joint limits and (with
 //! `--obstacles`) the collision margin respected. Without `--seed` it uses
 //! multiple random starts.
+//!
+//! With `--batch FILE` (targets as JSON, see [`crate::gpu_ik::parse_batch`])
+//! or `--backend gpu|cpu|auto`, the targets are solved together by the
+//! batched multi-seed solver ([`crate::gpu_ik`]): `--starts` seeds per
+//! target, `--iterations` Levenberg-Marquardt iterations per seed, on the GPU
+//! (wgpu) or its CPU fallback; `--seed` becomes every target's first seed and
+//! its reference. Each result line then also carries `seed_index`,
+//! `converged_seeds`, `seeds`, `backend` and `adapter` (and `id` when the
+//! batch file gives one); the errors are recomputed in `f64` with rt-core's
+//! forward kinematics, and `solve_time_us` is the batch's wall time divided by
+//! its targets. The batched solver ignores obstacles (`--obstacles` is
+//! refused with it).
 
 use super::{parse_numbers, CliError, RobotArgs};
+use crate::gpu_ik::{
+    parse_batch, prepare_batch_from, verify, BackendChoice, BatchIk, BatchIkConfig, Capacity, IkProblem,
+};
 use crate::obstacles_file;
 use rt_core::math::Transform;
 use rt_core::model::{RobotModel, MAX_JOINTS};
@@ -32,16 +47,29 @@ pub struct IkArgs {
     #[command(flatten)]
     robot: RobotArgs,
     /// Target `x,y,z,qx,qy,qz,qw` (metres, unit quaternion), tip in the base frame.
-    #[arg(long, allow_hyphen_values = true, required_unless_present = "targets_file", conflicts_with = "targets_file")]
+    #[arg(
+        long,
+        allow_hyphen_values = true,
+        required_unless_present_any = ["targets_file", "batch"],
+        conflicts_with_all = ["targets_file", "batch"]
+    )]
     target: Option<String>,
     /// One target per line (same 7 numbers).
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", conflicts_with = "batch")]
     targets_file: Option<PathBuf>,
+    /// Target poses as JSON (one object per line, or an array), solved as one batch
+    /// by the batched multi-seed solver (GPU or its CPU fallback; see docs/gpu-ik.md).
+    #[arg(long, value_name = "FILE")]
+    batch: Option<PathBuf>,
+    /// Solve with the batched multi-seed solver on this backend (default with --batch:
+    /// $TELEOP_GPU_IK_BACKEND, else auto).
+    #[arg(long, value_enum)]
+    backend: Option<BackendChoice>,
     /// Start configuration (single start); without it, multiple random starts.
     #[arg(long, allow_hyphen_values = true)]
     seed: Option<String>,
-    /// Obstacles file (`{"frame": "world", "obstacles": [...]}`).
-    #[arg(long, value_name = "FILE")]
+    /// Obstacles file (`{"frame": "world", "obstacles": [...]}`); not with --batch/--backend.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["batch", "backend"])]
     obstacles: Option<PathBuf>,
     /// Random starts without --seed.
     #[arg(long, default_value_t = 16)]
@@ -99,41 +127,17 @@ pub fn success(out: &IkOutcome) -> bool {
 
 /// Run `teleop ik`.
 pub fn run(args: &IkArgs) -> Result<(), CliError> {
+    if args.batch.is_some() || args.backend.is_some() {
+        return run_batched(args);
+    }
     let obstacles = match &args.obstacles {
         Some(p) => obstacles_file::read(p).map_err(CliError::usage)?,
         None => ObstacleBuffer::new(),
     };
     let loaded = args.robot.load(!obstacles.is_empty())?;
     let model = &loaded.model;
-    let seed = match &args.seed {
-        Some(s) => {
-            let v = parse_numbers(s, "--seed")?;
-            if v.len() != model.dof() {
-                return Err(CliError::usage(format!(
-                    "--seed: got {} values, the chain has {} joints",
-                    v.len(),
-                    model.dof()
-                )));
-            }
-            let mut q = [0.0; MAX_JOINTS];
-            q[..v.len()].copy_from_slice(&v);
-            Some(q)
-        }
-        None => None,
-    };
-    let mut targets = Vec::new();
-    if let Some(t) = &args.target {
-        targets.push(parse_target(t, "--target")?);
-    } else if let Some(path) = &args.targets_file {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| CliError::usage(format!("--targets-file {}: cannot read: {e}", path.display())))?;
-        for (i, line) in text.lines().enumerate() {
-            if line.trim().is_empty() || line.trim_start().starts_with('#') {
-                continue;
-            }
-            targets.push(parse_target(line, &format!("{}:{}", path.display(), i + 1))?);
-        }
-    }
+    let seed = parse_seed(args, model)?;
+    let targets = read_targets(args)?;
     let mut solver = Solver::new(model, SolverConfig::default(), &seed.unwrap_or([0.0; MAX_JOINTS]))
         .map_err(|e| CliError::usage(e.to_string()))?;
     let mut rng = SeedRng::new(1);
@@ -151,6 +155,126 @@ pub fn run(args: &IkArgs) -> Result<(), CliError> {
             "solve_time_us": us,
         });
         writeln!(out, "{line}").map_err(|e| CliError::runtime(e.to_string()))?;
+    }
+    Ok(())
+}
+
+fn parse_seed(args: &IkArgs, model: &RobotModel) -> Result<Option<[f64; MAX_JOINTS]>, CliError> {
+    match &args.seed {
+        Some(s) => {
+            let v = parse_numbers(s, "--seed")?;
+            if v.len() != model.dof() {
+                return Err(CliError::usage(format!(
+                    "--seed: got {} values, the chain has {} joints",
+                    v.len(),
+                    model.dof()
+                )));
+            }
+            let mut q = [0.0; MAX_JOINTS];
+            q[..v.len()].copy_from_slice(&v);
+            Ok(Some(q))
+        }
+        None => Ok(None),
+    }
+}
+
+/// The targets of `--target` or `--targets-file`.
+fn read_targets(args: &IkArgs) -> Result<Vec<Transform>, CliError> {
+    let mut targets = Vec::new();
+    if let Some(t) = &args.target {
+        targets.push(parse_target(t, "--target")?);
+    } else if let Some(path) = &args.targets_file {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| CliError::usage(format!("--targets-file {}: cannot read: {e}", path.display())))?;
+        for (i, line) in text.lines().enumerate() {
+            if line.trim().is_empty() || line.trim_start().starts_with('#') {
+                continue;
+            }
+            targets.push(parse_target(line, &format!("{}:{}", path.display(), i + 1))?);
+        }
+    }
+    Ok(targets)
+}
+
+/// Most targets the batched solver's buffers hold at once; longer lists run
+/// as several batches through the same buffers.
+pub const BATCH_CHUNK: usize = 4096;
+
+/// The reference configuration when none is given: the solver's rest
+/// posture (the Franka ready pose) clamped into the joint limits.
+pub fn default_reference(model: &RobotModel) -> [f64; MAX_JOINTS] {
+    let rest = SolverConfig::default().rest_q;
+    let mut q = [0.0; MAX_JOINTS];
+    for (i, j) in model.joints().iter().enumerate() {
+        q[i] = rest[i].clamp(j.limits.q_min.max(-1e3), j.limits.q_max.min(1e3));
+    }
+    q
+}
+
+/// `teleop ik --batch FILE` / `teleop ik --backend ...`: the batched multi-seed solver.
+fn run_batched(args: &IkArgs) -> Result<(), CliError> {
+    let loaded = args.robot.load(false)?;
+    let model = &loaded.model;
+    let seed = parse_seed(args, model)?;
+    let reference = seed.unwrap_or_else(|| default_reference(model));
+    let mut problems = Vec::new();
+    let mut ids = Vec::new();
+    if let Some(path) = &args.batch {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| CliError::usage(format!("--batch {}: cannot read: {e}", path.display())))?;
+        for t in parse_batch(&text, &path.display().to_string(), model.dof()).map_err(CliError::usage)? {
+            let r = t.reference.or(seed);
+            problems.push(IkProblem { target: t.target, reference: r.unwrap_or(reference), seed: r });
+            ids.push(t.id);
+        }
+    } else {
+        for t in read_targets(args)? {
+            problems.push(IkProblem { target: t, reference, seed });
+            ids.push(None);
+        }
+    }
+    if args.starts == 0 {
+        return Err(CliError::usage("--starts: must be at least 1"));
+    }
+    let choice = BackendChoice::resolve(args.backend).map_err(|e| CliError::usage(e.to_string()))?;
+    let cfg = BatchIkConfig { max_iterations: args.iterations, ..BatchIkConfig::default() };
+    let capacity = Capacity { max_problems: problems.len().min(BATCH_CHUNK), max_seeds: args.starts as usize };
+    let mut solver = BatchIk::new(model, cfg, capacity, choice).map_err(|e| match e {
+        crate::gpu_ik::GpuIkError::BadConfig(_) => CliError::usage(e.to_string()),
+        _ => CliError::runtime(e.to_string()),
+    })?;
+    let (backend, adapter) = (solver.kind().as_str(), solver.adapter());
+    eprintln!("teleop: ik: batched solver on {backend}: {adapter}");
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    for (c, chunk) in problems.chunks(BATCH_CHUNK).enumerate() {
+        let first = c * BATCH_CHUNK;
+        let t0 = Instant::now();
+        let batch = prepare_batch_from(model, chunk, args.starts as usize, 1, first)
+            .map_err(|e| CliError::usage(e.to_string()))?;
+        let answers = solver.solve(&batch).map_err(|e| CliError::runtime(e.to_string()))?;
+        let us = t0.elapsed().as_secs_f64() * 1e6 / chunk.len() as f64;
+        for (i, (a, pr)) in answers.iter().zip(chunk).enumerate() {
+            let v = verify(model, &pr.target, &a.q);
+            let mut line = serde_json::json!({
+                "index": first + i,
+                "q": &a.q[..model.dof()],
+                "success": v.success,
+                "position_error_m": v.position_error_m,
+                "rotation_error_rad": v.rotation_error_rad,
+                "iterations": a.total_iterations,
+                "solve_time_us": us,
+                "seed_index": a.seed_index,
+                "converged_seeds": a.converged_seeds,
+                "seeds": args.starts,
+                "backend": backend,
+                "adapter": adapter,
+            });
+            if let Some(id) = &ids[first + i] {
+                line["id"] = id.clone();
+            }
+            writeln!(out, "{line}").map_err(|e| CliError::runtime(e.to_string()))?;
+        }
     }
     Ok(())
 }

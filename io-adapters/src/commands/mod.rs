@@ -1,6 +1,7 @@
 //! The `teleop` subcommands. Not real-time.
 
 pub mod bench;
+pub mod bench_gpu;
 pub mod calibrate;
 pub mod certify;
 pub mod demo;
