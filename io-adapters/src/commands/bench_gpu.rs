@@ -12,7 +12,9 @@
 //!   both dispatches, readback), over `repeats` batches after one warm-up;
 //!   `cpu_ms_*`: the CPU fallback on the same batch (all cores);
 //!   `speedup = cpu_ms_p50 / gpu_ms_p50`. `null` when no adapter was found
-//!   (`backend` is then `"cpu"`).
+//!   (`backend` is then `"cpu"`). The batch (targets, seeds drawn on the host)
+//!   is prepared once, outside both timings; device and pipeline creation are
+//!   outside too (done once per solver).
 //! * `success_rate_*`: fraction of problems whose chosen answer meets the
 //!   success criteria of `teleop ik`, checked with rt-core's `f64` FK.
 //! * `agreement`: fraction of problems where both backends chose the same

@@ -72,9 +72,9 @@ impl GpuIk {
                 capacity.max_problems, capacity.max_seeds, info.name, limits.max_storage_buffer_binding_size
             )));
         }
-        if limits.max_storage_buffers_per_shader_stage < 5 {
+        if limits.max_storage_buffers_per_shader_stage < 6 {
             return Err(GpuIkError::NoAdapter(format!(
-                "adapter '{}' allows {} storage buffers per stage, the shader needs 5",
+                "adapter '{}' allows {} storage buffers per stage, the shader needs 6",
                 info.name, limits.max_storage_buffers_per_shader_stage
             )));
         }
@@ -103,7 +103,7 @@ impl GpuIk {
             label: Some("gpu-ik bindings"),
             entries: &[
                 entry(0, wgpu::BufferBindingType::Uniform),
-                entry(1, wgpu::BufferBindingType::Uniform),
+                entry(1, ro),
                 entry(2, ro),
                 entry(3, ro),
                 entry(4, ro),
@@ -141,7 +141,7 @@ impl GpuIk {
         let model_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("gpu-ik model"),
             contents: bytemuck::bytes_of(&packed_model),
-            usage: wgpu::BufferUsages::UNIFORM,
+            usage: wgpu::BufferUsages::STORAGE,
         });
         let params_buf = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("gpu-ik params"),

@@ -66,7 +66,7 @@ struct Best {
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<uniform> model: Model;
+@group(0) @binding(1) var<storage, read> model: Model;
 @group(0) @binding(2) var<storage, read> targets: array<Target>;
 @group(0) @binding(3) var<storage, read> seeds: array<Config>;
 @group(0) @binding(4) var<storage, read> refs: array<Config>;

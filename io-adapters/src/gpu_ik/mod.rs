@@ -550,7 +550,8 @@ impl BatchAnswer {
 
 /// The seed choice rule (see the module docs), over one problem's seed
 /// outcomes in seed order. The shader's `choose` is its transcription.
-/// O(seeds x dof), no allocation. `outcomes` must not be empty.
+/// O(seeds x dof); allocates a packed copy of `outcomes`. Panics when
+/// `outcomes` is empty.
 pub fn choose_best(
     outcomes: &[SeedOutcome],
     reference: &[f32; MAX_JOINTS],
