@@ -18,11 +18,13 @@ fi
 # Mesa's lavapipe (a Vulkan driver that runs on the CPU) for the wgpu tests
 # of the batched GPU IK (io-adapters/tests/gpu_ik.rs, cli_gpu_ik.rs); they fail
 # without an adapter unless TELEOP_GPU_TESTS=skip.
-if ! dpkg -s mesa-vulkan-drivers >/dev/null 2>&1; then
+if command -v dpkg >/dev/null && ! dpkg -s mesa-vulkan-drivers >/dev/null 2>&1; then
   sudo=""
   if [ "$(id -u)" != 0 ]; then sudo="sudo"; fi
   $sudo apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq mesa-vulkan-drivers
+elif ! command -v dpkg >/dev/null; then
+  echo "scripts/test.sh: not a Debian system; install Mesa's Vulkan drivers (lavapipe) yourself" >&2
 fi
 
 cargo test --workspace --all-targets
