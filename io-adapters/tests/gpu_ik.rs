@@ -310,3 +310,17 @@ fn the_wgsl_shader_validates_with_naga() {
         assert_eq!(e.workgroup_size, [io_adapters::gpu_ik::WORKGROUP_SIZE, 1, 1]);
     }
 }
+
+#[test]
+fn cpu_answers_do_not_depend_on_the_thread_count() {
+    let m = model();
+    let (problems, _) = reachable(&m, 7, 71);
+    let cap = Capacity { max_problems: 7, max_seeds: 3 };
+    let batch = prepare_batch(&m, &problems, 3, 8).unwrap();
+    let one = CpuIk::with_threads(&m, BatchIkConfig::default(), cap, 1).unwrap().solve(&batch).unwrap();
+    let three = CpuIk::with_threads(&m, BatchIkConfig::default(), cap, 3).unwrap().solve(&batch).unwrap();
+    let many = CpuIk::with_threads(&m, BatchIkConfig::default(), cap, 16).unwrap().solve(&batch).unwrap();
+    assert_eq!(one, three);
+    assert_eq!(one, many);
+    assert!(one.iter().any(|a| a.converged), "a batch of reachable targets converges somewhere");
+}

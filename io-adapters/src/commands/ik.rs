@@ -57,8 +57,8 @@ pub struct IkArgs {
     /// One target per line (same 7 numbers).
     #[arg(long, value_name = "FILE", conflicts_with = "batch")]
     targets_file: Option<PathBuf>,
-    /// Target poses as JSON (one object per line, or an array), solved as one batch
-    /// by the batched multi-seed solver (GPU or its CPU fallback; see docs/gpu-ik.md).
+    /// Target poses as JSON (one object per line, or an array), solved together by the
+    /// batched multi-seed solver (GPU or its CPU fallback; see docs/gpu-ik.md).
     #[arg(long, value_name = "FILE")]
     batch: Option<PathBuf>,
     /// Solve with the batched multi-seed solver on this backend (default with --batch:
@@ -71,10 +71,10 @@ pub struct IkArgs {
     /// Obstacles file (`{"frame": "world", "obstacles": [...]}`); not with --batch/--backend.
     #[arg(long, value_name = "FILE", conflicts_with_all = ["batch", "backend"])]
     obstacles: Option<PathBuf>,
-    /// Random starts without --seed.
+    /// Random starts without --seed; with --batch/--backend, seeds per target (--seed as the first).
     #[arg(long, default_value_t = 16)]
     starts: u32,
-    /// Iterations per start.
+    /// Iterations per start (per seed with --batch/--backend).
     #[arg(long, default_value_t = 60)]
     iterations: u32,
 }
