@@ -324,3 +324,73 @@ fn cpu_answers_do_not_depend_on_the_thread_count() {
     assert_eq!(one, many);
     assert!(one.iter().any(|a| a.converged), "a batch of reachable targets converges somewhere");
 }
+
+/// A 5-DoF chain with odd axes, a fixed joint, a continuous and a prismatic
+/// joint (the same as in tests/kinematics.rs).
+const ODD_AXES_URDF: &str = r#"<?xml version="1.0"?>
+<robot name="odd">
+  <link name="base"/><link name="a"/><link name="b"/><link name="c"/><link name="d"/><link name="e"/><link name="tool"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="a"/>
+    <origin xyz="0.1 0.2 0.3" rpy="0.3 -0.2 0.9"/><axis xyz="0 1 0"/><limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
+  <joint name="fixed1" type="fixed"><parent link="a"/><child link="b"/><origin xyz="0 0 0.25" rpy="1 0 0"/></joint>
+  <joint name="j2" type="continuous"><parent link="b"/><child link="c"/>
+    <origin xyz="0.05 0 0" rpy="0 0 0.4"/><axis xyz="1 1 0"/><limit velocity="1" effort="1"/></joint>
+  <joint name="j3" type="prismatic"><parent link="c"/><child link="d"/>
+    <origin xyz="0 0.1 0" rpy="0 0.5 0"/><axis xyz="0 0 -1"/><limit lower="-0.1" upper="0.3" velocity="0.5" effort="1"/></joint>
+  <joint name="j4" type="revolute"><parent link="d"/><child link="e"/>
+    <origin xyz="0 0 0.1" rpy="0 0 0"/><axis xyz="-1 0 0"/><limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
+  <joint name="j5" type="revolute"><parent link="e"/><child link="tool"/>
+    <origin xyz="0.02 0.03 0.04" rpy="0.1 0.2 0.3"/><axis xyz="0.2 -0.3 0.9"/><limit lower="-2" upper="2" velocity="1" effort="1"/></joint>
+</robot>"#;
+
+#[test]
+fn odd_axes_prismatic_and_continuous_joints_match_rt_core_fk_on_both_backends() {
+    use io_adapters::robot_description::{load_urdf_str, LoadOptions};
+    let m = load_urdf_str(ODD_AXES_URDF, "odd.urdf", &LoadOptions::kinematics("tool")).unwrap().model;
+    assert_eq!(m.dof(), 5);
+    let (lb, ub) = joint_box(&m, 0.02);
+    let mut rng = SeedRng::new(81);
+    let mut kin = Kinematics::new();
+    let mut exact = Vec::new();
+    for _ in 0..16 {
+        let mut q = rng.config(&m);
+        for i in 0..5 {
+            q[i] = q[i].clamp(lb[i], ub[i]);
+        }
+        forward_kinematics(&m, &q, &mut kin);
+        exact.push(IkProblem { target: kin.world_t_tip, reference: q, seed: Some(q) });
+    }
+    // Seeded at the answer, one seed: the f32 FK of both backends must agree with
+    // rt-core's f64 FK to within the convergence tolerance, so no iteration runs.
+    let cap = Capacity { max_problems: 16, max_seeds: 8 };
+    let one = prepare_batch(&m, &exact, 1, 1).unwrap();
+    let mut runs = vec![("cpu", cpu(&m, cap).solve(&one).unwrap())];
+    let mut g = gpu(&m, cap);
+    if let Some(g) = g.as_mut() {
+        runs.push(("gpu", g.solve(&one).unwrap()));
+    }
+    for (who, answers) in &runs {
+        for (a, p) in answers.iter().zip(&exact) {
+            assert!(a.converged && a.total_iterations == 0, "{who}: f32 FK disagrees with f64 FK: {a:?}");
+            assert!(max_abs_diff(&a.q, &p.reference) < 1e-6, "{who}");
+        }
+    }
+    // From random seeds: both backends find answers that rt-core's FK confirms, and agree.
+    let problems: Vec<IkProblem> = exact.iter().map(|p| IkProblem { seed: None, ..*p }).collect();
+    let batch = prepare_batch(&m, &problems, 8, 2).unwrap();
+    let c = cpu(&m, cap).solve(&batch).unwrap();
+    for (a, p) in c.iter().zip(&problems) {
+        assert!(!a.converged || verify(&m, &p.target, &a.q).success, "{a:?}");
+    }
+    let rate = success_rate(&m, &problems, &c);
+    assert!(rate >= 0.75, "CPU success rate {rate} on the odd chain");
+    if let Some(g) = g.as_mut() {
+        let gr = g.solve(&batch).unwrap();
+        assert!((success_rate(&m, &problems, &gr) - rate).abs() <= 0.125, "GPU and CPU success rates differ");
+        let same: Vec<_> = gr.iter().zip(&c).filter(|(a, b)| a.seed_index == b.seed_index).collect();
+        assert!(same.len() >= 14, "same seed for {} of 16", same.len());
+        for (a, b) in same {
+            assert!(max_abs_diff(&a.q, &b.q) <= AGREEMENT_TOLERANCE_RAD, "{a:?} vs {b:?}");
+        }
+    }
+}
