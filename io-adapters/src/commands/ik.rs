@@ -201,7 +201,7 @@ fn read_targets(args: &IkArgs) -> Result<Vec<Transform>, CliError> {
 pub const BATCH_CHUNK: usize = 4096;
 
 /// The reference configuration when none is given: the solver's rest
-/// posture (the Franka ready pose) clamped into the joint limits.
+/// posture (the Franka ready pose) clamped into the joint limits. O(dof), no allocation.
 pub fn default_reference(model: &RobotModel) -> [f64; MAX_JOINTS] {
     let rest = SolverConfig::default().rest_q;
     let mut q = [0.0; MAX_JOINTS];
