@@ -28,6 +28,8 @@ pub enum BenchCommand {
     Ik(IkBenchArgs),
     /// Operator-link latency over loopback ZMQ and WebSocket.
     OperatorLink(super::bench_operator::OperatorBenchArgs),
+    /// Batched multi-seed IK: the GPU (wgpu) against its CPU fallback on one batch.
+    GpuIk(super::bench_gpu::GpuIkBenchArgs),
 }
 
 /// Arguments of `teleop bench solve`.
@@ -78,6 +80,7 @@ pub fn run(cmd: &BenchCommand) -> Result<(), CliError> {
         BenchCommand::Solve(a) => bench_solve(a),
         BenchCommand::Ik(a) => bench_ik(a),
         BenchCommand::OperatorLink(a) => super::bench_operator::run(a),
+        BenchCommand::GpuIk(a) => super::bench_gpu::run(a),
     }
 }
 

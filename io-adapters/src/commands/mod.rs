@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod bench_operator;
+pub mod bench_gpu;
 pub mod calibrate;
 pub mod certify;
 pub mod demo;

@@ -261,7 +261,8 @@ mod tests {
         let mut m = Mapper::new(MappingConfig::default());
         let p = at(0.0, 0.0, 0.0);
         let presses = [false, true, true, false, true, false];
-        let closed: Vec<bool> = presses.iter().map(|&b| m.map(&p, false, false, b, None, false).gripper_closed).collect();
+        let closed: Vec<bool> =
+            presses.iter().map(|&b| m.map(&p, false, false, b, None, false).gripper_closed).collect();
         assert_eq!(closed, [false, true, true, true, false, false]);
     }
 
