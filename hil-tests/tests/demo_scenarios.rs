@@ -13,8 +13,13 @@ use rt_core::solver::{SolverConfig, READY_Q};
 fn run(sc: Scenario, dir: &str) -> io_adapters::demo::ScenarioResult {
     let model = demo_model().unwrap();
     let out = std::env::temp_dir().join(format!("teleop-demo-{dir}-{}", std::process::id()));
-    let cfg =
-        DemoConfig { out, duration_s: None, perception: io_adapters::demo_perception::factory(), progress: false };
+    let cfg = DemoConfig {
+        out,
+        duration_s: None,
+        perception: io_adapters::demo_perception::factory(),
+        progress: false,
+        horizon_knots: None,
+    };
     let r = run_scenario(sc, &model, &cfg).unwrap();
     eprintln!("{}", serde_json::to_string(&r).unwrap());
     // Independent limit check of every recorded command.

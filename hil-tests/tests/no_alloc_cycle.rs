@@ -7,7 +7,7 @@ use io_adapters::bench_scene::{circle_target, obstacle_scene};
 use rt_core::controller::{Controller, UpdateMode};
 use rt_core::math::Transform;
 use rt_core::shaping::ShapingConfig;
-use rt_core::solver::{NoClock, SolverConfig};
+use rt_core::solver::{NoClock, SolverConfig, SolverMode};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -53,14 +53,27 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
+fn horizon_config() -> SolverConfig {
+    SolverConfig { mode: SolverMode::Horizon, ..Default::default() }
+}
+
 #[test]
 fn twenty_thousand_cycles_allocate_nothing() {
+    cycles_allocate_nothing(SolverConfig::default());
+}
+
+#[test]
+fn twenty_thousand_horizon_cycles_allocate_nothing() {
+    cycles_allocate_nothing(horizon_config());
+}
+
+fn cycles_allocate_nothing(cfg: SolverConfig) {
     let m = fr3();
     let q0 = ready();
     let start = tip_pose(&m, &q0);
     let scenes =
         [obstacle_scene(&m, &q0, 0, 0, 1), obstacle_scene(&m, &q0, 8, 6, 2), obstacle_scene(&m, &q0, 64, 6, 3)];
-    let mut ctl = Controller::new(&m, SolverConfig::default(), ShapingConfig::default(), &q0).unwrap();
+    let mut ctl = Controller::new(&m, cfg, ShapingConfig::default(), &q0).unwrap();
     let mut nan_target = start;
     nan_target.pos.x = f64::NAN;
     let mut sink = 0.0;
@@ -93,19 +106,29 @@ impl rt_core::solver::Clock for SometimesLate {
 
 #[test]
 fn hundred_thousand_core_cycles_with_every_input_changing_allocate_nothing() {
+    core_cycles_allocate_nothing(rt_core::control_core::CoreConfig::default(), 100_000);
+}
+
+#[test]
+fn horizon_core_cycles_with_every_input_changing_allocate_nothing() {
+    let cfg = rt_core::control_core::CoreConfig { solver: horizon_config(), ..Default::default() };
+    core_cycles_allocate_nothing(cfg, 30_000);
+}
+
+fn core_cycles_allocate_nothing(cfg: rt_core::control_core::CoreConfig, cycles: u64) {
     use hil_tests::core_sim::CoreSim;
-    use rt_core::control_core::{CoreConfig, RobotState};
+    use rt_core::control_core::RobotState;
     let m = fr3();
     let q0 = ready();
     let start = tip_pose(&m, &q0);
     let scenes =
         [obstacle_scene(&m, &q0, 0, 0, 1), obstacle_scene(&m, &q0, 8, 6, 2), obstacle_scene(&m, &q0, 64, 6, 3)];
-    let mut sim = CoreSim::new(&m, CoreConfig::default(), &q0);
+    let mut sim = CoreSim::new(&m, cfg, &q0);
     sim.record = false;
     let clock = SometimesLate { t: std::cell::Cell::new(0), late: std::cell::Cell::new(false) };
     let mut states = [0u32; 5];
     COUNTING.store(true, Ordering::SeqCst);
-    for k in 0..100_000u64 {
+    for k in 0..cycles {
         let phase = k % 10_000;
         // Operator: engage, move, release (Hold), pause (timeouts -> SafePosture), invalid samples.
         if !(6000..7500).contains(&phase) {

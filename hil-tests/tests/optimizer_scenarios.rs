@@ -7,7 +7,7 @@ use rt_core::geometry::{Box3, Primitive, Sphere};
 use rt_core::math::{Mat3, Transform, Vec3};
 use rt_core::obstacles::{Obstacle, ObstacleBuffer};
 use rt_core::shaping::ShapingConfig;
-use rt_core::solver::SolverConfig;
+use rt_core::solver::{SolverConfig, SolverMode};
 
 fn assert_limits(model: &rt_core::model::RobotModel, tr: &hil_tests::closed_loop::Trace, q0: &[f64]) {
     let peak =
@@ -88,12 +88,21 @@ fn detours_around_a_static_box_and_reaches_the_goal() {
     assert!(clearance(&m, &straight, &obstacles(0.0)) < 0.0, "the box blocks the straight path");
 }
 
+/// What the sweeping-sphere run showed.
+struct SweepFigures {
+    /// First time the tip left the held pose by more than 2 mm, seconds.
+    detour_start_s: f64,
+    min_clearance_m: f64,
+    largest_detour_m: f64,
+    final_error_m: f64,
+    /// Largest joint acceleration of the emitted samples, rad/s^2.
+    peak_acceleration_rad_s2: f64,
+}
+
 /// A sphere sweeps across the arm at 0.3 m/s; the arm keeps clear, then
 /// returns to the commanded pose.
-#[test]
-fn keeps_clear_of_a_sweeping_sphere_and_returns() {
+fn sweeping_sphere(cfg: SolverConfig) -> SweepFigures {
     let m = fr3();
-    let cfg = SolverConfig::default();
     let q0 = ready();
     let start = tip_pose(&m, &q0);
     let hold = Transform::new(start.rot, start.pos);
@@ -106,18 +115,70 @@ fn keeps_clear_of_a_sweeping_sphere_and_returns() {
     let sc = Scenario { q0, duration_s: 7.0, target: &target, obstacles: &obstacles };
     let tr = run(&m, cfg, ShapingConfig::default(), &sc);
     assert_limits(&m, &tr, &q0);
-    let min_c = tr.min_clearance();
-    let max_dev = tr.max_pos_err(0.0, 7.0);
-    let final_err = tr.max_pos_err(6.5, 7.0);
+    let detour_start_s = tr.t.iter().zip(&tr.pos_err).find(|(_, e)| **e > 2e-3).map_or(f64::INFINITY, |(t, _)| *t);
+    let dt = 0.001;
+    let mut peak_acc = 0.0f64;
+    for k in 2..tr.q_cmd.len() {
+        for j in 0..m.dof() {
+            let a = (tr.q_cmd[k][j] - 2.0 * tr.q_cmd[k - 1][j] + tr.q_cmd[k - 2][j]) / (dt * dt);
+            peak_acc = peak_acc.max(a.abs());
+        }
+    }
+    SweepFigures {
+        detour_start_s,
+        min_clearance_m: tr.min_clearance(),
+        largest_detour_m: tr.max_pos_err(0.0, 7.0),
+        final_error_m: tr.max_pos_err(6.5, 7.0),
+        peak_acceleration_rad_s2: peak_acc,
+    }
+}
+
+fn check_sweep(name: &str, cfg: &SolverConfig, f: &SweepFigures) {
     eprintln!(
-        "min clearance {:.4} m, largest detour {:.3} m, error after it passed {:.3} mm",
-        min_c,
-        max_dev,
-        final_err * 1e3
+        "{name}: detour starts at {:.3} s, min clearance {:.4} m, largest detour {:.3} m, error after it passed {:.3} mm, \
+         peak joint acceleration {:.3} rad/s^2",
+        f.detour_start_s,
+        f.min_clearance_m,
+        f.largest_detour_m,
+        f.final_error_m * 1e3,
+        f.peak_acceleration_rad_s2
     );
-    assert!(max_dev > 0.03, "the arm moved out of the way ({max_dev})");
-    assert!(min_c >= cfg.collision_margin_m - 0.001, "clearance {min_c}");
-    assert!(final_err < 0.5e-3, "returned to the commanded pose: {final_err}");
+    assert!(f.largest_detour_m > 0.03, "{name}: the arm moved out of the way ({})", f.largest_detour_m);
+    assert!(f.min_clearance_m >= cfg.collision_margin_m - 0.001, "{name}: clearance {}", f.min_clearance_m);
+    assert!(f.final_error_m < 0.5e-3, "{name}: returned to the commanded pose: {}", f.final_error_m);
+}
+
+#[test]
+fn keeps_clear_of_a_sweeping_sphere_and_returns() {
+    // Single-step mode (the default) and horizon mode, the same weights.
+    let single = SolverConfig::default();
+    let s = sweeping_sphere(single);
+    check_sweep("single-step", &single, &s);
+    let horizon = SolverConfig { mode: SolverMode::Horizon, ..Default::default() };
+    let h = sweeping_sphere(horizon);
+    check_sweep(&format!("horizon H={}", horizon.horizon.knots), &horizon, &h);
+    // The horizon sees the sphere coming: it starts the detour earlier and
+    // keeps more clearance. Peak joint acceleration: in both modes the command
+    // shaper's acceleration law saturates (98 % of the limit) during the
+    // evasion, so the horizon's peak is asserted to be no higher, not lower.
+    assert!(
+        h.detour_start_s < s.detour_start_s - 0.02,
+        "earlier detour: {:.3} s vs {:.3} s",
+        h.detour_start_s,
+        s.detour_start_s
+    );
+    assert!(
+        h.min_clearance_m > s.min_clearance_m + 0.002,
+        "more clearance: {:.4} m vs {:.4} m",
+        h.min_clearance_m,
+        s.min_clearance_m
+    );
+    assert!(
+        h.peak_acceleration_rad_s2 <= s.peak_acceleration_rad_s2 + 1e-6,
+        "peak acceleration no higher: {:.3} vs {:.3} rad/s^2",
+        h.peak_acceleration_rad_s2,
+        s.peak_acceleration_rad_s2
+    );
 }
 
 #[test]

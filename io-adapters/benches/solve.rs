@@ -1,5 +1,6 @@
 //! One full control cycle (solver with all seven costs, warm start, command
-//! shaping) with 0, 8, 32 and 64 obstacle primitives, hot caches. The
+//! shaping) with 0, 8, 32 and 64 obstacle primitives, hot caches; then the
+//! horizon mode with 4, 8 and 16 knots and 64 primitives. The
 //! cold-cache figure inside a real 1 ms loop is `teleop bench solve`.
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use io_adapters::bench_scene::{circle_target, obstacle_scene};
@@ -7,7 +8,7 @@ use rt_core::controller::{Controller, UpdateMode};
 use rt_core::kinematics::{forward_kinematics, Kinematics};
 use rt_core::model::MAX_JOINTS;
 use rt_core::shaping::ShapingConfig;
-use rt_core::solver::{NoClock, SolverConfig, READY_Q};
+use rt_core::solver::{NoClock, SolverConfig, SolverMode, READY_Q};
 
 fn bench(c: &mut Criterion) {
     let model = io_adapters::demo::demo_model().unwrap();
@@ -22,6 +23,25 @@ fn bench(c: &mut Criterion) {
         let mut ctl = Controller::new(&model, SolverConfig::default(), ShapingConfig::default(), &q0).unwrap();
         let mut k = 0u64;
         group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
+            b.iter(|| {
+                k += 1;
+                let target = circle_target(&start, (k % 60_000) as f64 * 1e-3);
+                std::hint::black_box(ctl.update(&model, &target, &obstacles, 1.0, UpdateMode::Track, &NoClock))
+            })
+        });
+    }
+    group.finish();
+    let mut group = c.benchmark_group("control_cycle_horizon_64_obstacles");
+    let obstacles = obstacle_scene(&model, &q0, 64, 6, 42);
+    for h in [4u32, 8, 16] {
+        let cfg = SolverConfig {
+            mode: SolverMode::Horizon,
+            horizon: rt_core::horizon::HorizonConfig { knots: h, ..Default::default() },
+            ..Default::default()
+        };
+        let mut ctl = Controller::new(&model, cfg, ShapingConfig::default(), &q0).unwrap();
+        let mut k = 0u64;
+        group.bench_with_input(BenchmarkId::from_parameter(h), &h, |b, _| {
             b.iter(|| {
                 k += 1;
                 let target = circle_target(&start, (k % 60_000) as f64 * 1e-3);

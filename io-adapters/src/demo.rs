@@ -227,6 +227,8 @@ pub struct DemoConfig {
     pub perception: Option<PerceptionFactory>,
     /// Print progress to stderr.
     pub progress: bool,
+    /// Horizon mode with this many knots (`None`: single-step mode, the default).
+    pub horizon_knots: Option<u32>,
 }
 
 /// The FR3 model the demo runs.
@@ -279,6 +281,11 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
     // This shared VM stalls threads for tens of ms now and then; a real
     // robot PC keeps the 3 ms default.
     core.supervisor.state_timeout_ns = 200_000_000;
+    if let Some(h) = cfg.horizon_knots {
+        core.solver.mode = rt_core::solver::SolverMode::Horizon;
+        core.solver.horizon.knots = h;
+        core.solver.validate().map_err(|e| format!("--horizon: {e}"))?;
+    }
     let session = SessionConfig {
         robot: "fr3".into(),
         model: model.clone(),

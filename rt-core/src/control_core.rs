@@ -235,7 +235,7 @@ impl ControlCore {
     pub fn reset_fault(&mut self, q_measured: &JointVector) -> Option<Transition> {
         let t = self.supervisor.reset()?;
         self.controller.reset(q_measured);
-        self.controller.solver_mut().set_posture(&self.cfg.solver.rest_q, self.cfg.solver.w_posture);
+        self.controller.set_posture(&self.cfg.solver.rest_q, self.cfg.solver.w_posture);
         self.last_cmd = *q_measured;
         forward_kinematics(&self.model, q_measured, &mut self.kin);
         self.hold_target = self.kin.world_t_tip;
@@ -294,9 +294,9 @@ impl ControlCore {
             // (the pose target alone would leave the elbow anywhere).
             if t.to == SupervisorState::SafePosture {
                 let w = self.cfg.solver.w_posture.max(SAFE_POSTURE_WEIGHT);
-                self.controller.solver_mut().set_posture(&self.cfg.safe_q, w);
+                self.controller.set_posture(&self.cfg.safe_q, w);
             } else if t.from == SupervisorState::SafePosture {
-                self.controller.solver_mut().set_posture(&self.cfg.solver.rest_q, self.cfg.solver.w_posture);
+                self.controller.set_posture(&self.cfg.solver.rest_q, self.cfg.solver.w_posture);
             }
         }
         let target = match decision.state {

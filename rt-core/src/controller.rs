@@ -1,14 +1,17 @@
 //! One control update: solver -> command shaping, with the shaper fed the
-//! desired configuration and its velocity. The supervisor decides the mode
+//! desired configuration and its velocity. The solver is the single-step
+//! optimizer or the horizon optimizer ([`SolverConfig::mode`]); either way
+//! its desired configuration goes through the same shaper. The supervisor decides the mode
 //! and the speed scale; this module only computes.
 //!
 //! Wait-free, bounded, no allocation.
 
+use crate::horizon::HorizonSolver;
 use crate::math::Transform;
 use crate::model::{JointVector, RobotModel, MAX_JOINTS};
 use crate::obstacles::ObstacleBuffer;
 use crate::shaping::{CommandShaper, ShapeMode, ShapingConfig};
-use crate::solver::{Clock, ConfigError, SolveReport, SolveStatus, Solver, SolverConfig, StepInput};
+use crate::solver::{Clock, ConfigError, SolveReport, SolveStatus, Solver, SolverConfig, SolverMode, StepInput};
 
 /// Why a controller could not be made.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -55,6 +58,8 @@ pub struct UpdateOutput {
 #[derive(Clone)]
 pub struct Controller {
     solver: Solver,
+    horizon: HorizonSolver,
+    mode: SolverMode,
     shaper: CommandShaper,
     q_des_prev: JointVector,
     dt_s: f64,
@@ -72,10 +77,13 @@ impl Controller {
     ) -> Result<Self, ControllerError> {
         shaping_cfg.validate().map_err(ControllerError::Shaping)?;
         let solver = Solver::new(model, solver_cfg, q_measured).map_err(ControllerError::Solver)?;
+        let horizon = HorizonSolver::new(model, solver_cfg, q_measured).map_err(ControllerError::Solver)?;
         let mut shaper = CommandShaper::new(model, shaping_cfg).ok_or(ControllerError::NoDynamicLimits)?;
         shaper.reset(q_measured);
         Ok(Self {
             solver,
+            horizon,
+            mode: solver_cfg.mode,
             shaper,
             q_des_prev: *q_measured,
             dt_s: shaping_cfg.dt_s,
@@ -100,13 +108,31 @@ impl Controller {
     /// Restart at rest at the measured position; the next command equals it.
     pub fn reset(&mut self, q_measured: &JointVector) {
         self.solver.reset(q_measured);
+        self.horizon.reset(q_measured);
         self.shaper.reset(q_measured);
         self.q_des_prev = *q_measured;
     }
 
-    /// The solver (for warm-start blending).
+    /// The single-step solver (for warm-start blending).
     pub fn solver_mut(&mut self) -> &mut Solver {
         &mut self.solver
+    }
+
+    /// The horizon solver (its plan, for diagnostics).
+    pub fn horizon(&self) -> &HorizonSolver {
+        &self.horizon
+    }
+
+    /// Which optimizer runs.
+    pub fn mode(&self) -> SolverMode {
+        self.mode
+    }
+
+    /// Change the posture term's rest configuration and weight in whichever
+    /// optimizer runs. Wait-free, O(dof).
+    pub fn set_posture(&mut self, rest_q: &JointVector, w_posture: f64) {
+        self.solver.set_posture(rest_q, w_posture);
+        self.horizon.set_posture(rest_q, w_posture);
     }
 
     /// The shaper.
@@ -131,6 +157,7 @@ impl Controller {
                 let q = self.shaper.step(&self.q_des_prev, &[0.0; MAX_JOINTS], ShapeMode::Stop);
                 // Keep the solver's warm start with the arm.
                 self.solver.reset(&q);
+                self.horizon.reset(&q);
                 self.q_des_prev = q;
                 UpdateOutput { q_cmd: q, report: None }
             }
@@ -144,10 +171,18 @@ impl Controller {
                     obstacle_lookahead_s: self.obstacle_lookahead_s,
                 };
                 let t0 = clock.now_ns();
-                let (q_des, mut report) = self.solver.step(model, &input, clock);
+                let (q_des, mut report, budget) = match self.mode {
+                    SolverMode::SingleStep => {
+                        let (q, r) = self.solver.step(model, &input, clock);
+                        (q, r, self.solver.config().time_budget_ns)
+                    }
+                    SolverMode::Horizon => {
+                        let (q, r) = self.horizon.step(model, &input, clock);
+                        (q, r, self.horizon.config().horizon.time_budget_ns)
+                    }
+                };
                 // An overrun is a solve that ended past its budget, whether or not
                 // the solver noticed between iterations.
-                let budget = self.solver.config().time_budget_ns;
                 if budget > 0 && clock.now_ns().saturating_sub(t0) > budget && report.status != SolveStatus::NonFinite {
                     report.status = SolveStatus::TimeBudget;
                 }

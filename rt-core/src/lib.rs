@@ -11,9 +11,11 @@
 #[cfg(any(test, feature = "std"))]
 extern crate std;
 
+pub mod banded;
 pub mod control_core;
 pub mod controller;
 pub mod geometry;
+pub mod horizon;
 pub mod kinematics;
 pub mod math;
 pub mod model;

@@ -38,6 +38,7 @@
 //! extra reach.
 
 use crate::geometry::Primitive;
+use crate::horizon::HorizonConfig;
 use crate::kinematics::{forward_kinematics, sphere_centers, tip_jacobian, Jacobian, Kinematics};
 use crate::math::{so3_left_jacobian_inverse, so3_log, sqrt, Transform, Vec3};
 use crate::model::{JointKind, JointVector, RobotModel, MAX_FRAMES, MAX_JOINTS, MAX_SPHERES};
@@ -109,6 +110,24 @@ pub struct SolverConfig {
     pub time_budget_ns: u64,
     /// Hildreth sweep budget per QP.
     pub qp_sweeps: u32,
+    /// Which optimizer runs each cycle: `single-step` (default: one
+    /// configuration, this struct's weights) or `horizon` (a receding
+    /// horizon of knots with the same weights, see [`crate::horizon`]).
+    pub mode: SolverMode,
+    /// The horizon mode's settings (read only when `mode` is `horizon`).
+    pub horizon: HorizonConfig,
+}
+
+/// Which optimizer the controller runs each cycle.
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "kebab-case"))]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum SolverMode {
+    /// One configuration per cycle ([`Solver::step`]).
+    #[default]
+    SingleStep,
+    /// A receding horizon of knot configurations ([`crate::horizon::HorizonSolver::step`]).
+    Horizon,
 }
 
 /// The Franka "ready" pose, used as the default rest posture.
@@ -153,6 +172,8 @@ impl Default for SolverConfig {
             max_iterations: 4,
             time_budget_ns: 200_000,
             qp_sweeps: 60,
+            mode: SolverMode::SingleStep,
+            horizon: HorizonConfig::default(),
         }
     }
 }
@@ -231,7 +252,7 @@ impl SolverConfig {
                 return Err(ConfigError { field, requirement });
             }
         }
-        Ok(())
+        self.horizon.validate()
     }
 }
 
@@ -456,7 +477,7 @@ pub struct Solver {
 }
 
 /// Bounding sphere (frame coordinates) of each frame's collision spheres.
-fn frame_bounds(model: &RobotModel) -> [(Vec3, f64); MAX_FRAMES] {
+pub(crate) fn frame_bounds(model: &RobotModel) -> [(Vec3, f64); MAX_FRAMES] {
     let mut out = [(Vec3::zeros(), -1.0); MAX_FRAMES];
     for f in 0..=model.dof() {
         let mut sum = Vec3::zeros();
@@ -482,7 +503,7 @@ fn frame_bounds(model: &RobotModel) -> [(Vec3, f64); MAX_FRAMES] {
 /// unit of joint `j < f`, whatever the configuration: the link offsets from
 /// joint `j`'s axis to the frame plus the farthest sphere centre (prismatic
 /// joints: 1, and their travel in between), at most [`MOTION_BOUND_M`].
-fn lever_bounds(model: &RobotModel) -> [[f64; MAX_JOINTS]; MAX_FRAMES] {
+pub(crate) fn lever_bounds(model: &RobotModel) -> [[f64; MAX_JOINTS]; MAX_FRAMES] {
     let n = model.dof();
     let joints = model.joints();
     let mut ext = [0.0f64; MAX_FRAMES];
@@ -515,7 +536,7 @@ fn lever_bounds(model: &RobotModel) -> [[f64; MAX_JOINTS]; MAX_FRAMES] {
 }
 
 /// Sphere indices grouped by frame, and where each frame's group starts.
-fn frame_sphere_lists(model: &RobotModel) -> ([u8; MAX_SPHERES], [u8; MAX_FRAMES + 1]) {
+pub(crate) fn frame_sphere_lists(model: &RobotModel) -> ([u8; MAX_SPHERES], [u8; MAX_FRAMES + 1]) {
     let mut list = [0u8; MAX_SPHERES];
     let mut start = [0u8; MAX_FRAMES + 1];
     let mut k = 0usize;
@@ -723,26 +744,7 @@ impl Solver {
     /// The per-cycle box: inset position limits intersected with the
     /// velocity bound around the command.
     fn cycle_box(&self, model: &RobotModel, input: &StepInput<'_>) -> (VecN, VecN) {
-        let mut lb = VecN::zeros();
-        let mut ub = VecN::zeros();
-        let scale = if input.speed_scale.is_finite() { input.speed_scale.clamp(0.0, 1.0) } else { 0.0 };
-        for (i, j) in model.joints().iter().enumerate() {
-            let reach = j.limits.qd_max * self.cfg.velocity_fraction * scale * self.cfg.lookahead_s;
-            let lo = j.limits.q_min + self.cfg.joint_limit_margin_rad;
-            let hi = j.limits.q_max - self.cfg.joint_limit_margin_rad;
-            let c = input.q_cmd[i];
-            let mut l = (c - reach).max(lo);
-            let mut u = (c + reach).min(hi);
-            if l > u {
-                // The command sits outside the inset limits: allow motion back inside only.
-                let inside = c.clamp(lo, hi);
-                l = c.min(inside);
-                u = c.max(inside);
-            }
-            lb[i] = l;
-            ub[i] = u;
-        }
-        (lb, ub)
+        cycle_box(&self.cfg, model, input.q_cmd, input.speed_scale)
     }
 
     /// Move obstacles along their velocity by the lookahead (prediction),
@@ -1376,9 +1378,34 @@ impl Solver {
     }
 }
 
+/// The per-cycle box: inset position limits intersected with the velocity
+/// bound `V * lookahead_s` around the command. Wait-free, O(dof).
+pub(crate) fn cycle_box(cfg: &SolverConfig, model: &RobotModel, q_cmd: &JointVector, speed_scale: f64) -> (VecN, VecN) {
+    let mut lb = VecN::zeros();
+    let mut ub = VecN::zeros();
+    let scale = if speed_scale.is_finite() { speed_scale.clamp(0.0, 1.0) } else { 0.0 };
+    for (i, j) in model.joints().iter().enumerate() {
+        let reach = j.limits.qd_max * cfg.velocity_fraction * scale * cfg.lookahead_s;
+        let lo = j.limits.q_min + cfg.joint_limit_margin_rad;
+        let hi = j.limits.q_max - cfg.joint_limit_margin_rad;
+        let c = q_cmd[i];
+        let mut l = (c - reach).max(lo);
+        let mut u = (c + reach).min(hi);
+        if l > u {
+            // The command sits outside the inset limits: allow motion back inside only.
+            let inside = c.clamp(lo, hi);
+            l = c.min(inside);
+            u = c.max(inside);
+        }
+        lb[i] = l;
+        ub[i] = u;
+    }
+    (lb, ub)
+}
+
 /// The Yoshikawa manipulability `sqrt(det(J J^T))` of the tip Jacobian, with
 /// the Cholesky factor of `J J^T` (`None` when exactly singular).
-fn manipulability(jac: &Jacobian) -> Option<(Cholesky<f64, nalgebra::Const<6>>, f64)> {
+pub(crate) fn manipulability(jac: &Jacobian) -> Option<(Cholesky<f64, nalgebra::Const<6>>, f64)> {
     let j6: nalgebra::SMatrix<f64, 6, MAX_JOINTS> = *jac;
     let jjt: Matrix6<f64> = j6 * j6.transpose();
     let ch = Cholesky::new(jjt)?;
@@ -1394,7 +1421,7 @@ fn manipulability(jac: &Jacobian) -> Option<(Cholesky<f64, nalgebra::Const<6>>, 
 /// `dm/dq` of the Yoshikawa measure `m = sqrt(det(J J^T))` of the tip
 /// Jacobian, from the analytic derivative of the geometric Jacobian:
 /// `dm/dq_k = m * sum_i P_i . dJ_i/dq_k` with `P_i = (J J^T)^-1 J_i`.
-fn manipulability_gradient(
+pub(crate) fn manipulability_gradient(
     model: &RobotModel,
     kin: &Kinematics,
     jac: &Jacobian,

@@ -4,7 +4,9 @@
 //!   (solver, all seven costs, warm start, command shaping) timed inside a
 //!   real 1 ms loop that sleeps between cycles (absolute-time sleeps), so
 //!   caches are as cold as in deployment. Prints `{"obstacles", "cycles",
-//!   "p50_us", "p99_us", "p999_us", "max_us", ...}`.
+//!   "p50_us", "p99_us", "p999_us", "max_us", ...}`. With `--horizon H` the
+//!   controller runs in horizon mode with `H` knots (the JSON gains
+//!   `"horizon": H`; 0 means single-step).
 //! * `teleop bench ik --targets N --json`: single-pose IK from random seeds
 //!   over random reachable targets; success rate and mean time.
 
@@ -43,6 +45,9 @@ pub struct SolveArgs {
     /// Period, microseconds.
     #[arg(long, default_value_t = 1000)]
     period_us: u64,
+    /// Horizon mode with H knots (2-16); without it, single-step mode.
+    #[arg(long, value_name = "H")]
+    horizon: Option<u32>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -86,8 +91,14 @@ fn bench_solve(a: &SolveArgs) -> Result<(), CliError> {
     let mut q0 = [0.0; MAX_JOINTS];
     q0[..7].copy_from_slice(&READY_Q);
     let obstacles = obstacle_scene(&model, &q0, a.obstacles, a.near.min(a.obstacles.saturating_sub(1)), 42);
-    let mut ctl = Controller::new(&model, SolverConfig::default(), ShapingConfig::default(), &q0)
-        .map_err(|e| CliError::usage(e.to_string()))?;
+    let mut cfg = SolverConfig::default();
+    if let Some(h) = a.horizon {
+        cfg.mode = rt_core::solver::SolverMode::Horizon;
+        cfg.horizon.knots = h;
+        cfg.validate().map_err(|e| CliError::usage(format!("--horizon: {e}")))?;
+    }
+    let mut ctl =
+        Controller::new(&model, cfg, ShapingConfig::default(), &q0).map_err(|e| CliError::usage(e.to_string()))?;
     let mut kin = Kinematics::new();
     forward_kinematics(&model, &q0, &mut kin);
     let start = kin.world_t_tip;
@@ -95,6 +106,8 @@ fn bench_solve(a: &SolveArgs) -> Result<(), CliError> {
     let mut samples = Vec::with_capacity(a.cycles);
     let mut rows = 0u64;
     let mut min_clear = f64::INFINITY;
+    let mut iterations = 0u64;
+    let mut over_budget = 0u64;
     let mut next = monotonic_ns() + period;
     let warmup = 1000;
     for k in 0..(a.cycles + warmup) {
@@ -108,6 +121,8 @@ fn bench_solve(a: &SolveArgs) -> Result<(), CliError> {
             samples.push(dt);
             if let Some(r) = out.report {
                 rows += r.active_rows as u64;
+                iterations += r.iterations as u64;
+                over_budget += (r.status == rt_core::solver::SolveStatus::TimeBudget) as u64;
                 min_clear = min_clear.min(r.min_clearance_m);
             }
         }
@@ -120,6 +135,7 @@ fn bench_solve(a: &SolveArgs) -> Result<(), CliError> {
     let p = percentiles_us(&samples);
     let json = serde_json::json!({
         "obstacles": a.obstacles,
+        "horizon": a.horizon.unwrap_or(0),
         "cycles": samples.len(),
         "p50_us": p.p50,
         "p99_us": p.p99,
@@ -129,12 +145,15 @@ fn bench_solve(a: &SolveArgs) -> Result<(), CliError> {
         "near_obstacles": a.near.min(a.obstacles.saturating_sub(1)),
         "mean_active_rows": rows as f64 / samples.len().max(1) as f64,
         "min_clearance_m": min_clear,
+        "mean_iterations": iterations as f64 / samples.len().max(1) as f64,
+        "time_budget_cycles": over_budget,
     });
     if a.json {
         println!("{json}");
     } else {
         println!(
-            "solve cycle, {} obstacles, {} cycles: p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us",
+            "solve cycle ({}), {} obstacles, {} cycles: p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us",
+            a.horizon.map_or("single-step".to_string(), |h| format!("horizon H={h}")),
             a.obstacles,
             samples.len(),
             p.p50,

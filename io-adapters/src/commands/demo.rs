@@ -27,6 +27,9 @@ pub struct DemoArgs {
     /// Obstacles from ground truth instead of the simulated cameras and perception.
     #[arg(long)]
     ground_truth: bool,
+    /// Run the controller in horizon mode with H knots (2-16); default single-step.
+    #[arg(long, value_name = "H")]
+    horizon: Option<u32>,
 }
 
 /// Run `teleop demo`.
@@ -43,6 +46,14 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
             return Err(CliError::usage(format!("--duration-s: {d} is out of range (0.5, 3600]")));
         }
     }
+    if let Some(h) = args.horizon {
+        if !(2..=rt_core::horizon::MAX_KNOTS as u32).contains(&h) {
+            return Err(CliError::usage(format!(
+                "--horizon: {h} knots is out of range [2, {}]",
+                rt_core::horizon::MAX_KNOTS
+            )));
+        }
+    }
     let model = demo_model().map_err(CliError::runtime)?;
     let perception = if args.ground_truth { None } else { crate::demo_perception::factory() };
     let cfg = DemoConfig {
@@ -50,6 +61,7 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
         duration_s: args.duration_s,
         perception,
         progress: true,
+        horizon_knots: args.horizon,
     };
     let mut results = Vec::new();
     for sc in scenarios {

@@ -1,0 +1,1430 @@
+//! Receding-horizon mode of the optimizer: `H` knot configurations
+//! optimized together every cycle, with obstacles predicted along their
+//! velocity at each knot.
+//!
+//! # Formulation
+//! Knot 0 is the command that is about to go out (`q_cmd`, fixed). The variables are knots `x_1 .. x_H` at times
+//! `t_1 = lookahead_s` (the single-step solution's horizon: knot 1 plays
+//! the role of `q_sol`) and `t_k = t_1 + (k - 1) knot_dt_s`. Every knot
+//! carries the single-step costs with the same weights ([`SolverConfig`]):
+//! pose tracking on the target extrapolated to `t_k` from the operator's
+//! recent motion (held when it pauses), the joint-limit barrier, posture,
+//! manipulability, and collision against the obstacles predicted to
+//! `tau_k = obstacle_lookahead_s + (t_k - t_1)` along their velocity, with
+//! a margin grown by `obstacle_margin_growth_m_per_s * (t_k - t_1)`. Between
+//! knots: the velocity-limit cost on `v_k = (x_k - x_{k-1}) / dt_k`, a small
+//! velocity damping, and smoothness as the finite-difference accelerations
+//! `a_k = (v_{k+1} - v_k) / dt_bar_k` at knots `1 .. H-1`, weighted by their
+//! duration. (The shaper's own velocity is deliberately not in the cost: the
+//! shaper follows knot 1, so tying the plan to it would close a positive
+//! feedback loop.)
+//!
+//! Hard constraints are those of single-step mode, on knot 1: the box (inset
+//! limits and `|x_1 - q_cmd| <= V lookahead_s`) and the collision
+//! velocity-damper rows. Knots 2.. are kept inside the inset limits and
+//! within `V dt_k` of the previous knot by projection; below their grown
+//! margin a barrier (`collision_barrier_scale` times the collision weight)
+//! pushes them out.
+//!
+//! # Solver
+//! Levenberg-Marquardt iterations on the stacked knots. The Gauss-Newton
+//! normal equations are block-pentadiagonal over knots (the accelerations
+//! couple three consecutive knots; every other term is per knot), so they
+//! are factored with [`crate::banded`] in the order `x_H, .., x_2`: what is
+//! left is knot 1's Schur complement, on which the same QP as single-step
+//! mode ([`crate::qp`]) enforces the box and the collision rows; the other
+//! knots follow by back substitution. One iteration costs
+//! `O(H (MAX_JOINTS^3 + spheres + candidates))`: linear in `H`. The warm
+//! start is the previous plan shifted by one cycle. Knot 1 goes to the
+//! command shaper exactly as single-step mode's solution does, so the
+//! emitted samples keep every limit guarantee.
+//!
+//! # Real-time contract
+//! [`HorizonSolver::step`] is wait-free and allocation-free; its work is
+//! bounded by `max_iterations * H * (MAX_JOINTS^3 + spheres + candidates)`
+//! plus one bounded QP per iteration and, when obstacles change or the plan
+//! leaves the broad phase's reach, a broad phase of `H * frames * obstacles`
+//! tests. It checks its time budget between iterations.
+
+use crate::banded::{BandedCholesky, BandedMatrix, MAX_BLOCKS};
+use crate::geometry::Primitive;
+use crate::kinematics::{forward_kinematics, sphere_centers, tip_jacobian, Jacobian, Kinematics};
+use crate::math::{rot_from_axis_angle, so3_left_jacobian_inverse, so3_log, sqrt, Transform, Vec3};
+use crate::model::{JointKind, JointVector, RobotModel, MAX_FRAMES, MAX_JOINTS, MAX_SPHERES};
+use crate::obstacles::{Obstacle, ObstacleBuffer, MAX_OBSTACLES};
+use crate::qp::{self, Duals, MatN, QpStatus, Row, VecN, MAX_ROWS};
+use crate::solver::{
+    cycle_box, frame_bounds, frame_sphere_lists, lever_bounds, manipulability, manipulability_gradient, Clock,
+    ConfigError, SolveReport, SolveStatus, SolverConfig, StepInput,
+};
+
+/// Most knots a horizon has.
+pub const MAX_KNOTS: usize = MAX_BLOCKS;
+
+/// Most (sphere, obstacle) candidate pairs of the horizon's broad phase.
+pub const MAX_HORIZON_CANDIDATES: usize = 512;
+
+/// Extra reach of the broad phase (metres): its candidates serve later
+/// cycles while no knot's points move farther than this from where they
+/// were when it ran.
+const BROAD_PHASE_SLACK_M: f64 = 0.05;
+
+/// An iteration whose accepted step moved no knot's joint by more than this ends the cycle.
+const STEP_TOL_RAD: f64 = 2e-5;
+
+/// Settings of the horizon mode (`[core.solver.horizon]`). Times in seconds.
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(default, deny_unknown_fields))]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HorizonConfig {
+    /// Knots `H` optimized together, in `2..=MAX_KNOTS`.
+    pub knots: u32,
+    /// Spacing of knots 2.. (knot 1 is `lookahead_s` ahead), seconds.
+    pub knot_dt_s: f64,
+    /// Smoothness weight on the knots' accelerations, per (rad/s^2)^2 s.
+    pub w_acceleration: f64,
+    /// Damping of the knots' velocities, per (rad/s)^2 s.
+    pub w_plan_velocity: f64,
+    /// Below a future knot's (grown) hard margin, the collision weight times
+    /// this (default 0: in the sweeping-sphere scenario a stiff barrier on
+    /// future knots slowed the QP and cost clearance at knot 1).
+    pub collision_barrier_scale: f64,
+    /// Growth of the collision margin with the prediction time (m/s): the
+    /// uncertainty of the predicted obstacle positions.
+    pub obstacle_margin_growth_m_per_s: f64,
+    /// At most this far ahead the target is extrapolated, seconds (0: held).
+    pub target_extrapolation_s: f64,
+    /// No new target for this long: the operator paused, the target is held.
+    pub target_hold_after_s: f64,
+    /// Apparent target speeds above this are jumps (held, not extrapolated), m/s.
+    pub target_max_speed_m_per_s: f64,
+    /// Iteration budget per cycle.
+    pub max_iterations: u32,
+    /// Time budget per cycle, nanoseconds (0 = none).
+    pub time_budget_ns: u64,
+}
+
+impl Default for HorizonConfig {
+    fn default() -> Self {
+        Self {
+            knots: 8,
+            knot_dt_s: 0.04,
+            w_acceleration: 0.05,
+            w_plan_velocity: 1.0e-3,
+            collision_barrier_scale: 0.0,
+            obstacle_margin_growth_m_per_s: 0.05,
+            target_extrapolation_s: 0.1,
+            target_hold_after_s: 0.05,
+            target_max_speed_m_per_s: 1.5,
+            max_iterations: 3,
+            time_budget_ns: 400_000,
+        }
+    }
+}
+
+impl HorizonConfig {
+    /// Check every field; the error names it (`horizon.<field>`). Not real-time.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        let checks: [(&'static str, bool, &'static str); 11] = [
+            ("horizon.knots", self.knots >= 2 && self.knots as usize <= MAX_KNOTS, "in [2, 16]"),
+            ("horizon.knot_dt_s", pos(self.knot_dt_s) && self.knot_dt_s <= 0.2, "in (0, 0.2] s"),
+            ("horizon.w_acceleration", nonneg(self.w_acceleration), "finite and >= 0"),
+            ("horizon.w_plan_velocity", nonneg(self.w_plan_velocity), "finite and >= 0"),
+            ("horizon.collision_barrier_scale", nonneg(self.collision_barrier_scale), "finite and >= 0"),
+            (
+                "horizon.obstacle_margin_growth_m_per_s",
+                nonneg(self.obstacle_margin_growth_m_per_s) && self.obstacle_margin_growth_m_per_s <= 1.0,
+                "in [0, 1] m/s",
+            ),
+            (
+                "horizon.target_extrapolation_s",
+                nonneg(self.target_extrapolation_s) && self.target_extrapolation_s <= 1.0,
+                "in [0, 1] s",
+            ),
+            (
+                "horizon.target_hold_after_s",
+                pos(self.target_hold_after_s) && self.target_hold_after_s <= 1.0,
+                "in (0, 1] s",
+            ),
+            ("horizon.target_max_speed_m_per_s", pos(self.target_max_speed_m_per_s), "finite and > 0"),
+            ("horizon.max_iterations", self.max_iterations >= 1 && self.max_iterations <= 100, "in [1, 100]"),
+            ("horizon.time_budget_ns", self.time_budget_ns <= 10_000_000, "at most 10 ms"),
+        ];
+        for (field, ok, requirement) in checks {
+            if !ok {
+                return Err(ConfigError { field, requirement });
+            }
+        }
+        Ok(())
+    }
+
+    /// Time of knot `k` (0 = now, the command going out), seconds, for a
+    /// first knot `lookahead_s` ahead. Wait-free, O(1).
+    pub fn knot_time_s(&self, lookahead_s: f64, k: usize) -> f64 {
+        if k == 0 {
+            0.0
+        } else {
+            lookahead_s + (k - 1) as f64 * self.knot_dt_s
+        }
+    }
+
+    /// How knot `k`'s collision cost predicts obstacles: how far ahead and by
+    /// how much the margin has grown. Knot 1 predicts as single-step mode
+    /// does (`obstacle_lookahead_s`, no growth). Wait-free, O(1).
+    pub fn prediction(&self, lookahead_s: f64, obstacle_lookahead_s: f64, k: usize) -> KnotPrediction {
+        let ahead = (self.knot_time_s(lookahead_s, k) - lookahead_s).max(0.0);
+        KnotPrediction {
+            tau_s: obstacle_lookahead_s.max(0.0) + ahead,
+            margin_growth_m: self.obstacle_margin_growth_m_per_s * ahead,
+        }
+    }
+}
+
+/// Where a knot sees the obstacles.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct KnotPrediction {
+    /// Seconds ahead of the measurement the obstacles are moved along their velocity.
+    pub tau_s: f64,
+    /// How much every obstacle is grown for the uncertainty of that prediction, metres.
+    pub margin_growth_m: f64,
+}
+
+/// The obstacle as knot `p` sees it: moved by `velocity * tau_s`, grown by
+/// `margin_growth_m` (sphere and capsule radii exactly; a box's half extents,
+/// which is at least as conservative). Wait-free, O(1).
+pub fn predict_obstacle(o: &Obstacle, p: &KnotPrediction) -> Primitive {
+    o.primitive.translated(&(o.velocity * p.tau_s)).inflated(p.margin_growth_m)
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct Candidate {
+    sphere: u8,
+    obstacle: u8,
+    /// Bit `k - 1`: the pair may come within reach at knot `k`.
+    knots: u16,
+    /// Lower bound on the (grown) distance at the marked knots when the broad phase ran.
+    lb: f64,
+    /// Knot 1's distance at the cycle's first iterate; NaN until computed.
+    d0: f64,
+}
+
+#[derive(Clone, Copy)]
+struct Eval {
+    cost: f64,
+    violation: f64,
+    /// Per knot (index 1..=H): diagonal block and gradient (halved).
+    h: [MatN; MAX_KNOTS + 1],
+    g: [VecN; MAX_KNOTS + 1],
+    /// `couple[k][m][i]`: Hessian entry between joint `i` of knots `k` and `k + 1 + m`.
+    couple: [[[f64; MAX_JOINTS]; 2]; MAX_KNOTS + 1],
+    rows: [Row; MAX_ROWS],
+    row_dist: [f64; MAX_ROWS],
+    row_key: [u16; MAX_ROWS],
+    n_rows: usize,
+    pos_err: f64,
+    rot_err: f64,
+    min_dist: f64,
+    manip: f64,
+}
+
+impl Eval {
+    fn empty() -> Self {
+        Self {
+            cost: f64::INFINITY,
+            violation: 0.0,
+            h: [MatN::zeros(); MAX_KNOTS + 1],
+            g: [VecN::zeros(); MAX_KNOTS + 1],
+            couple: [[[0.0; MAX_JOINTS]; 2]; MAX_KNOTS + 1],
+            rows: [Row { c: VecN::zeros(), d: 0.0 }; MAX_ROWS],
+            row_dist: [0.0; MAX_ROWS],
+            row_key: [0; MAX_ROWS],
+            n_rows: 0,
+            pos_err: f64::INFINITY,
+            rot_err: f64::INFINITY,
+            min_dist: f64::INFINITY,
+            manip: 0.0,
+        }
+    }
+    fn merit(&self) -> f64 {
+        self.cost + 1.0e8 * self.violation
+    }
+}
+
+/// A linear residual over up to three knots of one joint.
+struct Residual {
+    knots: [usize; 3],
+    coeff: [f64; 3],
+    len: usize,
+    r: f64,
+    w: f64,
+}
+
+/// The horizon optimizer's state: the plan and its warm start, the target
+/// estimate, the broad phase and the factor workspace. A plain fixed-size
+/// value; construct once, then call [`HorizonSolver::step`] every cycle.
+#[derive(Clone)]
+pub struct HorizonSolver {
+    cfg: SolverConfig,
+    n_knots: usize,
+    t: [f64; MAX_KNOTS + 1],
+    pred: [KnotPrediction; MAX_KNOTS + 1],
+    /// `plan[0]`: the command the plan was made from; `plan[1..=H]` the knots.
+    plan: [JointVector; MAX_KNOTS + 1],
+    kin: Kinematics,
+    jac: Jacobian,
+    centres: [Vec3; MAX_SPHERES],
+    centres_first: [Vec3; MAX_SPHERES],
+    frame_bound: [(Vec3, f64); MAX_FRAMES],
+    lever: [[f64; MAX_JOINTS]; MAX_FRAMES],
+    frame_spheres: [u8; MAX_SPHERES],
+    frame_start: [u8; MAX_FRAMES + 1],
+    candidates: [Candidate; MAX_HORIZON_CANDIDATES],
+    n_candidates: usize,
+    candidates_dropped: u32,
+    /// `pair_index[sphere * MAX_OBSTACLES + obstacle]`: candidate index + 1 (0: none).
+    pair_index: [u16; MAX_SPHERES * MAX_OBSTACLES],
+    bp_ref: [JointVector; MAX_KNOTS + 1],
+    bp_valid: bool,
+    obstacles: ObstacleBuffer,
+    obs_dt: f64,
+    obs_valid: bool,
+    evs: [Eval; 2],
+    mat: BandedMatrix,
+    chol: BandedCholesky,
+    duals: Duals,
+    dual_keys: [u16; MAX_ROWS],
+    n_duals: usize,
+    lambda: f64,
+    target: Transform,
+    target_known: bool,
+    target_since_s: f64,
+    target_v: Vec3,
+    target_w: Vec3,
+}
+
+impl HorizonSolver {
+    /// A horizon solver for `model` with `cfg` (its `horizon` section sets
+    /// the horizon), the plan at rest at `q_start`. Validates `cfg`. Not
+    /// real-time (called once).
+    pub fn new(model: &RobotModel, cfg: SolverConfig, q_start: &JointVector) -> Result<Self, ConfigError> {
+        cfg.validate()?;
+        let (frame_spheres, frame_start) = frame_sphere_lists(model);
+        let n_knots = cfg.horizon.knots as usize;
+        let mut t = [0.0; MAX_KNOTS + 1];
+        let mut pred = [KnotPrediction { tau_s: 0.0, margin_growth_m: 0.0 }; MAX_KNOTS + 1];
+        for k in 0..=MAX_KNOTS {
+            t[k] = cfg.horizon.knot_time_s(cfg.lookahead_s, k);
+            pred[k] = cfg.horizon.prediction(cfg.lookahead_s, 0.0, k);
+        }
+        Ok(Self {
+            cfg,
+            n_knots,
+            t,
+            pred,
+            plan: [*q_start; MAX_KNOTS + 1],
+            kin: Kinematics::new(),
+            jac: Jacobian::zeros(),
+            centres: [Vec3::zeros(); MAX_SPHERES],
+            centres_first: [Vec3::zeros(); MAX_SPHERES],
+            frame_bound: frame_bounds(model),
+            lever: lever_bounds(model),
+            frame_spheres,
+            frame_start,
+            candidates: [Candidate::default(); MAX_HORIZON_CANDIDATES],
+            n_candidates: 0,
+            candidates_dropped: 0,
+            pair_index: [0; MAX_SPHERES * MAX_OBSTACLES],
+            bp_ref: [*q_start; MAX_KNOTS + 1],
+            bp_valid: false,
+            obstacles: ObstacleBuffer::new(),
+            obs_dt: f64::NAN,
+            obs_valid: false,
+            evs: [Eval::empty(), Eval::empty()],
+            mat: BandedMatrix::zeros(n_knots),
+            chol: BandedCholesky::new(),
+            duals: Duals::ZERO,
+            dual_keys: [0; MAX_ROWS],
+            n_duals: 0,
+            lambda: cfg.damping,
+            target: Transform::IDENTITY,
+            target_known: false,
+            target_since_s: 0.0,
+            target_v: Vec3::zeros(),
+            target_w: Vec3::zeros(),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SolverConfig {
+        &self.cfg
+    }
+
+    /// Knots in the horizon (`H`).
+    pub fn knots(&self) -> usize {
+        self.n_knots
+    }
+
+    /// The plan: index 0 is the command it was made from, `1..=H` the knots.
+    /// Wait-free, O(1).
+    pub fn plan(&self) -> &[JointVector] {
+        self.plan.get(..=self.n_knots).unwrap_or(&[])
+    }
+
+    /// Knot times (index 0 = now), seconds. Wait-free, O(1).
+    pub fn knot_times_s(&self) -> &[f64] {
+        self.t.get(..=self.n_knots).unwrap_or(&[])
+    }
+
+    /// Restart the plan at rest at `q`. Wait-free, O(H).
+    pub fn reset(&mut self, q: &JointVector) {
+        self.plan = [*q; MAX_KNOTS + 1];
+        self.lambda = self.cfg.damping;
+        self.bp_valid = false;
+        self.target_known = false;
+        self.target_v = Vec3::zeros();
+        self.target_w = Vec3::zeros();
+    }
+
+    /// Change the posture term's rest configuration and weight. Non-finite
+    /// or negative values are ignored. Wait-free, O(dof).
+    pub fn set_posture(&mut self, rest_q: &JointVector, w_posture: f64) {
+        if rest_q.iter().all(|v| v.is_finite()) && w_posture.is_finite() && w_posture >= 0.0 {
+            self.cfg.rest_q = *rest_q;
+            self.cfg.w_posture = w_posture;
+        }
+    }
+
+    /// The target extrapolated `tau_s` ahead from the operator's recent
+    /// motion (held when it paused or jumped). Wait-free, O(1).
+    pub fn target_at(&self, tau_s: f64) -> Transform {
+        let s = tau_s.clamp(0.0, self.cfg.horizon.target_extrapolation_s);
+        let pos = self.target.pos + self.target_v * s;
+        let wn = sqrt(self.target_w.norm_squared());
+        let rot = if wn * s > 1e-12 {
+            rot_from_axis_angle(&(self.target_w / wn), wn * s) * self.target.rot
+        } else {
+            self.target.rot
+        };
+        Transform::new(rot, pos)
+    }
+
+    /// The target's estimated linear velocity, m/s (zero while held).
+    pub fn target_velocity(&self) -> Vec3 {
+        self.target_v
+    }
+
+    /// Update the target's motion estimate with this cycle's target.
+    fn observe_target(&mut self, target: &Transform) {
+        let h = &self.cfg.horizon;
+        if !self.target_known {
+            self.target = *target;
+            self.target_known = true;
+            self.target_since_s = 0.0;
+            self.target_v = Vec3::zeros();
+            self.target_w = Vec3::zeros();
+            return;
+        }
+        self.target_since_s += self.cfg.cycle_s;
+        if target.pos != self.target.pos || target.rot != self.target.rot {
+            let dt = self.target_since_s.max(self.cfg.cycle_s);
+            let v = (target.pos - self.target.pos) / dt;
+            let w = so3_log(&(target.rot * self.target.rot.transpose())) / dt;
+            let ok = v.iter().chain(w.iter()).all(|x| x.is_finite());
+            if ok && v.norm_squared() <= h.target_max_speed_m_per_s * h.target_max_speed_m_per_s {
+                // A light filter: half the new estimate.
+                self.target_v = (self.target_v + v) * 0.5;
+                self.target_w = (self.target_w + w) * 0.5;
+            } else {
+                // A jump (a new goal, a re-grip): hold rather than extrapolate.
+                self.target_v = Vec3::zeros();
+                self.target_w = Vec3::zeros();
+            }
+            self.target = *target;
+            self.target_since_s = 0.0;
+        } else if self.target_since_s > h.target_hold_after_s {
+            self.target_v = Vec3::zeros();
+            self.target_w = Vec3::zeros();
+        }
+    }
+
+    /// One control cycle: shift the plan, iterate, return knot 1 (the
+    /// configuration for the command shaper) and the report (knot 1's
+    /// errors and clearance). Wait-free,
+    /// bounded (see the module docs), no allocation, no panic. On
+    /// [`SolveStatus::NonFinite`] the previous plan is kept.
+    pub fn step(&mut self, model: &RobotModel, input: &StepInput<'_>, clock: &dyn Clock) -> (JointVector, SolveReport) {
+        let t0 = clock.now_ns();
+        let h_n = self.n_knots;
+        self.observe_target(input.target);
+        let (lb, ub) = cycle_box(&self.cfg, model, input.q_cmd, input.speed_scale);
+        let backup = self.plan;
+        self.shift_plan(input.q_cmd);
+        for i in 0..model.dof() {
+            self.plan[1][i] = self.plan[1][i].clamp(lb[i], ub[i]);
+        }
+        self.project(model, input.speed_scale);
+        let changed = self.update_obstacles(input);
+        if changed || !self.bp_valid || !self.plan_covered(model) {
+            self.broad_phase(model);
+        } else {
+            for c in self.candidates[..self.n_candidates].iter_mut() {
+                c.d0 = f64::NAN;
+            }
+        }
+        let mut report = SolveReport {
+            status: SolveStatus::NonFinite,
+            iterations: 0,
+            cost: f64::INFINITY,
+            position_error_m: f64::INFINITY,
+            rotation_error_rad: f64::INFINITY,
+            min_clearance_m: f64::INFINITY,
+            active_rows: 0,
+            candidates_dropped: self.candidates_dropped,
+            manipulability: 0.0,
+        };
+        let mut cur = 0;
+        self.evaluate(model, input.q_cmd, true, cur);
+        if !self.evs[cur].cost.is_finite() {
+            self.plan = backup;
+            report.iterations = 1;
+            return (self.plan[1], report);
+        }
+        let mut status = SolveStatus::IterationBudget;
+        let mut it = 0;
+        while it < self.cfg.horizon.max_iterations {
+            it += 1;
+            // Assemble the banded normal equations, knots in the order H .. 1.
+            let ev = &self.evs[cur];
+            let mut diag_max = 0.0f64;
+            for k in 1..=h_n {
+                diag_max = diag_max.max(ev.h[k].diagonal().amax());
+            }
+            let damp = self.lambda * (1.0 + diag_max);
+            self.mat.n = h_n;
+            let mut rhs = [VecN::zeros(); MAX_BLOCKS];
+            for k in 1..=h_n {
+                let b = h_n - k;
+                let mut d = ev.h[k];
+                for i in 0..MAX_JOINTS {
+                    d[(i, i)] += damp;
+                }
+                self.mat.diag[b] = d;
+                rhs[b] = -ev.g[k];
+                for m in 0..2 {
+                    if b > m {
+                        let mut s = MatN::zeros();
+                        for i in 0..MAX_JOINTS {
+                            s[(i, i)] = ev.couple[k][m][i];
+                        }
+                        self.mat.sub[b][m] = s;
+                    }
+                }
+            }
+            if self.chol.factor(&self.mat, h_n - 1).is_err() {
+                status = SolveStatus::NonFinite;
+                break;
+            }
+            let r = self.chol.forward(&mut rhs);
+            let s = self.chol.schur();
+            let s = (s + s.transpose()) * 0.5;
+            // Knot 1's QP: the same box and rows as single-step mode.
+            let mut dlb = VecN::zeros();
+            let mut dub = VecN::zeros();
+            for i in 0..MAX_JOINTS {
+                dlb[i] = lb[i] - self.plan[1][i];
+                dub[i] = ub[i] - self.plan[1][i];
+            }
+            let mut duals = Duals::ZERO;
+            duals.boxes = self.duals.boxes;
+            for k in 0..ev.n_rows {
+                for m in 0..self.n_duals {
+                    if self.dual_keys[m] == ev.row_key[k] {
+                        duals.rows[k] = self.duals.rows[m];
+                        break;
+                    }
+                }
+            }
+            let mut dx1 = VecN::zeros();
+            let qs = qp::solve_warm(
+                &s,
+                &(-r),
+                &dlb,
+                &dub,
+                &ev.rows[..ev.n_rows],
+                self.cfg.qp_sweeps as usize,
+                &mut dx1,
+                &mut duals,
+            );
+            if qs == QpStatus::Failed {
+                status = SolveStatus::NonFinite;
+                break;
+            }
+            self.duals = duals;
+            self.dual_keys = ev.row_key;
+            self.n_duals = ev.n_rows;
+            self.chol.backward(&mut rhs, &dx1);
+            let merit_old = ev.merit();
+            let accepted_plan = self.plan;
+            let mut step = 0.0f64;
+            for k in 1..=h_n {
+                let dx = rhs[h_n - k];
+                for i in 0..model.dof() {
+                    step = step.max(dx[i].abs());
+                    self.plan[k][i] += dx[i];
+                }
+            }
+            for i in 0..model.dof() {
+                self.plan[1][i] = self.plan[1][i].clamp(lb[i], ub[i]);
+            }
+            self.project(model, input.speed_scale);
+            if !self.plan_covered(model) {
+                // The trial left the candidates' reach: collect them around it.
+                self.broad_phase(model);
+            }
+            self.evaluate(model, input.q_cmd, false, 1 - cur);
+            if !self.evs[1 - cur].cost.is_finite() {
+                self.plan = accepted_plan;
+                status = SolveStatus::NonFinite;
+                break;
+            }
+            let accepted = self.evs[1 - cur].merit() <= merit_old;
+            if accepted {
+                cur = 1 - cur;
+                self.lambda = (self.lambda * 0.3).max(1e-9);
+            } else {
+                self.plan = accepted_plan;
+                self.lambda = (self.lambda * 8.0).min(1e3);
+            }
+            if step < 1e-10 || (accepted && step < STEP_TOL_RAD) {
+                status = SolveStatus::Converged;
+                break;
+            }
+            let budget = self.cfg.horizon.time_budget_ns;
+            if budget > 0 && clock.now_ns().saturating_sub(t0) >= budget {
+                status = SolveStatus::TimeBudget;
+                break;
+            }
+        }
+        if status == SolveStatus::NonFinite {
+            self.plan = backup;
+            report.iterations = it.max(1);
+            return (self.plan[1], report);
+        }
+        let ev = &self.evs[cur];
+        report.status = status;
+        report.iterations = it;
+        report.cost = ev.cost;
+        report.position_error_m = ev.pos_err;
+        report.rotation_error_rad = ev.rot_err;
+        report.min_clearance_m = ev.min_dist;
+        report.active_rows = ev.n_rows as u32;
+        report.candidates_dropped = self.candidates_dropped;
+        report.manipulability = ev.manip;
+        (self.plan[1], report)
+    }
+
+    /// The warm start: the previous plan one cycle later (linear between
+    /// knots, the last knot held), anchored at the new command.
+    fn shift_plan(&mut self, q_cmd: &JointVector) {
+        let h_n = self.n_knots;
+        let old = self.plan;
+        let dt = self.cfg.cycle_s;
+        for k in 1..=h_n {
+            let tau = self.t[k] + dt;
+            let mut j = 0;
+            while j < h_n && self.t[j + 1] < tau {
+                j += 1;
+            }
+            if j >= h_n {
+                self.plan[k] = old[h_n];
+            } else {
+                let (ta, tb) = (self.t[j], self.t[j + 1]);
+                let a = if tb > ta { ((tau - ta) / (tb - ta)).clamp(0.0, 1.0) } else { 1.0 };
+                for i in 0..MAX_JOINTS {
+                    self.plan[k][i] = old[j][i] + a * (old[j + 1][i] - old[j][i]);
+                }
+            }
+        }
+        self.plan[0] = *q_cmd;
+    }
+
+    /// Knots 2..: inside the inset limits and within the planning velocity of the previous knot.
+    fn project(&mut self, model: &RobotModel, speed_scale: f64) {
+        let scale = if speed_scale.is_finite() { speed_scale.clamp(0.0, 1.0) } else { 0.0 };
+        let m = self.cfg.joint_limit_margin_rad;
+        for k in 2..=self.n_knots {
+            let dt = self.t[k] - self.t[k - 1];
+            for (i, j) in model.joints().iter().enumerate() {
+                let reach = j.limits.qd_max * self.cfg.velocity_fraction * scale * dt;
+                let prev = self.plan[k - 1][i];
+                let mut x = self.plan[k][i].clamp(prev - reach, prev + reach);
+                let lo = j.limits.q_min + m;
+                let hi = j.limits.q_max - m;
+                if lo <= hi {
+                    x = x.clamp(lo, hi);
+                }
+                self.plan[k][i] = x;
+            }
+        }
+    }
+
+    /// Take this cycle's obstacles; returns whether they (or their lookahead) changed.
+    fn update_obstacles(&mut self, input: &StepInput<'_>) -> bool {
+        let dt = if input.obstacle_lookahead_s.is_finite() { input.obstacle_lookahead_s.max(0.0) } else { 0.0 };
+        if self.obs_valid
+            && self.obs_dt.to_bits() == dt.to_bits()
+            && self.obstacles.frame == input.obstacles.frame
+            && self.obstacles.as_slice() == input.obstacles.as_slice()
+        {
+            return false;
+        }
+        self.obstacles = *input.obstacles;
+        self.obs_dt = dt;
+        self.obs_valid = true;
+        for k in 0..=MAX_KNOTS {
+            self.pred[k] = self.cfg.horizon.prediction(self.cfg.lookahead_s, dt, k);
+        }
+        true
+    }
+
+    /// How far each frame's points of knot `k` may have moved since the broad phase.
+    fn moved(&self, model: &RobotModel, k: usize, q: &JointVector) -> [f64; MAX_FRAMES] {
+        let n = model.dof();
+        let mut dq = [0.0f64; MAX_JOINTS];
+        for i in 0..n {
+            dq[i] = (q[i] - self.bp_ref[k][i]).abs();
+        }
+        let mut mv = [0.0f64; MAX_FRAMES];
+        for f in 1..=n {
+            let mut a = 0.0;
+            for j in 0..f {
+                a += self.lever[f][j] * dq[j];
+            }
+            mv[f] = a;
+        }
+        mv
+    }
+
+    /// Whether every knot stays within the broad phase's slack of where it was.
+    fn plan_covered(&self, model: &RobotModel) -> bool {
+        if !self.bp_valid {
+            return false;
+        }
+        for k in 1..=self.n_knots {
+            let mv = self.moved(model, k, &self.plan[k]);
+            if mv.iter().any(|m| *m > BROAD_PHASE_SLACK_M) {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// Collect (sphere, obstacle) pairs within the influence distance plus
+    /// the slack at some knot of the current plan, obstacles as each knot
+    /// predicts them.
+    fn broad_phase(&mut self, model: &RobotModel) {
+        for c in self.candidates[..self.n_candidates].iter() {
+            let idx = c.sphere as usize * MAX_OBSTACLES + c.obstacle as usize;
+            if let Some(p) = self.pair_index.get_mut(idx) {
+                *p = 0;
+            }
+        }
+        self.n_candidates = 0;
+        self.candidates_dropped = 0;
+        self.bp_ref = self.plan;
+        self.bp_valid = true;
+        let n_obs = self.obstacles.len();
+        if n_obs == 0 || model.spheres().is_empty() {
+            return;
+        }
+        let reach = self.cfg.collision_influence_m + BROAD_PHASE_SLACK_M;
+        let mut obs_bounds = [(Vec3::zeros(), -1.0f64); MAX_OBSTACLES];
+        for (o, b) in self.obstacles.as_slice().iter().zip(obs_bounds.iter_mut()) {
+            if let Some(s) = o.primitive.bounding_sphere() {
+                *b = s;
+            }
+        }
+        for k in 1..=self.n_knots {
+            let q = self.plan[k];
+            forward_kinematics(model, &q, &mut self.kin);
+            sphere_centers(model, &self.kin, &mut self.centres);
+            let pred = self.pred[k];
+            for f in 1..=model.dof() {
+                let (c_local, r_frame) = self.frame_bound[f];
+                if r_frame < 0.0 {
+                    continue;
+                }
+                let c_frame = self.kin.world_t_frame[f].transform_point(&c_local);
+                let (g0, g1) = (self.frame_start[f] as usize, self.frame_start[f + 1] as usize);
+                for (oi, o) in self.obstacles.as_slice().iter().enumerate() {
+                    let off = o.velocity * pred.tau_s;
+                    let is_half = matches!(o.primitive, Primitive::HalfSpace(_));
+                    let (oc, or) = obs_bounds[oi];
+                    if is_half {
+                        if f <= 1 {
+                            continue;
+                        }
+                    } else {
+                        let lim = reach + pred.margin_growth_m + or + r_frame;
+                        if (oc + off - c_frame).norm_squared() > lim * lim {
+                            continue;
+                        }
+                    }
+                    for gi in g0..g1 {
+                        let si = self.frame_spheres[gi] as usize;
+                        let s = &model.spheres()[si];
+                        let p = self.centres[si] - off;
+                        let lb = if is_half {
+                            o.primitive.distance_to_sphere(&p, s.radius).distance
+                        } else {
+                            let d2 = (oc - p).norm_squared();
+                            let lim = reach + pred.margin_growth_m + or + s.radius;
+                            if d2 > lim * lim {
+                                continue;
+                            }
+                            sqrt(d2) - or - s.radius
+                        } - pred.margin_growth_m;
+                        if lb.is_nan() || lb > reach {
+                            continue;
+                        }
+                        let idx = si * MAX_OBSTACLES + oi;
+                        let Some(slot) = self.pair_index.get(idx).copied() else { continue };
+                        if slot > 0 {
+                            let c = &mut self.candidates[slot as usize - 1];
+                            c.knots |= 1 << (k - 1);
+                            c.lb = c.lb.min(lb);
+                        } else if self.n_candidates < MAX_HORIZON_CANDIDATES {
+                            self.candidates[self.n_candidates] = Candidate {
+                                sphere: si as u8,
+                                obstacle: oi as u8,
+                                knots: 1 << (k - 1),
+                                lb,
+                                d0: f64::NAN,
+                            };
+                            self.n_candidates += 1;
+                            self.pair_index[idx] = self.n_candidates as u16;
+                        } else {
+                            self.candidates_dropped += 1;
+                        }
+                    }
+                }
+            }
+        }
+        // Too many pairs: the reach is not guaranteed; rebuild next cycle.
+        self.bp_valid = self.candidates_dropped == 0;
+    }
+
+    /// Costs, gradients, the banded Gauss-Newton Hessian and knot 1's rows
+    /// at the current plan.
+    fn evaluate(&mut self, model: &RobotModel, q_cmd: &JointVector, first: bool, which: usize) {
+        let n = model.dof();
+        let h_n = self.n_knots;
+        let cfg = self.cfg;
+        let mut ev = Eval::empty();
+        ev.cost = 0.0;
+        let mut cost = 0.0;
+        for k in 1..=h_n {
+            let q = self.plan[k];
+            let cost_before = cost;
+            forward_kinematics(model, &q, &mut self.kin);
+            tip_jacobian(model, &self.kin, &mut self.jac);
+            let mut h = MatN::zeros();
+            let mut g = VecN::zeros();
+            for i in n..MAX_JOINTS {
+                h[(i, i)] = 1.0;
+            }
+            // 1. Pose tracking on the extrapolated target.
+            let target = self.target_at(self.t[k]);
+            let tip = &self.kin.world_t_tip;
+            let e_p = tip.pos - target.pos;
+            let e_r = so3_log(&(tip.rot * target.rot.transpose()));
+            let jl_inv = so3_left_jacobian_inverse(&e_r);
+            let jv = self.jac.fixed_rows::<3>(0).into_owned();
+            let jw = jl_inv * self.jac.fixed_rows::<3>(3);
+            h += jv.transpose() * jv * cfg.w_position + jw.transpose() * jw * cfg.w_orientation;
+            g += jv.transpose() * e_p * cfg.w_position + jw.transpose() * e_r * cfg.w_orientation;
+            cost += cfg.w_position * e_p.norm_squared() + cfg.w_orientation * e_r.norm_squared();
+            if k == 1 {
+                ev.pos_err = e_p.norm();
+                ev.rot_err = e_r.norm();
+            }
+            // 2. Joint-limit barrier, 4. posture.
+            for (i, joint) in model.joints().iter().enumerate() {
+                let qi = q[i];
+                if joint.kind != JointKind::Continuous {
+                    let z = cfg.joint_limit_zone_rad;
+                    let lo = joint.limits.q_min + cfg.joint_limit_margin_rad + z;
+                    let hi = joint.limits.q_max - cfg.joint_limit_margin_rad - z;
+                    let w = cfg.w_joint_limit / (z * z);
+                    if qi < lo {
+                        let r = lo - qi;
+                        cost += w * r * r;
+                        h[(i, i)] += w;
+                        g[i] -= w * r;
+                    } else if qi > hi {
+                        let r = qi - hi;
+                        cost += w * r * r;
+                        h[(i, i)] += w;
+                        g[i] += w * r;
+                    }
+                }
+                let rp = qi - cfg.rest_q[i];
+                cost += cfg.w_posture * rp * rp;
+                h[(i, i)] += cfg.w_posture;
+                g[i] += cfg.w_posture * rp;
+            }
+            // 6. Manipulability.
+            if let Some((ch, m)) = manipulability(&self.jac) {
+                if k == 1 {
+                    ev.manip = m;
+                }
+                if cfg.w_manipulability > 0.0 && m < cfg.manipulability_threshold {
+                    let inv_m = 1.0 / m.max(1e-9);
+                    let r = inv_m - 1.0 / cfg.manipulability_threshold;
+                    let mut dm = [0.0; MAX_JOINTS];
+                    manipulability_gradient(model, &self.kin, &self.jac, &ch, m, &mut dm);
+                    cost += cfg.w_manipulability * r * r;
+                    let mut row = VecN::zeros();
+                    for j in 0..n {
+                        row[j] = -dm[j] * inv_m * inv_m;
+                    }
+                    h += row * row.transpose() * cfg.w_manipulability;
+                    g += row * (cfg.w_manipulability * r);
+                }
+            }
+            // 7. Collision against the obstacles predicted for this knot.
+            if self.n_candidates > 0 {
+                let c = self.collision(model, k, &q, first, &mut ev, &mut h, &mut g);
+                if !c.is_finite() {
+                    self.evs[which].cost = f64::NAN;
+                    return;
+                }
+                cost += c;
+            }
+            // The running costs as a quadrature over time: each knot weighs
+            // its interval (knot 1, `lookahead_s` after the command, less).
+            let wk = (self.t[k] - self.t[k - 1]) / cfg.horizon.knot_dt_s;
+            cost = cost_before + wk * (cost - cost_before);
+            h *= wk;
+            g *= wk;
+            for i in n..MAX_JOINTS {
+                h[(i, i)] = 1.0;
+            }
+            ev.h[k] = h;
+            ev.g[k] = g;
+        }
+        // Terms between knots, per joint: 3. velocity limits (and damping), 5. smoothness.
+        for (i, joint) in model.joints().iter().enumerate() {
+            let v_plan = joint.limits.qd_max * cfg.velocity_fraction;
+            let x = |k: usize| if k == 0 { q_cmd[i] } else { self.plan[k][i] };
+            for k in 1..=h_n {
+                let dt = self.t[k] - self.t[k - 1];
+                let v = (x(k) - x(k - 1)) / dt;
+                let over = v.abs() - cfg.velocity_soft_fraction * v_plan;
+                if over > 0.0 {
+                    let s = if v < 0.0 { -1.0 } else { 1.0 };
+                    let res = Residual {
+                        knots: [k - 1, k, 0],
+                        coeff: [-s / dt, s / dt, 0.0],
+                        len: 2,
+                        r: over,
+                        w: cfg.w_velocity,
+                    };
+                    cost += add_residual(&mut ev, i, &res);
+                }
+                let w_v = cfg.horizon.w_plan_velocity * dt;
+                if w_v > 0.0 {
+                    let res =
+                        Residual { knots: [k - 1, k, 0], coeff: [-1.0 / dt, 1.0 / dt, 0.0], len: 2, r: v, w: w_v };
+                    cost += add_residual(&mut ev, i, &res);
+                }
+            }
+            let w_a = cfg.horizon.w_acceleration;
+            if w_a > 0.0 {
+                for k in 1..h_n {
+                    let da = self.t[k] - self.t[k - 1];
+                    let db = self.t[k + 1] - self.t[k];
+                    let bar = 0.5 * (da + db);
+                    let a = ((x(k + 1) - x(k)) / db - (x(k) - x(k - 1)) / da) / bar;
+                    let res = Residual {
+                        knots: [k - 1, k, k + 1],
+                        coeff: [1.0 / (da * bar), -(1.0 / da + 1.0 / db) / bar, 1.0 / (db * bar)],
+                        len: 3,
+                        r: a,
+                        w: w_a * bar,
+                    };
+                    cost += add_residual(&mut ev, i, &res);
+                }
+            }
+        }
+        let finite = cost.is_finite() && (1..=h_n).all(|k| ev.g[k].iter().all(|v| v.is_finite()));
+        ev.cost = if finite { cost } else { f64::NAN };
+        self.evs[which] = ev;
+    }
+
+    /// Knot `k`'s collision terms into `h`, `g` (and, for knot 1, the hard
+    /// rows, the violation and the clearance into `ev`); returns their cost
+    /// (NaN on a non-finite distance).
+    #[allow(clippy::too_many_arguments)]
+    fn collision(
+        &mut self,
+        model: &RobotModel,
+        k: usize,
+        q: &JointVector,
+        first: bool,
+        ev: &mut Eval,
+        h: &mut MatN,
+        g: &mut VecN,
+    ) -> f64 {
+        let cfg = &self.cfg;
+        let n = model.dof();
+        let bit = 1u16 << (k - 1);
+        sphere_centers(model, &self.kin, &mut self.centres);
+        if k == 1 && first {
+            self.centres_first = self.centres;
+        }
+        let mv = self.moved(model, k, q);
+        let infl = cfg.collision_influence_m;
+        let d_hard = cfg.collision_margin_m + cfg.collision_buffer_m;
+        let rate = cfg.collision_damper_rate_per_s * cfg.cycle_s;
+        let w_c = cfg.w_collision;
+        let w_b = w_c * cfg.horizon.collision_barrier_scale;
+        let pred = self.pred[k];
+        let spheres = model.spheres();
+        let obstacles = self.obstacles.as_slice();
+        let mut cost = 0.0;
+        let mut skipped_min = f64::INFINITY;
+        let mut twist_ready = false;
+        let mut z = [Vec3::zeros(); MAX_JOINTS];
+        let mut o_pos = [Vec3::zeros(); MAX_JOINTS];
+        let mut prismatic = [false; MAX_JOINTS];
+        for ci in 0..self.n_candidates {
+            let c = self.candidates[ci];
+            if c.knots & bit == 0 {
+                continue;
+            }
+            let s = &spheres[c.sphere as usize];
+            let fr = (s.frame as usize).min(MAX_FRAMES - 1);
+            let bound = c.lb - mv[fr];
+            if bound >= infl {
+                skipped_min = skipped_min.min(bound);
+                continue;
+            }
+            let Some(o) = obstacles.get(c.obstacle as usize) else { continue };
+            let off = o.velocity * pred.tau_s;
+            let p = self.centres[c.sphere as usize];
+            let sd = o.primitive.distance_to_sphere(&(p - off), s.radius);
+            let d = sd.distance - pred.margin_growth_m;
+            if !d.is_finite() {
+                return f64::NAN;
+            }
+            if k == 1 {
+                ev.min_dist = ev.min_dist.min(d);
+            }
+            if d >= infl {
+                continue;
+            }
+            if !twist_ready {
+                for (j, joint) in model.joints().iter().enumerate() {
+                    let f = &self.kin.world_t_frame[j + 1];
+                    z[j] = f.rot.column(2).into_owned();
+                    o_pos[j] = f.pos;
+                    prismatic[j] = joint.kind == JointKind::Prismatic;
+                }
+                twist_ready = true;
+            }
+            // d's gradient: u . (z_j x (p - o_j)) (revolute), u . z_j (prismatic), joints before the frame.
+            let u = sd.gradient;
+            let mut a = VecN::zeros();
+            for j in 0..fr.min(n) {
+                a[j] = if prismatic[j] { u.dot(&z[j]) } else { u.dot(&z[j].cross(&(p - o_pos[j]))) };
+            }
+            let r = infl - d;
+            cost += w_c * r * r;
+            *h += a * a.transpose() * w_c;
+            *g -= a * (w_c * r);
+            if k >= 2 && d < d_hard && w_b > 0.0 {
+                let rb = d_hard - d;
+                cost += w_b * rb * rb;
+                *h += a * a.transpose() * w_b;
+                *g -= a * (w_b * rb);
+            }
+            if k == 1 {
+                let d0 = if first {
+                    self.candidates[ci].d0 = d;
+                    d
+                } else if c.d0.is_nan() {
+                    let d0 = o
+                        .primitive
+                        .distance_to_sphere(&(self.centres_first[c.sphere as usize] - off), s.radius)
+                        .distance
+                        - pred.margin_growth_m;
+                    self.candidates[ci].d0 = d0;
+                    d0
+                } else {
+                    c.d0
+                };
+                if d < d_hard {
+                    ev.violation += d_hard - d;
+                }
+                let d_req = if d0 >= d_hard {
+                    d0 - rate * (d0 - d_hard)
+                } else {
+                    d0 + (d_hard - d0).min(cfg.collision_push_max_m)
+                };
+                let key = ((s.frame as u16) << 8) | c.obstacle as u16;
+                let mut slot = None;
+                let mut placed = false;
+                for m in 0..ev.n_rows {
+                    if ev.row_key[m] == key {
+                        if d < ev.row_dist[m] {
+                            slot = Some(m);
+                        }
+                        placed = true;
+                        break;
+                    }
+                }
+                if !placed {
+                    if ev.n_rows < MAX_ROWS {
+                        slot = Some(ev.n_rows);
+                        ev.n_rows += 1;
+                    } else {
+                        let mut far = 0;
+                        for m in 1..ev.n_rows {
+                            if ev.row_dist[m] > ev.row_dist[far] {
+                                far = m;
+                            }
+                        }
+                        if d < ev.row_dist[far] {
+                            slot = Some(far);
+                        }
+                    }
+                }
+                if let Some(m) = slot {
+                    ev.rows[m] = Row { c: a, d: d_req - d };
+                    ev.row_dist[m] = d;
+                    ev.row_key[m] = key;
+                }
+            }
+        }
+        // Knot 1's reported clearance stays exact among the candidates.
+        if k == 1 && skipped_min < ev.min_dist {
+            for ci in 0..self.n_candidates {
+                let c = self.candidates[ci];
+                if c.knots & bit == 0 {
+                    continue;
+                }
+                let s = &spheres[c.sphere as usize];
+                let fr = (s.frame as usize).min(MAX_FRAMES - 1);
+                let bound = c.lb - mv[fr];
+                if bound < infl || bound >= ev.min_dist {
+                    continue;
+                }
+                let Some(o) = obstacles.get(c.obstacle as usize) else { continue };
+                let off = o.velocity * pred.tau_s;
+                let d = o.primitive.distance_to_sphere(&(self.centres[c.sphere as usize] - off), s.radius).distance
+                    - pred.margin_growth_m;
+                ev.min_dist = ev.min_dist.min(d);
+            }
+        }
+        cost
+    }
+}
+
+/// Add `w r^2` of a residual linear in up to three knots of joint `i`
+/// (knot 0 is fixed) to the gradient, the diagonal blocks and the
+/// couplings; returns its cost.
+fn add_residual(ev: &mut Eval, i: usize, res: &Residual) -> f64 {
+    let wr = res.w * res.r;
+    for p in 0..res.len {
+        let kp = res.knots[p];
+        if kp == 0 {
+            continue;
+        }
+        ev.g[kp][i] += wr * res.coeff[p];
+        for q in 0..=p {
+            let kq = res.knots[q];
+            if kq == 0 {
+                continue;
+            }
+            let v = res.w * res.coeff[p] * res.coeff[q];
+            if kp == kq {
+                ev.h[kp][(i, i)] += if p == q { v } else { 2.0 * v };
+            } else {
+                let (lo, hi) = if kp < kq { (kp, kq) } else { (kq, kp) };
+                let m = hi - lo - 1;
+                if m < 2 {
+                    ev.couple[lo][m][i] += v;
+                }
+            }
+        }
+    }
+    res.w * res.r * res.r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::{Capsule, Sphere};
+    use crate::model::{JointLimits, RobotModelBuilder};
+    use crate::solver::{NoClock, Solver, SolverMode};
+    use core::f64::consts::{FRAC_PI_2, FRAC_PI_4};
+
+    /// The FR3 chain (Franka's kinematic parameters and FR3 limits), no collision spheres.
+    fn fr3_like() -> RobotModel {
+        let origins: [([f64; 3], [f64; 3]); 7] = [
+            ([0.0, 0.0, 0.333], [0.0, 0.0, 0.0]),
+            ([0.0, 0.0, 0.0], [-FRAC_PI_2, 0.0, 0.0]),
+            ([0.0, -0.316, 0.0], [FRAC_PI_2, 0.0, 0.0]),
+            ([0.0825, 0.0, 0.0], [FRAC_PI_2, 0.0, 0.0]),
+            ([-0.0825, 0.384, 0.0], [-FRAC_PI_2, 0.0, 0.0]),
+            ([0.0, 0.0, 0.0], [FRAC_PI_2, 0.0, 0.0]),
+            ([0.088, 0.0, 0.0], [FRAC_PI_2, 0.0, 0.0]),
+        ];
+        let q_min = [-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159];
+        let q_max = [2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159];
+        let qd = [2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26];
+        let names = [("j1", "l1"), ("j2", "l2"), ("j3", "l3"), ("j4", "l4"), ("j5", "l5"), ("j6", "l6"), ("j7", "l7")];
+        let mut b = RobotModelBuilder::new("base").unwrap();
+        for i in 0..7 {
+            let lim = JointLimits { q_min: q_min[i], q_max: q_max[i], qd_max: qd[i], qdd_max: 10.0, jerk_max: 5000.0 };
+            let (xyz, rpy) = origins[i];
+            b.add_joint(names[i].0, JointKind::Revolute, Transform::from_xyz_rpy(xyz, rpy), Vec3::z(), lim, names[i].1)
+                .unwrap();
+        }
+        b.add_fixed("tcp", Transform::from_xyz_rpy([0.0, 0.0, 0.107 + 0.1034], [0.0, 0.0, -FRAC_PI_4]), "tcp").unwrap();
+        b.build().unwrap()
+    }
+
+    fn cfg_h(knots: u32) -> SolverConfig {
+        SolverConfig {
+            mode: SolverMode::Horizon,
+            horizon: HorizonConfig { knots, ..Default::default() },
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn config_validation_names_the_field() {
+        let mut c = HorizonConfig::default();
+        assert_eq!(c.validate(), Ok(()));
+        c.knots = 1;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.knots");
+        c.knots = 17;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.knots");
+        c.knots = 16;
+        assert_eq!(c.validate(), Ok(()));
+        c.knot_dt_s = 0.0;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.knot_dt_s");
+        c.knot_dt_s = f64::NAN;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.knot_dt_s");
+        c = HorizonConfig::default();
+        c.w_acceleration = f64::INFINITY;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.w_acceleration");
+        c = HorizonConfig::default();
+        c.w_plan_velocity = -1.0;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.w_plan_velocity");
+        c = HorizonConfig::default();
+        c.obstacle_margin_growth_m_per_s = f64::NAN;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.obstacle_margin_growth_m_per_s");
+        c = HorizonConfig::default();
+        c.max_iterations = 0;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.max_iterations");
+        // Through the solver configuration, with the section's prefix.
+        let mut s = SolverConfig::default();
+        s.horizon.knots = 0;
+        let e = s.validate().unwrap_err();
+        assert_eq!(std::format!("{e}"), "solver.horizon.knots: in [2, 16]");
+    }
+
+    #[test]
+    fn predicted_obstacles_move_with_their_velocity_and_grow_with_the_prediction_time() {
+        let h = HorizonConfig { knots: 5, knot_dt_s: 0.05, obstacle_margin_growth_m_per_s: 0.1, ..Default::default() };
+        let o = Obstacle {
+            id: 1,
+            primitive: Primitive::Sphere(Sphere { center: Vec3::new(0.5, 0.0, 0.3), radius: 0.05 }),
+            velocity: Vec3::new(0.0, 0.4, 0.0),
+        };
+        let mut last_growth = -1.0;
+        for k in 1..=5 {
+            let p = h.prediction(0.01, 0.05, k);
+            let ahead = 0.05 * (k - 1) as f64;
+            assert!((p.tau_s - (0.05 + ahead)).abs() < 1e-12);
+            assert!((p.margin_growth_m - 0.1 * ahead).abs() < 1e-12);
+            assert!(p.margin_growth_m > last_growth);
+            last_growth = p.margin_growth_m;
+            let Primitive::Sphere(s) = predict_obstacle(&o, &p) else { panic!("a sphere stays a sphere") };
+            assert!((s.center - Vec3::new(0.5, 0.4 * p.tau_s, 0.3)).norm() < 1e-12);
+            assert!((s.radius - (0.05 + p.margin_growth_m)).abs() < 1e-12);
+        }
+        // The cost's shifted-sphere distance equals the distance to the predicted primitive.
+        let cap = Obstacle {
+            id: 2,
+            primitive: Primitive::Capsule(Capsule {
+                a: Vec3::new(0.3, -0.1, 0.2),
+                b: Vec3::new(0.3, 0.1, 0.25),
+                radius: 0.03,
+            }),
+            velocity: Vec3::new(0.2, -0.1, 0.05),
+        };
+        let p = h.prediction(0.01, 0.05, 4);
+        let x = Vec3::new(0.45, 0.05, 0.3);
+        let direct = predict_obstacle(&cap, &p).distance_to_sphere(&x, 0.04).distance;
+        let shifted =
+            cap.primitive.distance_to_sphere(&(x - cap.velocity * p.tau_s), 0.04).distance - p.margin_growth_m;
+        assert!((direct - shifted).abs() < 1e-12, "{direct} vs {shifted}");
+        // Knot 1 predicts as single-step mode does: no growth.
+        assert_eq!(h.prediction(0.01, 0.05, 1), KnotPrediction { tau_s: 0.05, margin_growth_m: 0.0 });
+    }
+
+    /// Run a solver closed-loop, the command following the solution with a first-order lag.
+    fn settle_horizon(
+        m: &RobotModel,
+        cfg: SolverConfig,
+        q0: &JointVector,
+        target: &Transform,
+        cycles: usize,
+    ) -> HorizonSolver {
+        let mut hs = HorizonSolver::new(m, cfg, q0).unwrap();
+        let obstacles = ObstacleBuffer::new();
+        let mut q_cmd = *q0;
+        for _ in 0..cycles {
+            let input = StepInput {
+                target,
+                q_cmd: &q_cmd,
+                obstacles: &obstacles,
+                speed_scale: 1.0,
+                obstacle_lookahead_s: 0.05,
+            };
+            let (q, r) = hs.step(m, &input, &NoClock);
+            assert_ne!(r.status, SolveStatus::NonFinite);
+            for i in 0..MAX_JOINTS {
+                q_cmd[i] += 0.2 * (q[i] - q_cmd[i]);
+            }
+        }
+        hs
+    }
+
+    #[test]
+    fn without_obstacles_the_horizon_settles_on_the_single_step_answer() {
+        let m = fr3_like();
+        let mut q0 = [0.0; MAX_JOINTS];
+        q0[..7].copy_from_slice(&crate::solver::READY_Q);
+        let mut kin = Kinematics::new();
+        forward_kinematics(&m, &q0, &mut kin);
+        let target = Transform::new(kin.world_t_tip.rot, kin.world_t_tip.pos + Vec3::new(0.05, -0.04, 0.03));
+        for knots in [2u32, 8] {
+            let hs = settle_horizon(&m, cfg_h(knots), &q0, &target, 3000);
+            // Single-step mode, the same closed loop.
+            let mut s = Solver::new(&m, SolverConfig::default(), &q0).unwrap();
+            let obstacles = ObstacleBuffer::new();
+            let mut q_cmd = q0;
+            for _ in 0..3000 {
+                let input = StepInput {
+                    target: &target,
+                    q_cmd: &q_cmd,
+                    obstacles: &obstacles,
+                    speed_scale: 1.0,
+                    obstacle_lookahead_s: 0.05,
+                };
+                let (q, _) = s.step(&m, &input, &NoClock);
+                for i in 0..MAX_JOINTS {
+                    q_cmd[i] += 0.2 * (q[i] - q_cmd[i]);
+                }
+            }
+            let single = *s.solution();
+            let plan = hs.plan();
+            for (k, x) in plan.iter().enumerate().skip(1) {
+                let mut kin = Kinematics::new();
+                forward_kinematics(&m, x, &mut kin);
+                let (pe, re) = crate::solver::pose_error(&kin.world_t_tip, &target);
+                assert!(pe < 2e-4 && re < 2e-3, "H {knots} knot {k}: pose error {pe} m {re} rad");
+                for i in 0..7 {
+                    assert!((x[i] - single[i]).abs() < 2e-3, "H {knots} knot {k} joint {i}: {} vs {}", x[i], single[i]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_target_is_extrapolated_while_it_moves_and_held_when_it_pauses() {
+        let m = fr3_like();
+        let mut q0 = [0.0; MAX_JOINTS];
+        q0[..7].copy_from_slice(&crate::solver::READY_Q);
+        let mut hs = HorizonSolver::new(&m, cfg_h(4), &q0).unwrap();
+        let mut kin = Kinematics::new();
+        forward_kinematics(&m, &q0, &mut kin);
+        let base = kin.world_t_tip;
+        let obstacles = ObstacleBuffer::new();
+        // 0.1 m/s along x, published every 11 cycles (90 Hz).
+        let mut tgt = base;
+        for c in 0..200u32 {
+            if c % 11 == 0 {
+                tgt = Transform::new(base.rot, base.pos + Vec3::new(0.1 * c as f64 * 1e-3, 0.0, 0.0));
+            }
+            let input = StepInput {
+                target: &tgt,
+                q_cmd: &q0,
+                obstacles: &obstacles,
+                speed_scale: 1.0,
+                obstacle_lookahead_s: 0.0,
+            };
+            hs.step(&m, &input, &NoClock);
+        }
+        let est = hs.target_velocity();
+        assert!((est.x - 0.1).abs() < 0.01 && est.y.abs() < 1e-9, "estimate {est:?}");
+        let ahead = hs.target_at(0.05);
+        assert!((ahead.pos.x - (tgt.pos.x + 0.005)).abs() < 5e-4);
+        // Beyond the extrapolation limit it stops growing.
+        let far = hs.target_at(10.0);
+        assert!((far.pos.x - tgt.pos.x - 0.1 * 0.1).abs() < 1e-3);
+        // Paused for longer than the hold time: held.
+        for _ in 0..80 {
+            let input = StepInput {
+                target: &tgt,
+                q_cmd: &q0,
+                obstacles: &obstacles,
+                speed_scale: 1.0,
+                obstacle_lookahead_s: 0.0,
+            };
+            hs.step(&m, &input, &NoClock);
+        }
+        assert_eq!(hs.target_velocity(), Vec3::zeros());
+        assert_eq!(hs.target_at(0.1).pos, tgt.pos);
+        // A jump is not extrapolated.
+        let jump = Transform::new(base.rot, base.pos + Vec3::new(0.0, 0.5, 0.0));
+        let input =
+            StepInput { target: &jump, q_cmd: &q0, obstacles: &obstacles, speed_scale: 1.0, obstacle_lookahead_s: 0.0 };
+        hs.step(&m, &input, &NoClock);
+        assert_eq!(hs.target_velocity(), Vec3::zeros());
+    }
+
+    #[test]
+    fn the_plan_respects_joint_and_velocity_limits_between_knots() {
+        let m = fr3_like();
+        let mut q0 = [0.0; MAX_JOINTS];
+        q0[..7].copy_from_slice(&crate::solver::READY_Q);
+        let cfg = cfg_h(8);
+        let mut kin = Kinematics::new();
+        forward_kinematics(&m, &q0, &mut kin);
+        // Far away: the plan wants to run.
+        let target = Transform::new(kin.world_t_tip.rot, kin.world_t_tip.pos + Vec3::new(-0.3, 0.4, 0.2));
+        let hs = settle_horizon(&m, cfg, &q0, &target, 50);
+        let plan = hs.plan();
+        let t = hs.knot_times_s();
+        for k in 2..plan.len() {
+            for (i, j) in m.joints().iter().enumerate() {
+                let v = (plan[k][i] - plan[k - 1][i]).abs() / (t[k] - t[k - 1]);
+                assert!(v <= j.limits.qd_max * cfg.velocity_fraction + 1e-9, "knot {k} joint {i}: {v}");
+                assert!(plan[k][i] >= j.limits.q_min + cfg.joint_limit_margin_rad - 1e-12);
+                assert!(plan[k][i] <= j.limits.q_max - cfg.joint_limit_margin_rad + 1e-12);
+            }
+        }
+        // And it is moving: the last knot is farther along than the first.
+        let d1: f64 = (0..7).map(|i| (plan[1][i] - q0[i]).abs()).sum();
+        let dh: f64 = (0..7).map(|i| (plan[plan.len() - 1][i] - q0[i]).abs()).sum();
+        assert!(dh > d1, "{dh} vs {d1}");
+    }
+}
