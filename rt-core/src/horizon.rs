@@ -202,10 +202,6 @@ pub fn predict_obstacle(o: &Obstacle, p: &KnotPrediction) -> Primitive {
 struct Candidate {
     sphere: u8,
     obstacle: u8,
-    /// Bit `k - 1`: the pair may come within reach at knot `k`.
-    knots: u16,
-    /// Lower bound on the (grown) distance at the marked knots when the broad phase ran.
-    lb: f64,
     /// Knot 1's distance at the cycle's first iterate; NaN until computed.
     d0: f64,
 }
@@ -287,6 +283,13 @@ pub struct HorizonSolver {
     pair_index: [u16; MAX_SPHERES * MAX_OBSTACLES],
     bp_ref: [JointVector; MAX_KNOTS + 1],
     bp_valid: bool,
+    /// `lb[k - 1][c]`: a lower bound on candidate `c`'s (grown) distance at
+    /// knot `k` when that knot was at `lb_ref[k]`; refreshed at each
+    /// cycle's first evaluation (exactly where it comes within reach).
+    lb: [[f32; MAX_HORIZON_CANDIDATES]; MAX_KNOTS],
+    /// Each candidate's sphere frame (clamped to `MAX_FRAMES - 1`).
+    cand_frame: [u8; MAX_HORIZON_CANDIDATES],
+    lb_ref: [JointVector; MAX_KNOTS + 1],
     obstacles: ObstacleBuffer,
     obs_dt: f64,
     obs_valid: bool,
@@ -338,6 +341,9 @@ impl HorizonSolver {
             pair_index: [0; MAX_SPHERES * MAX_OBSTACLES],
             bp_ref: [*q_start; MAX_KNOTS + 1],
             bp_valid: false,
+            lb: [[0.0; MAX_HORIZON_CANDIDATES]; MAX_KNOTS],
+            cand_frame: [0; MAX_HORIZON_CANDIDATES],
+            lb_ref: [*q_start; MAX_KNOTS + 1],
             obstacles: ObstacleBuffer::new(),
             obs_dt: f64::NAN,
             obs_valid: false,
@@ -370,6 +376,11 @@ impl HorizonSolver {
     /// Wait-free, O(1).
     pub fn plan(&self) -> &[JointVector] {
         self.plan.get(..=self.n_knots).unwrap_or(&[])
+    }
+
+    /// (Sphere, obstacle) pairs the broad phase keeps. Wait-free, O(1).
+    pub fn candidate_count(&self) -> usize {
+        self.n_candidates
     }
 
     /// Knot times (index 0 = now), seconds. Wait-free, O(1).
@@ -690,11 +701,11 @@ impl HorizonSolver {
     }
 
     /// How far each frame's points of knot `k` may have moved since the broad phase.
-    fn moved(&self, model: &RobotModel, k: usize, q: &JointVector) -> [f64; MAX_FRAMES] {
+    fn moved(&self, model: &RobotModel, from: &JointVector, q: &JointVector) -> [f64; MAX_FRAMES] {
         let n = model.dof();
         let mut dq = [0.0f64; MAX_JOINTS];
         for i in 0..n {
-            dq[i] = (q[i] - self.bp_ref[k][i]).abs();
+            dq[i] = (q[i] - from[i]).abs();
         }
         let mut mv = [0.0f64; MAX_FRAMES];
         for f in 1..=n {
@@ -713,7 +724,7 @@ impl HorizonSolver {
             return false;
         }
         for k in 1..=self.n_knots {
-            let mv = self.moved(model, k, &self.plan[k]);
+            let mv = self.moved(model, &self.bp_ref[k], &self.plan[k]);
             if mv.iter().any(|m| *m > BROAD_PHASE_SLACK_M) {
                 return false;
             }
@@ -734,6 +745,7 @@ impl HorizonSolver {
         self.n_candidates = 0;
         self.candidates_dropped = 0;
         self.bp_ref = self.plan;
+        self.lb_ref = self.plan;
         self.bp_valid = true;
         let n_obs = self.obstacles.len();
         if n_obs == 0 || model.spheres().is_empty() {
@@ -792,17 +804,17 @@ impl HorizonSolver {
                         let idx = si * MAX_OBSTACLES + oi;
                         let Some(slot) = self.pair_index.get(idx).copied() else { continue };
                         if slot > 0 {
-                            let c = &mut self.candidates[slot as usize - 1];
-                            c.knots |= 1 << (k - 1);
-                            c.lb = c.lb.min(lb);
+                            let b = &mut self.lb[k - 1][slot as usize - 1];
+                            *b = b.min(lower_f32(lb));
                         } else if self.n_candidates < MAX_HORIZON_CANDIDATES {
-                            self.candidates[self.n_candidates] = Candidate {
-                                sphere: si as u8,
-                                obstacle: oi as u8,
-                                knots: 1 << (k - 1),
-                                lb,
-                                d0: f64::NAN,
-                            };
+                            self.candidates[self.n_candidates] =
+                                Candidate { sphere: si as u8, obstacle: oi as u8, d0: f64::NAN };
+                            // Not within reach at the other knots (so far): at least `reach` away there.
+                            for kk in 0..MAX_KNOTS {
+                                self.lb[kk][self.n_candidates] = lower_f32(reach);
+                            }
+                            self.lb[k - 1][self.n_candidates] = lower_f32(lb);
+                            self.cand_frame[self.n_candidates] = (f as u8).min(MAX_FRAMES as u8 - 1);
                             self.n_candidates += 1;
                             self.pair_index[idx] = self.n_candidates as u16;
                         } else {
@@ -980,12 +992,11 @@ impl HorizonSolver {
     ) -> f64 {
         let cfg = &self.cfg;
         let n = model.dof();
-        let bit = 1u16 << (k - 1);
         sphere_centers(model, &self.kin, &mut self.centres);
         if k == 1 && first {
             self.centres_first = self.centres;
         }
-        let mv = self.moved(model, k, q);
+        let mv = self.moved(model, &self.lb_ref[k], q);
         let infl = cfg.collision_influence_m;
         let d_hard = cfg.collision_margin_m + cfg.collision_buffer_m;
         let rate = cfg.collision_damper_rate_per_s * cfg.cycle_s;
@@ -996,22 +1007,28 @@ impl HorizonSolver {
         let obstacles = self.obstacles.as_slice();
         let mut cost = 0.0;
         let mut skipped_min = f64::INFINITY;
+        // The Gauss-Newton Hessian `sum w a a^T` of the distances' joint
+        // gradients `a_j = w . s_j` (wrench `w = (u, p x u)`, joint twist
+        // `s_j`) is accumulated per frame as 6 x 6 sums and mapped through
+        // the twists once (as in single-step mode).
         let mut twist_ready = false;
-        let mut z = [Vec3::zeros(); MAX_JOINTS];
-        let mut o_pos = [Vec3::zeros(); MAX_JOINTS];
-        let mut prismatic = [false; MAX_JOINTS];
+        let mut twist = [[0.0f64; 6]; MAX_JOINTS];
+        let mut m_frame = [[0.0f64; 21]; MAX_FRAMES];
+        let mut g_frame = [[0.0f64; 6]; MAX_FRAMES];
+        let mut top = 0usize;
         for ci in 0..self.n_candidates {
-            let c = self.candidates[ci];
-            if c.knots & bit == 0 {
-                continue;
-            }
-            let s = &spheres[c.sphere as usize];
-            let fr = (s.frame as usize).min(MAX_FRAMES - 1);
-            let bound = c.lb - mv[fr];
+            let fr = self.cand_frame[ci] as usize;
+            let bound = self.lb[k - 1][ci] as f64 - mv[fr];
             if bound >= infl {
+                if first {
+                    // Still a lower bound at the new reference (this iterate).
+                    self.lb[k - 1][ci] = lower_f32(bound);
+                }
                 skipped_min = skipped_min.min(bound);
                 continue;
             }
+            let c = self.candidates[ci];
+            let s = &spheres[c.sphere as usize];
             let Some(o) = obstacles.get(c.obstacle as usize) else { continue };
             let off = o.velocity * pred.tau_s;
             let p = self.centres[c.sphere as usize];
@@ -1019,6 +1036,9 @@ impl HorizonSolver {
             let d = sd.distance - pred.margin_growth_m;
             if !d.is_finite() {
                 return f64::NAN;
+            }
+            if first {
+                self.lb[k - 1][ci] = lower_f32(d);
             }
             if k == 1 {
                 ev.min_dist = ev.min_dist.min(d);
@@ -1029,29 +1049,44 @@ impl HorizonSolver {
             if !twist_ready {
                 for (j, joint) in model.joints().iter().enumerate() {
                     let f = &self.kin.world_t_frame[j + 1];
-                    z[j] = f.rot.column(2).into_owned();
-                    o_pos[j] = f.pos;
-                    prismatic[j] = joint.kind == JointKind::Prismatic;
+                    let z = f.rot.column(2).into_owned();
+                    twist[j] = match joint.kind {
+                        JointKind::Prismatic => [z.x, z.y, z.z, 0.0, 0.0, 0.0],
+                        _ => {
+                            let v = f.pos.cross(&z);
+                            [v.x, v.y, v.z, z.x, z.y, z.z]
+                        }
+                    };
                 }
                 twist_ready = true;
             }
-            // d's gradient: u . (z_j x (p - o_j)) (revolute), u . z_j (prismatic), joints before the frame.
             let u = sd.gradient;
-            let mut a = VecN::zeros();
-            for j in 0..fr.min(n) {
-                a[j] = if prismatic[j] { u.dot(&z[j]) } else { u.dot(&z[j].cross(&(p - o_pos[j]))) };
-            }
+            let pu = p.cross(&u);
+            let w = [u.x, u.y, u.z, pu.x, pu.y, pu.z];
+            let fj = fr.min(n);
+            top = top.max(fj);
             let r = infl - d;
             cost += w_c * r * r;
-            *h += a * a.transpose() * w_c;
-            *g -= a * (w_c * r);
+            let (mut wh, mut wg) = (w_c, w_c * r);
             if k >= 2 && d < d_hard && w_b > 0.0 {
                 let rb = d_hard - d;
                 cost += w_b * rb * rb;
-                *h += a * a.transpose() * w_b;
-                *g -= a * (w_b * rb);
+                wh += w_b;
+                wg += w_b * rb;
+            }
+            for a in 0..6 {
+                g_frame[fj][a] += wg * w[a];
+            }
+            let mf = &mut m_frame[fj];
+            for t in 0..21 {
+                mf[t] += wh * w[TRI_A[t]] * w[TRI_B[t]];
             }
             if k == 1 {
+                let mut a = VecN::zeros();
+                for j in 0..fj {
+                    let sj = &twist[j];
+                    a[j] = w[0] * sj[0] + w[1] * sj[1] + w[2] * sj[2] + w[3] * sj[3] + w[4] * sj[4] + w[5] * sj[5];
+                }
                 let d0 = if first {
                     self.candidates[ci].d0 = d;
                     d
@@ -1109,16 +1144,54 @@ impl HorizonSolver {
                 }
             }
         }
+        // H_ij += s_i . (sum over frames after joint max(i, j) of M_f) s_j,
+        // g_j -= s_j . (sum over frames after joint j of G_f).
+        let mut c_sum = [0.0f64; 21];
+        let mut g_sum = [0.0f64; 6];
+        for j in (0..top).rev() {
+            for t in 0..21 {
+                c_sum[t] += m_frame[j + 1][t];
+            }
+            for a in 0..6 {
+                g_sum[a] += g_frame[j + 1][a];
+            }
+            let sj = &twist[j];
+            let mut tv = [0.0f64; 6];
+            for t in 0..21 {
+                let (a, b) = (TRI_A[t], TRI_B[t]);
+                tv[a] += c_sum[t] * sj[b];
+                if a != b {
+                    tv[b] += c_sum[t] * sj[a];
+                }
+            }
+            for i in 0..=j {
+                let si = &twist[i];
+                let mut v = 0.0;
+                for a in 0..6 {
+                    v += si[a] * tv[a];
+                }
+                h[(i, j)] += v;
+                if i != j {
+                    h[(j, i)] += v;
+                }
+            }
+            let mut gj = 0.0;
+            for a in 0..6 {
+                gj += sj[a] * g_sum[a];
+            }
+            g[j] -= gj;
+        }
+        if first {
+            self.lb_ref[k] = *q;
+        }
         // Knot 1's reported clearance stays exact among the candidates.
         if k == 1 && skipped_min < ev.min_dist {
             for ci in 0..self.n_candidates {
                 let c = self.candidates[ci];
-                if c.knots & bit == 0 {
-                    continue;
-                }
                 let s = &spheres[c.sphere as usize];
-                let fr = (s.frame as usize).min(MAX_FRAMES - 1);
-                let bound = c.lb - mv[fr];
+                let fr = self.cand_frame[ci] as usize;
+                // After the refresh on a first evaluation the bound is relative to `q` itself.
+                let bound = self.lb[k - 1][ci] as f64 - if first { 0.0 } else { mv[fr] };
                 if bound < infl || bound >= ev.min_dist {
                     continue;
                 }
@@ -1131,6 +1204,15 @@ impl HorizonSolver {
         }
         cost
     }
+}
+
+/// Row and column of each entry of a packed upper triangle of a 6 x 6 matrix.
+const TRI_A: [usize; 21] = [0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 4, 4, 5];
+const TRI_B: [usize; 21] = [0, 1, 2, 3, 4, 5, 1, 2, 3, 4, 5, 2, 3, 4, 5, 3, 4, 5, 4, 5, 5];
+
+/// `v` as an `f32` no larger than it (lower bounds stay lower bounds).
+fn lower_f32(v: f64) -> f32 {
+    (v - 1e-6) as f32
 }
 
 /// Add `w r^2` of a residual linear in up to three knots of joint `i`
