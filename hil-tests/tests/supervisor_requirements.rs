@@ -10,7 +10,7 @@ use rt_core::geometry::{Primitive, Sphere};
 use rt_core::math::{Transform, Vec3};
 use rt_core::model::RobotModel;
 use rt_core::obstacles::{Obstacle, ObstacleBuffer};
-use rt_core::solver::Clock;
+use rt_core::solver::{Clock, SolverConfig, SolverMode};
 use rt_core::supervisor::{Reason, SupervisorState as S};
 use std::cell::Cell;
 
@@ -310,9 +310,19 @@ fn sup08_watchdog_fault_latches_within_one_cycle() {
 
 #[test]
 fn determinism_same_timed_inputs_give_bit_identical_commands() {
+    determinism(CoreConfig::default());
+}
+
+#[test]
+fn determinism_in_horizon_mode() {
+    let solver = SolverConfig { mode: SolverMode::Horizon, ..Default::default() };
+    determinism(CoreConfig { solver, ..Default::default() });
+}
+
+fn determinism(cfg: CoreConfig) {
     let m = fr3();
     let run = || {
-        let (mut sim, pose) = engaged(&m, CoreConfig::default());
+        let (mut sim, pose) = engaged(&m, cfg);
         let mut out = Vec::new();
         for k in 0..3000u64 {
             let t = k as f64 * 1e-3;

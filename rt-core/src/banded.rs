@@ -106,7 +106,19 @@ impl BandedCholesky {
     /// [`Self::forward`], [`Self::backward`]). Wait-free,
     /// `O(n * BANDWIDTH^2 * MAX_JOINTS^3)`, no allocation, no panic.
     pub fn factor(&mut self, a: &BandedMatrix, eliminate: usize) -> Result<(), BandedError> {
-        let n = a.n;
+        self.factor_with(a.n, eliminate, |b| a.diag[b], |b, m| a.sub[b][m])
+    }
+
+    /// [`Self::factor`] of the `n`-block matrix whose blocks `diag(b)` and
+    /// `sub(b, m) = A[b][b - 1 - m]` are produced on demand (each is asked
+    /// for once), so that no [`BandedMatrix`] has to be stored. Same contract.
+    pub fn factor_with(
+        &mut self,
+        n: usize,
+        eliminate: usize,
+        diag: impl Fn(usize) -> MatN,
+        sub: impl Fn(usize, usize) -> MatN,
+    ) -> Result<(), BandedError> {
         if n == 0 || n > MAX_BLOCKS || !(eliminate == n || eliminate + 1 == n) {
             return Err(BandedError::BadShape);
         }
@@ -120,7 +132,7 @@ impl BandedCholesky {
                 }
                 let c = b - 1 - m;
                 // A[b][c] - sum_{j < c, in both bands} L[b][j] L[c][j]^T
-                let mut s = a.sub[b][m];
+                let mut s = sub(b, m);
                 for mj in (m + 1)..BANDWIDTH {
                     // j = b - 1 - mj, in row c's band when c - j <= BANDWIDTH.
                     if b <= mj {
@@ -135,7 +147,7 @@ impl BandedCholesky {
                 // L[b][c] = s L[c][c]^-T
                 self.sub[b][m] = s * self.diag_inv[c].transpose();
             }
-            let mut d = a.diag[b];
+            let mut d = diag(b);
             for m in 0..BANDWIDTH {
                 if b > m {
                     d -= self.sub[b][m] * self.sub[b][m].transpose();

@@ -46,7 +46,7 @@
 //! leaves the broad phase's reach, a broad phase of `H * frames * obstacles`
 //! tests. It checks its time budget between iterations.
 
-use crate::banded::{BandedCholesky, BandedMatrix, MAX_BLOCKS};
+use crate::banded::{BandedCholesky, MAX_BLOCKS};
 use crate::geometry::Primitive;
 use crate::kinematics::{forward_kinematics, sphere_centers, tip_jacobian, Jacobian, Kinematics};
 use crate::math::{rot_from_axis_angle, so3_left_jacobian_inverse, so3_log, sqrt, Transform, Vec3};
@@ -286,16 +286,13 @@ pub struct HorizonSolver {
     /// `lb[k - 1][c]`: a lower bound on candidate `c`'s (grown) distance at
     /// knot `k` when that knot was at `lb_ref[k]`; refreshed at each
     /// cycle's first evaluation (exactly where it comes within reach).
-    lb: [[f32; MAX_HORIZON_CANDIDATES]; MAX_KNOTS],
+    lb: [[i16; MAX_HORIZON_CANDIDATES]; MAX_KNOTS],
     /// Each candidate's sphere frame (clamped to `MAX_FRAMES - 1`).
     cand_frame: [u8; MAX_HORIZON_CANDIDATES],
     lb_ref: [JointVector; MAX_KNOTS + 1],
     obstacles: ObstacleBuffer,
     obs_dt: f64,
     obs_valid: bool,
-    evs: [Eval; 2],
-    mat: BandedMatrix,
-    chol: BandedCholesky,
     duals: Duals,
     dual_keys: [u16; MAX_ROWS],
     n_duals: usize,
@@ -341,15 +338,12 @@ impl HorizonSolver {
             pair_index: [0; MAX_SPHERES * MAX_OBSTACLES],
             bp_ref: [*q_start; MAX_KNOTS + 1],
             bp_valid: false,
-            lb: [[0.0; MAX_HORIZON_CANDIDATES]; MAX_KNOTS],
+            lb: [[0; MAX_HORIZON_CANDIDATES]; MAX_KNOTS],
             cand_frame: [0; MAX_HORIZON_CANDIDATES],
             lb_ref: [*q_start; MAX_KNOTS + 1],
             obstacles: ObstacleBuffer::new(),
             obs_dt: f64::NAN,
             obs_valid: false,
-            evs: [Eval::empty(), Eval::empty()],
-            mat: BandedMatrix::zeros(n_knots),
-            chol: BandedCholesky::new(),
             duals: Duals::ZERO,
             dual_keys: [0; MAX_ROWS],
             n_duals: 0,
@@ -496,8 +490,12 @@ impl HorizonSolver {
             manipulability: 0.0,
         };
         let mut cur = 0;
-        self.evaluate(model, input.q_cmd, true, cur);
-        if !self.evs[cur].cost.is_finite() {
+        // The accepted iterate's and the trial's evaluations, and the factor:
+        // per cycle, so they live on this call's stack, not in the state.
+        let mut evs = [Eval::empty(), Eval::empty()];
+        let mut chol = BandedCholesky::new();
+        self.evaluate(model, input.q_cmd, true, &mut evs[cur]);
+        if !evs[cur].cost.is_finite() {
             self.plan = backup;
             report.iterations = 1;
             return (self.plan[1], report);
@@ -507,38 +505,37 @@ impl HorizonSolver {
         while it < self.cfg.horizon.max_iterations {
             it += 1;
             // Assemble the banded normal equations, knots in the order H .. 1.
-            let ev = &self.evs[cur];
+            let ev = &evs[cur];
             let mut diag_max = 0.0f64;
             for k in 1..=h_n {
                 diag_max = diag_max.max(ev.h[k].diagonal().amax());
             }
             let damp = self.lambda * (1.0 + diag_max);
-            self.mat.n = h_n;
             let mut rhs = [VecN::zeros(); MAX_BLOCKS];
             for k in 1..=h_n {
-                let b = h_n - k;
-                let mut d = ev.h[k];
+                rhs[h_n - k] = -ev.g[k];
+            }
+            // Block b is knot H - b; A[b][b - 1 - m] couples knots k and k + 1 + m (diagonal).
+            let diag = |b: usize| {
+                let mut d = ev.h[h_n - b];
                 for i in 0..MAX_JOINTS {
                     d[(i, i)] += damp;
                 }
-                self.mat.diag[b] = d;
-                rhs[b] = -ev.g[k];
-                for m in 0..2 {
-                    if b > m {
-                        let mut s = MatN::zeros();
-                        for i in 0..MAX_JOINTS {
-                            s[(i, i)] = ev.couple[k][m][i];
-                        }
-                        self.mat.sub[b][m] = s;
-                    }
+                d
+            };
+            let sub = |b: usize, m: usize| {
+                let mut s = MatN::zeros();
+                for i in 0..MAX_JOINTS {
+                    s[(i, i)] = ev.couple[h_n - b][m][i];
                 }
-            }
-            if self.chol.factor(&self.mat, h_n - 1).is_err() {
+                s
+            };
+            if chol.factor_with(h_n, h_n - 1, diag, sub).is_err() {
                 status = SolveStatus::NonFinite;
                 break;
             }
-            let r = self.chol.forward(&mut rhs);
-            let s = self.chol.schur();
+            let r = chol.forward(&mut rhs);
+            let s = chol.schur();
             let s = (s + s.transpose()) * 0.5;
             // Knot 1's QP: the same box and rows as single-step mode.
             let mut dlb = VecN::zeros();
@@ -575,7 +572,7 @@ impl HorizonSolver {
             self.duals = duals;
             self.dual_keys = ev.row_key;
             self.n_duals = ev.n_rows;
-            self.chol.backward(&mut rhs, &dx1);
+            chol.backward(&mut rhs, &dx1);
             let merit_old = ev.merit();
             let accepted_plan = self.plan;
             let mut step = 0.0f64;
@@ -594,13 +591,13 @@ impl HorizonSolver {
                 // The trial left the candidates' reach: collect them around it.
                 self.broad_phase(model);
             }
-            self.evaluate(model, input.q_cmd, false, 1 - cur);
-            if !self.evs[1 - cur].cost.is_finite() {
+            self.evaluate(model, input.q_cmd, false, &mut evs[1 - cur]);
+            if !evs[1 - cur].cost.is_finite() {
                 self.plan = accepted_plan;
                 status = SolveStatus::NonFinite;
                 break;
             }
-            let accepted = self.evs[1 - cur].merit() <= merit_old;
+            let accepted = evs[1 - cur].merit() <= merit_old;
             if accepted {
                 cur = 1 - cur;
                 self.lambda = (self.lambda * 0.3).max(1e-9);
@@ -623,7 +620,7 @@ impl HorizonSolver {
             report.iterations = it.max(1);
             return (self.plan[1], report);
         }
-        let ev = &self.evs[cur];
+        let ev = &evs[cur];
         report.status = status;
         report.iterations = it;
         report.cost = ev.cost;
@@ -805,15 +802,15 @@ impl HorizonSolver {
                         let Some(slot) = self.pair_index.get(idx).copied() else { continue };
                         if slot > 0 {
                             let b = &mut self.lb[k - 1][slot as usize - 1];
-                            *b = b.min(lower_f32(lb));
+                            *b = (*b).min(lower_q(lb));
                         } else if self.n_candidates < MAX_HORIZON_CANDIDATES {
                             self.candidates[self.n_candidates] =
                                 Candidate { sphere: si as u8, obstacle: oi as u8, d0: f64::NAN };
                             // Not within reach at the other knots (so far): at least `reach` away there.
                             for kk in 0..MAX_KNOTS {
-                                self.lb[kk][self.n_candidates] = lower_f32(reach);
+                                self.lb[kk][self.n_candidates] = lower_q(reach);
                             }
-                            self.lb[k - 1][self.n_candidates] = lower_f32(lb);
+                            self.lb[k - 1][self.n_candidates] = lower_q(lb);
                             self.cand_frame[self.n_candidates] = (f as u8).min(MAX_FRAMES as u8 - 1);
                             self.n_candidates += 1;
                             self.pair_index[idx] = self.n_candidates as u16;
@@ -830,11 +827,11 @@ impl HorizonSolver {
 
     /// Costs, gradients, the banded Gauss-Newton Hessian and knot 1's rows
     /// at the current plan.
-    fn evaluate(&mut self, model: &RobotModel, q_cmd: &JointVector, first: bool, which: usize) {
+    fn evaluate(&mut self, model: &RobotModel, q_cmd: &JointVector, first: bool, ev: &mut Eval) {
         let n = model.dof();
         let h_n = self.n_knots;
         let cfg = self.cfg;
-        let mut ev = Eval::empty();
+        *ev = Eval::empty();
         ev.cost = 0.0;
         let mut cost = 0.0;
         for k in 1..=h_n {
@@ -908,9 +905,9 @@ impl HorizonSolver {
             }
             // 7. Collision against the obstacles predicted for this knot.
             if self.n_candidates > 0 {
-                let c = self.collision(model, k, &q, first, &mut ev, &mut h, &mut g);
+                let c = self.collision(model, k, &q, first, ev, &mut h, &mut g);
                 if !c.is_finite() {
-                    self.evs[which].cost = f64::NAN;
+                    ev.cost = f64::NAN;
                     return;
                 }
                 cost += c;
@@ -944,13 +941,13 @@ impl HorizonSolver {
                         r: over,
                         w: cfg.w_velocity,
                     };
-                    cost += add_residual(&mut ev, i, &res);
+                    cost += add_residual(ev, i, &res);
                 }
                 let w_v = cfg.horizon.w_plan_velocity * dt;
                 if w_v > 0.0 {
                     let res =
                         Residual { knots: [k - 1, k, 0], coeff: [-1.0 / dt, 1.0 / dt, 0.0], len: 2, r: v, w: w_v };
-                    cost += add_residual(&mut ev, i, &res);
+                    cost += add_residual(ev, i, &res);
                 }
             }
             let w_a = cfg.horizon.w_acceleration;
@@ -967,13 +964,12 @@ impl HorizonSolver {
                         r: a,
                         w: w_a * bar,
                     };
-                    cost += add_residual(&mut ev, i, &res);
+                    cost += add_residual(ev, i, &res);
                 }
             }
         }
         let finite = cost.is_finite() && (1..=h_n).all(|k| ev.g[k].iter().all(|v| v.is_finite()));
         ev.cost = if finite { cost } else { f64::NAN };
-        self.evs[which] = ev;
     }
 
     /// Knot `k`'s collision terms into `h`, `g` (and, for knot 1, the hard
@@ -1018,11 +1014,11 @@ impl HorizonSolver {
         let mut top = 0usize;
         for ci in 0..self.n_candidates {
             let fr = self.cand_frame[ci] as usize;
-            let bound = self.lb[k - 1][ci] as f64 - mv[fr];
+            let bound = lb_m(self.lb[k - 1][ci]) - mv[fr];
             if bound >= infl {
                 if first {
                     // Still a lower bound at the new reference (this iterate).
-                    self.lb[k - 1][ci] = lower_f32(bound);
+                    self.lb[k - 1][ci] = lower_q(bound);
                 }
                 skipped_min = skipped_min.min(bound);
                 continue;
@@ -1038,7 +1034,7 @@ impl HorizonSolver {
                 return f64::NAN;
             }
             if first {
-                self.lb[k - 1][ci] = lower_f32(d);
+                self.lb[k - 1][ci] = lower_q(d);
             }
             if k == 1 {
                 ev.min_dist = ev.min_dist.min(d);
@@ -1191,7 +1187,7 @@ impl HorizonSolver {
                 let s = &spheres[c.sphere as usize];
                 let fr = self.cand_frame[ci] as usize;
                 // After the refresh on a first evaluation the bound is relative to `q` itself.
-                let bound = self.lb[k - 1][ci] as f64 - if first { 0.0 } else { mv[fr] };
+                let bound = lb_m(self.lb[k - 1][ci]) - if first { 0.0 } else { mv[fr] };
                 if bound < infl || bound >= ev.min_dist {
                     continue;
                 }
@@ -1210,9 +1206,22 @@ impl HorizonSolver {
 const TRI_A: [usize; 21] = [0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 4, 4, 5];
 const TRI_B: [usize; 21] = [0, 1, 2, 3, 4, 5, 1, 2, 3, 4, 5, 2, 3, 4, 5, 3, 4, 5, 4, 5, 5];
 
-/// `v` as an `f32` no larger than it (lower bounds stay lower bounds).
-fn lower_f32(v: f64) -> f32 {
-    (v - 1e-6) as f32
+/// A distance lower bound in units of 0.1 mm, rounded down (lower bounds
+/// stay lower bounds; beyond 3.2 m it saturates, which only lowers it).
+fn lower_q(v: f64) -> i16 {
+    let u = libm::floor(v * 1e4);
+    if u >= i16::MAX as f64 {
+        i16::MAX
+    } else if u <= i16::MIN as f64 {
+        i16::MIN
+    } else {
+        u as i16
+    }
+}
+
+/// The metres of a [`lower_q`] value.
+fn lb_m(q: i16) -> f64 {
+    q as f64 * 1e-4
 }
 
 /// Add `w r^2` of a residual linear in up to three knots of joint `i`
