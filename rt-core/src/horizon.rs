@@ -831,8 +831,18 @@ impl HorizonSolver {
         let n = model.dof();
         let h_n = self.n_knots;
         let cfg = self.cfg;
-        *ev = Eval::empty();
+        // Reset what this evaluation accumulates into (the per-knot blocks
+        // and gradients are assigned below; the rows past `n_rows` are unused).
         ev.cost = 0.0;
+        ev.violation = 0.0;
+        ev.n_rows = 0;
+        ev.pos_err = f64::INFINITY;
+        ev.rot_err = f64::INFINITY;
+        ev.min_dist = f64::INFINITY;
+        ev.manip = 0.0;
+        for c in ev.couple.iter_mut().take(h_n + 1) {
+            *c = [[0.0; MAX_JOINTS]; 2];
+        }
         let mut cost = 0.0;
         for k in 1..=h_n {
             let q = self.plan[k];
