@@ -23,6 +23,12 @@ fn bad_configurations_name_their_key_with_exit_code_2() {
         ("[core.solver]\ncollision_margin_m = 2.0\n", "core.solver.collision_margin_m"),
         ("[core.supervisor]\nvr_safe_timeout_ns = 1\n", "supervisor.vr_safe_timeout_ns"),
         ("[core.solver]\nbogus = 1\n", "bogus"),
+        ("[core.solver]\nmode = \"horizon\"\n[core.solver.horizon]\nknots = 1\n", "core.solver.horizon.knots"),
+        (
+            "[core.solver]\nmode = \"horizon\"\n[core.solver.horizon]\nknot_dt_s = 0.0\n",
+            "core.solver.horizon.knot_dt_s",
+        ),
+        ("[core.solver]\nmode = \"receding\"\n", "mode"),
         ("[realtime]\npolicy = \"sometimes\"\n", "realtime.policy"),
         ("[realtime]\nperiod_us = 5\n", "realtime.period_us"),
         ("[operator]\nsource = \"telepathy\"\n", "operator.source"),
@@ -51,6 +57,20 @@ fn bad_configurations_name_their_key_with_exit_code_2() {
     let o = serve(&p);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("allow_remote"));
+}
+
+#[test]
+fn horizon_mode_configuration_passes_the_check() {
+    let p = write(
+        "horizon.toml",
+        "version = 1\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n\
+         [core.solver]\nmode = \"horizon\"\n[core.solver.horizon]\nknots = 8\nknot_dt_s = 0.04\n",
+    );
+    let o = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["serve", "--config", p.to_str().unwrap(), "--check"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
 #[test]
