@@ -100,6 +100,21 @@ fn bench_solve_and_ik_print_their_json_contracts() {
     // Generous gate only: a cycle far beyond the 1 ms period would be a bug, not noise.
     assert!(p50 < 1000.0, "{v}");
     assert!(v["min_clearance_m"].as_f64().unwrap() >= 0.03 - 1e-3, "{v}");
+    assert_eq!(v["horizon"], 0, "single-step by default");
+    // Horizon mode: the same fields plus "horizon".
+    let (code, out, err) =
+        teleop(&["bench", "solve", "--horizon", "4", "--obstacles", "8", "--cycles", "300", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let h: Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(h["horizon"], 4);
+    for key in v.as_object().unwrap().keys() {
+        assert!(h.get(key).is_some(), "horizon output lacks {key}: {h}");
+    }
+    assert!(h["p50_us"].as_f64().unwrap() < 1000.0, "{h}");
+    assert!(h["min_clearance_m"].as_f64().unwrap() >= 0.03 - 1e-3, "{h}");
+    let (code, _, err) = teleop(&["bench", "solve", "--horizon", "1", "--cycles", "10", "--json"]);
+    assert_ne!(code, 0);
+    assert!(err.contains("horizon.knots"), "{err}");
     let (code, out, err) = teleop(&["bench", "ik", "--targets", "50", "--json"]);
     assert_eq!(code, 0, "{err}");
     let v: Value = serde_json::from_str(out.trim()).unwrap();
