@@ -233,6 +233,8 @@ pub struct DemoConfig {
     /// Send the operator's script through the live operator link over a
     /// real loopback socket: `zmq` or `websocket` (`None`: straight into the slot).
     pub operator_link: Option<String>,
+    /// Horizon mode with this many knots (`None`: single-step mode, the default).
+    pub horizon_knots: Option<u32>,
 }
 
 /// The FR3 model the demo runs.
@@ -285,6 +287,11 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
     // This shared VM stalls threads for tens of ms now and then; a real
     // robot PC keeps the 3 ms default.
     core.supervisor.state_timeout_ns = 200_000_000;
+    if let Some(h) = cfg.horizon_knots {
+        core.solver.mode = rt_core::solver::SolverMode::Horizon;
+        core.solver.horizon.knots = h;
+        core.solver.validate().map_err(|e| format!("--horizon: {e}"))?;
+    }
     let session = SessionConfig {
         robot: "fr3".into(),
         model: model.clone(),

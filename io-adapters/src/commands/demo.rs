@@ -31,6 +31,9 @@ pub struct DemoArgs {
     /// socket: `zmq` or `websocket` (default: straight into the slot).
     #[arg(long)]
     operator_link: Option<String>,
+    /// Run the controller in horizon mode with H knots (2-16); default single-step.
+    #[arg(long, value_name = "H")]
+    horizon: Option<u32>,
 }
 
 /// Run `teleop demo`.
@@ -47,6 +50,14 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
             return Err(CliError::usage(format!("--duration-s: {d} is out of range (0.5, 3600]")));
         }
     }
+    if let Some(h) = args.horizon {
+        if !(2..=rt_core::horizon::MAX_KNOTS as u32).contains(&h) {
+            return Err(CliError::usage(format!(
+                "--horizon: {h} knots is out of range [2, {}]",
+                rt_core::horizon::MAX_KNOTS
+            )));
+        }
+    }
     let model = demo_model().map_err(CliError::runtime)?;
     let perception = if args.ground_truth { None } else { crate::demo_perception::factory() };
     let cfg = DemoConfig {
@@ -55,6 +66,7 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
         perception,
         progress: true,
         operator_link: args.operator_link.clone(),
+        horizon_knots: args.horizon,
     };
     if let Some(t) = &args.operator_link {
         if t != "zmq" && t != "websocket" {
