@@ -169,10 +169,10 @@ fn backend_flag_batches_plain_targets_and_bad_input_is_named() {
     let (code, _, err) = teleop(&["ik", "--robot", "fr3", "--batch", nan.to_str().unwrap(), "--backend", "cpu"]);
     assert_eq!(code, 2);
     assert!(err.contains("nan.jsonl:2: malformed JSON") && err.contains("finite"), "{err}");
-    let obs = tmp("obs.json", r#"{"frame": "world", "obstacles": []}"#);
     let (code, _, err) =
-        teleop(&["ik", "--robot", "fr3", "--batch", bad.to_str().unwrap(), "--obstacles", obs.to_str().unwrap()]);
+        teleop(&["ik", "--robot", "fr3", "--batch", bad.to_str().unwrap(), "--obstacles", "/nope.json"]);
     assert_eq!(code, 2, "{err}");
+    assert!(err.contains("/nope.json"), "{err}");
     let (code, _, err) = teleop(&["ik", "--robot", "fr3", "--batch", "/nonexistent/b.jsonl", "--backend", "cpu"]);
     assert_eq!(code, 2);
     assert!(err.contains("/nonexistent/b.jsonl: cannot read"), "{err}");
@@ -217,4 +217,34 @@ fn bench_gpu_ik_prints_the_contract_figures() {
     assert!(v["success_rate_gpu"].as_f64().unwrap() >= 0.75, "{v}");
     assert!(v["agreement"].as_f64().unwrap() >= 0.75, "{v}");
     assert_eq!(v["gpu_repeatable"], true);
+}
+
+#[test]
+fn batch_with_obstacles_keeps_the_margin_and_reports_the_clearance() {
+    // A ball 10 cm beside the first target: reachable, but only with clearance.
+    let obs = tmp(
+        "obs_batch.json",
+        r#"{"frame": "world", "obstacles": [{"id": 1, "kind": "sphere", "center": [0.45, 0.25, 0.35], "radius": 0.05}]}"#,
+    );
+    let f = tmp("obs_batch.jsonl", "{\"target\": [0.45, 0.1, 0.35, 1, 0, 0, 0]}\n");
+    let (code, out, err) = teleop(&[
+        "ik",
+        "--robot",
+        "fr3",
+        "--batch",
+        f.to_str().unwrap(),
+        "--backend",
+        "cpu",
+        "--obstacles",
+        obs.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["success"], true, "{v}");
+    let c = v["min_clearance_m"].as_f64().expect("min_clearance_m is a number with obstacles");
+    assert!((0.03..0.5).contains(&c), "{v}");
+    let (code, out, _) = teleop(&["ik", "--robot", "fr3", "--batch", f.to_str().unwrap(), "--backend", "cpu"]);
+    assert_eq!(code, 0);
+    let v: Value = serde_json::from_str(out.trim()).unwrap();
+    assert!(v["min_clearance_m"].is_null(), "{v}");
 }

@@ -9,12 +9,15 @@
 #![allow(clippy::needless_range_loop)]
 
 use io_adapters::gpu_ik::{
-    choose_best, joint_box, prepare_batch, prepare_batch_from, verify, BatchAnswer, BatchIkConfig, Capacity, CpuIk,
-    GpuIk, GpuIkError, IkProblem, SeedOutcome, AGREEMENT_TOLERANCE_RAD, SHADER_WGSL,
+    choose_best, joint_box, prepare_batch, prepare_batch_from, verify, verify_with_obstacles, BackendChoice,
+    BackendKind, BatchAnswer, BatchIk, BatchIkConfig, Capacity, CpuIk, GpuIk, GpuIkError, IkProblem, SeedOutcome,
+    AGREEMENT_TOLERANCE_RAD, SHADER_WGSL,
 };
+use rt_core::geometry::{Box3, Capsule, HalfSpace, Primitive, Sphere};
 use rt_core::kinematics::{forward_kinematics, Kinematics};
 use rt_core::math::{Mat3, Transform, Vec3};
 use rt_core::model::{JointVector, RobotModel, MAX_JOINTS};
+use rt_core::obstacles::{Obstacle, ObstacleBuffer};
 use rt_core::solver::SeedRng;
 
 fn model() -> RobotModel {
@@ -93,9 +96,18 @@ fn gpu_and_cpu_agree_and_both_meet_the_success_criteria() {
     }
     let rate_gpu = success_rate(&m, &problems, &gr);
     assert!(rate_gpu >= 0.9, "GPU success rate {rate_gpu}");
+    // The posture term gathers converged seeds near the same null-space
+    // solution, so two backends may pick different seeds with (nearly) the
+    // same answer: agreement is the same seed or the same joints.
+    let agree = gr
+        .iter()
+        .zip(&c)
+        .filter(|(a, b)| a.seed_index == b.seed_index || max_abs_diff(&a.q, &b.q) <= AGREEMENT_TOLERANCE_RAD)
+        .count();
+    assert!(agree as f64 >= 0.9 * 32.0, "the backends agree on only {agree} of 32 problems");
     let same: Vec<(&BatchAnswer, &BatchAnswer)> =
         gr.iter().zip(&c).filter(|(a, b)| a.seed_index == b.seed_index).collect();
-    assert!(same.len() as f64 >= 0.9 * 32.0, "same seed chosen for only {} of 32 problems", same.len());
+    assert!(same.len() as f64 >= 0.75 * 32.0, "same seed chosen for only {} of 32 problems", same.len());
     for (a, b) in &same {
         let d = max_abs_diff(&a.q, &b.q);
         assert!(d <= AGREEMENT_TOLERANCE_RAD, "same seed {}, joints differ by {d} rad", a.seed_index);
@@ -112,6 +124,7 @@ fn the_choice_rule_prefers_converged_then_closest_to_the_reference() {
         rotation_error_rad: er,
         iterations: 5,
         converged: conv,
+        clearance_m: f32::INFINITY,
     };
     let reference = [0.0f32; MAX_JOINTS];
     // A converged seed beats a closer but unconverged one; among converged the closest wins.
@@ -305,7 +318,7 @@ fn the_wgsl_shader_validates_with_naga() {
     let mut v = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty());
     v.validate(&module).unwrap_or_else(|e| panic!("{}", e.emit_to_string(SHADER_WGSL)));
     let entries: Vec<&str> = module.entry_points.iter().map(|e| e.name.as_str()).collect();
-    assert_eq!(entries, ["solve", "choose"]);
+    assert_eq!(entries, ["solve", "choose", "probe_distance"]);
     for e in &module.entry_points {
         assert_eq!(e.workgroup_size, [io_adapters::gpu_ik::WORKGROUP_SIZE, 1, 1]);
     }
@@ -393,4 +406,254 @@ fn odd_axes_prismatic_and_continuous_joints_match_rt_core_fk_on_both_backends() 
             assert!(max_abs_diff(&a.q, &b.q) <= AGREEMENT_TOLERANCE_RAD, "{a:?} vs {b:?}");
         }
     }
+}
+
+const MARGIN: f64 = 0.03;
+
+fn obstacle_buffer(prims: &[Primitive]) -> ObstacleBuffer {
+    let mut b = ObstacleBuffer::new();
+    for (i, p) in prims.iter().enumerate() {
+        b.push(Obstacle { id: i as u32, primitive: *p, velocity: Vec3::zeros() }).unwrap();
+    }
+    b
+}
+
+fn random_primitive(rng: &mut SeedRng, kind: usize) -> Primitive {
+    let mut u = || rng.next_f64() * 2.0 - 1.0;
+    let c = Vec3::new(u() * 0.5, u() * 0.5, u() * 0.5);
+    match kind {
+        0 => Sphere { center: c, radius: 0.02 + 0.2 * u().abs() }.into(),
+        1 => Capsule { a: c, b: c + Vec3::new(u(), u(), u()) * 0.3, radius: 0.02 + 0.1 * u().abs() }.into(),
+        2 => Box3 {
+            center: c,
+            half_extents: Vec3::new(0.02 + 0.2 * u().abs(), 0.02 + 0.2 * u().abs(), 0.02 + 0.2 * u().abs()),
+            rot: rt_core::math::rot_from_rpy(u() * 3.0, u() * 3.0, u() * 3.0),
+        }
+        .into(),
+        _ => HalfSpace { normal: Vec3::new(u(), u(), u()).normalize(), offset: u() * 0.3 }.into(),
+    }
+}
+
+#[test]
+fn wgsl_and_cpu_sphere_distances_match_rt_core_f64_geometry() {
+    let m = model();
+    let mut rng = SeedRng::new(91);
+    let prims: Vec<Primitive> = (0..32).map(|k| random_primitive(&mut rng, k % 4)).collect();
+    let queries: Vec<(Vec3, f64)> = (0..200)
+        .map(|_| {
+            let c = Vec3::new(rng.next_f64() - 0.5, rng.next_f64() - 0.5, rng.next_f64() - 0.5) * 1.4;
+            (c, 0.01 + 0.1 * rng.next_f64())
+        })
+        .collect();
+    let mut runs = vec![("cpu", io_adapters::gpu_ik::probe_distances_cpu(&queries, &prims))];
+    if let Some(mut g) = gpu(&m, Capacity { max_problems: 200, max_seeds: 32 }) {
+        runs.push(("gpu", g.probe_distances(&queries, &prims).unwrap()));
+    }
+    for (who, got) in &runs {
+        assert_eq!(got.len(), 200 * 32);
+        let mut kinds_inside = [0usize; 4];
+        for (qi, (c, r)) in queries.iter().enumerate() {
+            for (k, p) in prims.iter().enumerate() {
+                let exact = p.distance_to_sphere(c, *r);
+                let (d, g) = got[qi * 32 + k];
+                assert!(
+                    (d as f64 - exact.distance).abs() <= 2e-6,
+                    "{who}: query {qi} vs {p:?}: distance {d} vs f64 {}",
+                    exact.distance
+                );
+                let gd = ((g[0] as f64 - exact.gradient.x).powi(2)
+                    + (g[1] as f64 - exact.gradient.y).powi(2)
+                    + (g[2] as f64 - exact.gradient.z).powi(2))
+                .sqrt();
+                assert!(gd <= 1e-4, "{who}: query {qi} vs {p:?}: gradient {g:?} vs f64 {:?}", exact.gradient);
+                if exact.distance + r < 0.0 {
+                    kinds_inside[k % 4] += 1;
+                }
+            }
+        }
+        // The random cases cover centres inside every kind of primitive too.
+        assert!(kinds_inside.iter().all(|&n| n > 0), "{who}: {kinds_inside:?}");
+    }
+}
+
+/// Reachable targets whose generating configuration keeps `MARGIN + 0.01` from `obs`.
+fn clear_targets(m: &RobotModel, obs: &ObstacleBuffer, n: usize, rng_seed: u64) -> Vec<IkProblem> {
+    let mut rng = SeedRng::new(rng_seed);
+    let mut kin = Kinematics::new();
+    let reference = io_adapters::commands::ik::default_reference(m);
+    let mut out = Vec::new();
+    while out.len() < n {
+        let q = rng.config(m);
+        forward_kinematics(m, &q, &mut kin);
+        if io_adapters::gpu_ik::clearance(m, &kin, obs) >= MARGIN + 0.01 {
+            out.push(IkProblem { target: kin.world_t_tip, reference, seed: None });
+        }
+    }
+    out
+}
+
+#[test]
+fn gpu_and_cpu_agree_with_obstacles_and_every_answer_is_collision_free_in_f64() {
+    let m = model();
+    let reference = io_adapters::commands::ik::default_reference(&m);
+    let obs = io_adapters::bench_scene::obstacle_scene(&m, &reference, 12, 3, 5);
+    assert_eq!(obs.len(), 12);
+    let problems = clear_targets(&m, &obs, 24, 17);
+    let cap = Capacity { max_problems: 24, max_seeds: 16 };
+    let batch = prepare_batch(&m, &problems, 16, 3).unwrap().with_obstacles(&obs).unwrap();
+    assert_eq!(batch.obstacle_count(), 12);
+    let check = |answers: &[BatchAnswer], who: &str| {
+        let mut ok = 0;
+        for (a, p) in answers.iter().zip(&problems) {
+            let v = verify_with_obstacles(&m, &p.target, &a.q, &obs, MARGIN);
+            if a.converged {
+                assert!(v.success, "{who}: converged in f32 but fails in f64: {a:?} {v:?}");
+                assert!((v.min_clearance_m - a.min_clearance_m_f32 as f64).abs() < 1e-4, "{who}: {a:?} {v:?}");
+                ok += 1;
+            }
+        }
+        assert!(ok as f64 >= 0.8 * 24.0, "{who}: {ok} of 24 converged collision-free");
+    };
+    let c = cpu(&m, cap).solve(&batch).unwrap();
+    check(&c, "cpu");
+    let Some(mut g) = gpu(&m, cap) else { return };
+    let gr = g.solve(&batch).unwrap();
+    check(&gr, "gpu");
+    let agree = gr
+        .iter()
+        .zip(&c)
+        .filter(|(a, b)| a.seed_index == b.seed_index || max_abs_diff(&a.q, &b.q) <= AGREEMENT_TOLERANCE_RAD)
+        .count();
+    assert!(agree >= 21, "the backends agree on {agree} of 24");
+    let same: Vec<_> = gr.iter().zip(&c).filter(|(a, b)| a.seed_index == b.seed_index).collect();
+    assert!(same.len() >= 18, "same seed for {} of 24", same.len());
+    for (a, b) in same {
+        assert!(max_abs_diff(&a.q, &b.q) <= AGREEMENT_TOLERANCE_RAD, "{a:?} vs {b:?}");
+    }
+}
+
+#[test]
+fn the_collision_residual_routes_the_arm_around_an_obstacle() {
+    let m = model();
+    let cap = Capacity { max_problems: 1, max_seeds: 32 };
+    let (problems, _) = reachable(&m, 1, 101);
+    let free = prepare_batch(&m, &problems, 32, 7).unwrap();
+    let a_free = cpu(&m, cap).solve(&free).unwrap()[0];
+    assert!(a_free.converged);
+    // A ball right on an elbow sphere of the obstacle-free answer, far from the tip.
+    let mut kin = Kinematics::new();
+    forward_kinematics(&m, &a_free.q, &mut kin);
+    let tip = kin.world_t_tip.pos;
+    let (k, centre) = m
+        .spheres()
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.frame == 4)
+        .map(|(k, s)| (k, kin.world_t_frame[s.frame as usize].transform_point(&s.center_frame)))
+        .max_by(|a, b| (a.1 - tip).norm().total_cmp(&(b.1 - tip).norm()))
+        .expect("the FR3 model has spheres on frame 4");
+    assert!((centre - tip).norm() > 0.2, "sphere {k} is near the tip");
+    let obs = obstacle_buffer(&[Sphere { center: centre, radius: 0.02 }.into()]);
+    let v_free = verify_with_obstacles(&m, &problems[0].target, &a_free.q, &obs, MARGIN);
+    assert!(v_free.min_clearance_m < 0.0, "without obstacles the answer goes through the ball: {v_free:?}");
+    let batch = prepare_batch(&m, &problems, 32, 7).unwrap().with_obstacles(&obs).unwrap();
+    let mut runs = vec![("cpu", cpu(&m, cap).solve(&batch).unwrap()[0])];
+    if let Some(mut g) = gpu(&m, cap) {
+        runs.push(("gpu", g.solve(&batch).unwrap()[0]));
+    }
+    for (who, a) in runs {
+        let v = verify_with_obstacles(&m, &problems[0].target, &a.q, &obs, MARGIN);
+        assert!(a.converged && v.success, "{who}: {a:?} {v:?}");
+        assert!(v.min_clearance_m >= MARGIN, "{who}: {v:?}");
+        assert!(max_abs_diff(&a.q, &a_free.q) > 0.05, "{who}: the answer did not change");
+    }
+}
+
+#[test]
+fn the_posture_term_picks_the_null_space_solution_nearer_its_rest_configuration() {
+    let m = model();
+    let q_star: JointVector = [0.3, -0.4, 0.2, -2.0, 0.1, 1.8, 0.6, 0.0];
+    let mut kin = Kinematics::new();
+    forward_kinematics(&m, &q_star, &mut kin);
+    let (mut rest_a, mut rest_b) = (q_star, q_star);
+    rest_a[0] += 0.5;
+    rest_a[2] += 0.5;
+    rest_b[0] -= 0.5;
+    rest_b[2] -= 0.5;
+    let mut seed = q_star;
+    seed[1] += 0.3;
+    seed[3] += 0.3;
+    seed[5] -= 0.3;
+    let pr = |reference| IkProblem { target: kin.world_t_tip, reference, seed: Some(seed) };
+    let problems = [pr(rest_a), pr(rest_b)];
+    let batch = prepare_batch(&m, &problems, 1, 1).unwrap();
+    let cap = Capacity { max_problems: 2, max_seeds: 1 };
+    let dist = |a: &JointVector, b: &JointVector| (0..7).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt();
+    let mut runs = vec![("cpu", cpu(&m, cap).solve(&batch).unwrap())];
+    if let Some(mut g) = gpu(&m, cap) {
+        runs.push(("gpu", g.solve(&batch).unwrap()));
+    }
+    for (who, r) in &runs {
+        let (qa, qb) = (&r[0].q, &r[1].q);
+        for (a, p) in r.iter().zip(&problems) {
+            assert!(a.converged && verify(&m, &p.target, &a.q).success, "{who}: {a:?}");
+        }
+        assert!(max_abs_diff(qa, qb) > 0.05, "{who}: the rest configuration made no difference: {qa:?} {qb:?}");
+        assert!(dist(qa, &rest_a) < dist(qb, &rest_a) && dist(qb, &rest_b) < dist(qa, &rest_b), "{who}");
+    }
+    // Without the posture term both problems are the same problem.
+    let off = BatchIkConfig { w_posture: 0.0, ..BatchIkConfig::default() };
+    let r = CpuIk::new(&m, off, cap).unwrap().solve(&batch).unwrap();
+    assert!(r[0].converged && max_abs_diff(&r[0].q, &r[1].q) == 0.0, "{r:?}");
+}
+
+#[test]
+fn a_lost_device_falls_back_to_the_cpu_under_auto_and_fails_under_gpu() {
+    let m = model();
+    let (problems, _) = reachable(&m, 6, 111);
+    let cap = Capacity { max_problems: 6, max_seeds: 4 };
+    let batch = prepare_batch(&m, &problems, 4, 2).unwrap();
+    let expected = cpu(&m, cap).solve(&batch).unwrap();
+    let mut auto = BatchIk::new(&m, BatchIkConfig::default(), cap, BackendChoice::Auto).unwrap();
+    let BatchIk::Gpu(g) = &auto else {
+        assert!(std::env::var("TELEOP_GPU_TESTS").as_deref() == Ok("skip"), "auto found no adapter");
+        return;
+    };
+    g.force_device_loss();
+    let got = auto.solve(&batch).unwrap();
+    assert_eq!(got, expected, "the fallback's answers are the CPU solver's");
+    assert_eq!(auto.kind(), BackendKind::Cpu);
+    let reason = auto.fallback_reason().expect("the reason is kept").to_string();
+    assert!(reason.contains("GPU failure"), "{reason}");
+    assert_eq!(auto.solve(&batch).unwrap(), expected, "later batches stay on the CPU");
+    let mut only = BatchIk::new(&m, BatchIkConfig::default(), cap, BackendChoice::Gpu).unwrap();
+    if let BatchIk::Gpu(g) = &only {
+        g.force_device_loss();
+    }
+    let e = only.solve(&batch).unwrap_err();
+    assert!(matches!(e, GpuIkError::Device(_)), "{e:?}");
+    assert_eq!(only.kind(), BackendKind::Gpu);
+}
+
+#[test]
+fn obstacles_without_collision_spheres_or_in_another_frame_are_refused() {
+    use io_adapters::robot_description::{load_urdf_str, LoadOptions};
+    let bare = load_urdf_str(ODD_AXES_URDF, "odd.urdf", &LoadOptions::kinematics("tool")).unwrap().model;
+    assert!(bare.spheres().is_empty());
+    let obs = obstacle_buffer(&[Sphere { center: Vec3::new(0.3, 0.0, 0.3), radius: 0.05 }.into()]);
+    let t = IkProblem { target: Transform::IDENTITY, reference: [0.0; MAX_JOINTS], seed: None };
+    let batch = prepare_batch(&bare, &[t], 2, 1).unwrap().with_obstacles(&obs).unwrap();
+    let e = CpuIk::new(&bare, BatchIkConfig::default(), Capacity { max_problems: 1, max_seeds: 2 })
+        .unwrap()
+        .solve(&batch)
+        .unwrap_err();
+    assert!(e.to_string().contains("no collision spheres"), "{e}");
+    let e = CpuIk::new(
+        &bare,
+        BatchIkConfig { w_posture: -1.0, ..Default::default() },
+        Capacity { max_problems: 1, max_seeds: 1 },
+    )
+    .err()
+    .unwrap();
+    assert!(e.to_string().contains("w_posture"), "{e}");
 }

@@ -21,19 +21,29 @@
 //!   seed; the `agreement_q_*` figures: the largest and the 99th-percentile
 //!   per-problem max-abs joint difference over those problems.
 //! * `gpu_repeatable`: every timed GPU batch returned the same answers.
+//! * `obstacles`, `collision_margin_m` (added fields): with `--obstacles K`,
+//!   K primitives from [`crate::bench_scene::obstacle_scene`] around the
+//!   ready pose (a table half-space, a quarter of them 5-12 cm from the arm,
+//!   the rest spread over the workspace), shared by the batch; targets are
+//!   then FK of random configurations at least 1 cm beyond the margin from
+//!   every obstacle, and success also needs the `f64` clearance `>=
+//!   collision_margin_m`.
 //!
 //! On a machine without a GPU, wgpu finds Mesa's lavapipe, a Vulkan driver
 //! that runs the shader on the CPU cores: the "gpu" figures are then not GPU
 //! figures (`device_type` says `Cpu`, and `note` says so).
 
 use super::{CliError, RobotArgs};
+use crate::bench_scene::obstacle_scene;
 use crate::commands::ik::default_reference;
 use crate::gpu_ik::{
-    prepare_batch, verify, BackendChoice, BackendKind, BatchAnswer, BatchIk, BatchIkConfig, Capacity, CpuIk, IkProblem,
+    clearance, prepare_batch, verify_with_obstacles, BackendChoice, BackendKind, BatchAnswer, BatchIk, BatchIkConfig,
+    Capacity, CpuIk, IkProblem,
 };
 use crate::timing::percentiles_us;
 use rt_core::kinematics::{forward_kinematics, Kinematics};
 use rt_core::model::RobotModel;
+use rt_core::obstacles::{ObstacleBuffer, MAX_OBSTACLES};
 use rt_core::solver::SeedRng;
 use std::time::Instant;
 
@@ -55,6 +65,9 @@ pub struct GpuIkBenchArgs {
     /// The backend of the "gpu" side: auto (wgpu if an adapter is found) or gpu (fail without one).
     #[arg(long, value_enum)]
     backend: Option<BackendChoice>,
+    /// Obstacle primitives shared by the batch (0 = none; at most 64).
+    #[arg(long, default_value_t = 0)]
+    obstacles: usize,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -76,8 +89,18 @@ fn time_batches(
     Ok((first, times, repeatable))
 }
 
-fn success_rate(model: &RobotModel, problems: &[IkProblem], answers: &[BatchAnswer]) -> f64 {
-    let ok = answers.iter().zip(problems).filter(|(a, p)| verify(model, &p.target, &a.q).success).count();
+fn success_rate(
+    model: &RobotModel,
+    problems: &[IkProblem],
+    answers: &[BatchAnswer],
+    obstacles: &ObstacleBuffer,
+    margin: f64,
+) -> f64 {
+    let ok = answers
+        .iter()
+        .zip(problems)
+        .filter(|(a, p)| verify_with_obstacles(model, &p.target, &a.q, obstacles, margin).success)
+        .count();
     ok as f64 / problems.len().max(1) as f64
 }
 
@@ -90,21 +113,34 @@ pub fn run(a: &GpuIkBenchArgs) -> Result<(), CliError> {
     if choice == BackendChoice::Cpu {
         return Err(CliError::usage("--backend cpu: the bench always measures the CPU fallback; choose auto or gpu"));
     }
+    if a.obstacles > MAX_OBSTACLES {
+        return Err(CliError::usage(format!("--obstacles: at most {MAX_OBSTACLES}, got {}", a.obstacles)));
+    }
     let robot = RobotArgs { robot: Some("fr3".into()), ..RobotArgs::default() };
-    let model = robot.load(false)?.model;
+    let model = robot.load(a.obstacles > 0)?.model;
+    let cfg = BatchIkConfig { max_iterations: a.iterations, ..BatchIkConfig::default() };
+    let margin = cfg.collision_margin_m as f64;
+    let reference = default_reference(&model);
+    let obstacles = obstacle_scene(&model, &reference, a.obstacles, a.obstacles / 4, 3);
     let mut rng = SeedRng::new(7);
     let mut kin = Kinematics::new();
-    let reference = default_reference(&model);
-    let problems: Vec<IkProblem> = (0..a.problems)
-        .map(|_| {
-            let q = rng.config(&model);
-            forward_kinematics(&model, &q, &mut kin);
-            IkProblem { target: kin.world_t_tip, reference, seed: None }
-        })
-        .collect();
-    let cfg = BatchIkConfig { max_iterations: a.iterations, ..BatchIkConfig::default() };
+    let mut problems: Vec<IkProblem> = Vec::with_capacity(a.problems);
+    let mut tries = 0usize;
+    while problems.len() < a.problems {
+        tries += 1;
+        if tries > 1000 * a.problems {
+            return Err(CliError::runtime("bench gpu-ik: cannot find collision-free random targets in this scene"));
+        }
+        let q = rng.config(&model);
+        forward_kinematics(&model, &q, &mut kin);
+        if clearance(&model, &kin, &obstacles) >= margin + 0.01 {
+            problems.push(IkProblem { target: kin.world_t_tip, reference, seed: None });
+        }
+    }
     let capacity = Capacity { max_problems: a.problems, max_seeds: a.seeds };
-    let batch = prepare_batch(&model, &problems, a.seeds, 1).map_err(|e| CliError::usage(e.to_string()))?;
+    let batch = prepare_batch(&model, &problems, a.seeds, 1)
+        .and_then(|b| b.with_obstacles(&obstacles))
+        .map_err(|e| CliError::usage(e.to_string()))?;
     let err = |e: crate::gpu_ik::GpuIkError| CliError::runtime(e.to_string());
 
     let mut gpu = BatchIk::new(&model, cfg, capacity, choice).map_err(err)?;
@@ -125,7 +161,7 @@ pub fn run(a: &GpuIkBenchArgs) -> Result<(), CliError> {
         (p.p50 / 1e3, p.p99 / 1e3)
     };
     let (cpu_p50, cpu_p99) = ms(&cpu_times);
-    let success_cpu = success_rate(&model, &problems, &cpu_answers);
+    let success_cpu = success_rate(&model, &problems, &cpu_answers, &obstacles, margin);
     let mut json = serde_json::json!({
         "problems": a.problems,
         "seeds": a.seeds,
@@ -146,6 +182,8 @@ pub fn run(a: &GpuIkBenchArgs) -> Result<(), CliError> {
         "agreement_q_max_abs_diff_rad": null,
         "agreement_q_p99_abs_diff_rad": null,
         "gpu_repeatable": null,
+        "obstacles": obstacles.len(),
+        "collision_margin_m": margin,
         "criteria": {"position_m": super::ik::SUCCESS_POSITION_M, "rotation_rad": super::ik::SUCCESS_ROTATION_RAD},
         "note": null,
     });
@@ -165,7 +203,7 @@ pub fn run(a: &GpuIkBenchArgs) -> Result<(), CliError> {
         json["gpu_ms_p50"] = gpu_p50.into();
         json["gpu_ms_p99"] = gpu_p99.into();
         json["speedup"] = (cpu_p50 / gpu_p50).into();
-        json["success_rate_gpu"] = success_rate(&model, &problems, gpu_answers).into();
+        json["success_rate_gpu"] = success_rate(&model, &problems, gpu_answers, &obstacles, margin).into();
         json["agreement"] = (same as f64 / a.problems as f64).into();
         json["agreement_q_max_abs_diff_rad"] = diffs.last().copied().into();
         json["agreement_q_p99_abs_diff_rad"] = p99.into();

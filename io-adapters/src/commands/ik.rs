@@ -15,12 +15,14 @@
 //! `converged_seeds`, `seeds`, `backend` and `adapter` (and `id` when the
 //! batch file gives one); the errors are recomputed in `f64` with rt-core's
 //! forward kinematics, and `solve_time_us` is the batch's wall time divided by
-//! its targets. The batched solver ignores obstacles (`--obstacles` is
-//! refused with it).
+//! its targets. With `--obstacles` the batched solver avoids them too
+//! (clearance >= `BatchIkConfig::collision_margin_m`, 0.03 m, checked again
+//! in `f64`); every batched line carries `min_clearance_m` (`null` without
+//! obstacles).
 
 use super::{parse_numbers, CliError, RobotArgs};
 use crate::gpu_ik::{
-    parse_batch, prepare_batch_from, verify, BackendChoice, BatchIk, BatchIkConfig, Capacity, IkProblem,
+    parse_batch, prepare_batch_from, verify_with_obstacles, BackendChoice, BatchIk, BatchIkConfig, Capacity, IkProblem,
 };
 use crate::obstacles_file;
 use rt_core::math::Transform;
@@ -68,8 +70,9 @@ pub struct IkArgs {
     /// Start configuration (single start); without it, multiple random starts.
     #[arg(long, allow_hyphen_values = true)]
     seed: Option<String>,
-    /// Obstacles file (`{"frame": "world", "obstacles": [...]}`); not with --batch/--backend.
-    #[arg(long, value_name = "FILE", conflicts_with_all = ["batch", "backend"])]
+    /// Obstacles file (`{"frame": "world", "obstacles": [...]}`); with --batch/--backend the
+    /// batched solver avoids them too (collision residual, clearance >= 0.03 m).
+    #[arg(long, value_name = "FILE")]
     obstacles: Option<PathBuf>,
     /// Random starts without --seed; with --batch/--backend, seeds per target (--seed as the first).
     #[arg(long, default_value_t = 16)]
@@ -213,7 +216,11 @@ pub fn default_reference(model: &RobotModel) -> [f64; MAX_JOINTS] {
 
 /// `teleop ik --batch FILE` / `teleop ik --backend ...`: the batched multi-seed solver.
 fn run_batched(args: &IkArgs) -> Result<(), CliError> {
-    let loaded = args.robot.load(false)?;
+    let obstacles = match &args.obstacles {
+        Some(p) => obstacles_file::read(p).map_err(CliError::usage)?,
+        None => ObstacleBuffer::new(),
+    };
+    let loaded = args.robot.load(!obstacles.is_empty())?;
     let model = &loaded.model;
     let seed = parse_seed(args, model)?;
     let reference = seed.unwrap_or_else(|| default_reference(model));
@@ -251,11 +258,14 @@ fn run_batched(args: &IkArgs) -> Result<(), CliError> {
         let first = c * BATCH_CHUNK;
         let t0 = Instant::now();
         let batch = prepare_batch_from(model, chunk, args.starts as usize, 1, first)
+            .and_then(|b| b.with_obstacles(&obstacles))
             .map_err(|e| CliError::usage(e.to_string()))?;
         let answers = solver.solve(&batch).map_err(|e| CliError::runtime(e.to_string()))?;
+        // After a GPU failure `auto` has moved to the CPU fallback.
+        let backend = solver.kind().as_str();
         let us = t0.elapsed().as_secs_f64() * 1e6 / chunk.len() as f64;
         for (i, (a, pr)) in answers.iter().zip(chunk).enumerate() {
-            let v = verify(model, &pr.target, &a.q);
+            let v = verify_with_obstacles(model, &pr.target, &a.q, &obstacles, cfg.collision_margin_m as f64);
             let mut line = serde_json::json!({
                 "index": first + i,
                 "q": &a.q[..model.dof()],
@@ -269,7 +279,11 @@ fn run_batched(args: &IkArgs) -> Result<(), CliError> {
                 "seeds": args.starts,
                 "backend": backend,
                 "adapter": adapter,
+                "min_clearance_m": if v.min_clearance_m.is_finite() { Some(v.min_clearance_m) } else { None },
             });
+            if let Some(r) = solver.fallback_reason() {
+                line["fallback_reason"] = r.into();
+            }
             if let Some(id) = &ids[first + i] {
                 line["id"] = id.clone();
             }

@@ -4,7 +4,7 @@
 
 use super::{
     check_batch, pack_model, params, BatchAnswer, BatchIkConfig, Capacity, GpuIkError, PackedBest, PackedConfig,
-    PackedModel, PackedSeedResult, PackedTarget, Params, PreparedBatch, SeedOutcome,
+    PackedModel, PackedObstacle, PackedSeedResult, PackedTarget, Params, PreparedBatch, SeedOutcome,
 };
 use rt_core::model::{RobotModel, MAX_JOINTS};
 
@@ -62,36 +62,6 @@ struct Pose {
     p: V3,
 }
 
-/// FK of the packed model; fills the joint axes and origins (world).
-fn fk(
-    model: &PackedModel,
-    dof: usize,
-    q: &[f32; MAX_JOINTS],
-    axes: &mut [V3; MAX_JOINTS],
-    origins: &mut [V3; MAX_JOINTS],
-) -> Pose {
-    let mut r: M3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-    let mut p: V3 = [0.0; 3];
-    for i in 0..dof {
-        let jt = &model.joints[i];
-        p = add(p, mv(&r, xyz(&jt.pos)));
-        r = mm(&r, &mat_of(&jt.c));
-        if jt.pos[3] > 0.5 {
-            p = add(p, scale(r[2], q[i]));
-        } else {
-            let c = q[i].cos();
-            let s = q[i].sin();
-            let a = r[0];
-            let b = r[1];
-            r = [add(scale(a, c), scale(b, s)), sub(scale(b, c), scale(a, s)), r[2]];
-        }
-        axes[i] = r[2];
-        origins[i] = p;
-    }
-    let t = &model.tip;
-    Pose { r: mm(&r, &mat_of(&t.c)), p: add(p, mv(&r, xyz(&t.pos))) }
-}
-
 fn quat_of(m: &M3) -> [f32; 4] {
     let tr = m[0][0] + m[1][1] + m[2][2];
     let mut q = if tr > 0.0 {
@@ -144,119 +114,319 @@ fn pose_error(x: &Pose, t: &PackedTarget) -> PoseError {
     PoseError { ep: sub(x.p, xyz(&t.pos)), er: so3_log(&mm(&x.r, &transpose(&rt))) }
 }
 
-fn cost_of(e: &PoseError) -> f32 {
-    dot(e.ep, e.ep) + dot(e.er, e.er)
+/// `jl_inv` of `ik.wgsl`: the inverse SO(3) left Jacobian at `phi`.
+fn jl_inv(phi: V3) -> M3 {
+    let t2 = dot(phi, phi);
+    let theta = t2.sqrt();
+    let mut c = 1.0 / 12.0 + t2 / 720.0;
+    if theta > 1e-2 {
+        let h = 0.5 * theta;
+        c = 1.0 / t2 - h.cos() / (2.0 * theta * h.sin());
+    }
+    let k: M3 = [[0.0, phi[2], -phi[1]], [-phi[2], 0.0, phi[0]], [phi[1], -phi[0], 0.0]];
+    let k2 = mm(&k, &k);
+    let id: M3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    let col = |i: usize| add(sub(id[i], scale(k[i], 0.5)), scale(k2[i], c));
+    [col(0), col(1), col(2)]
+}
+
+/// `any_perpendicular` of `ik.wgsl`.
+fn any_perpendicular(v: V3) -> V3 {
+    let a = [v[0].abs(), v[1].abs(), v[2].abs()];
+    let axis = if a[0] <= a[1] && a[0] <= a[2] {
+        [1.0, 0.0, 0.0]
+    } else if a[1] <= a[2] {
+        [0.0, 1.0, 0.0]
+    } else {
+        [0.0, 0.0, 1.0]
+    };
+    let p = cross(v, axis);
+    scale(p, 1.0 / dot(p, p).sqrt())
+}
+
+const GRADIENT_EPS: f32 = 1e-7;
+
+/// `sphere_distance` of `ik.wgsl`: (signed distance, unit gradient) from the
+/// sphere (`c`, `radius`) to `o`, in `f32`.
+pub(crate) fn sphere_distance(c: V3, radius: f32, o: &PackedObstacle) -> (f32, V3) {
+    let oa = xyz(&o.a);
+    match o.kind[0] {
+        0 => {
+            let d = sub(c, oa);
+            let len = length(d);
+            let g = if len > GRADIENT_EPS { scale(d, 1.0 / len) } else { [0.0, 0.0, 1.0] };
+            (len - o.a[3] - radius, g)
+        }
+        1 => {
+            let ab = sub(xyz(&o.b), oa);
+            let ac = sub(c, oa);
+            let ab2 = dot(ab, ab);
+            let t = if ab2 > 0.0 { (dot(ac, ab) / ab2).clamp(0.0, 1.0) } else { 0.0 };
+            let d = sub(c, add(oa, scale(ab, t)));
+            let len = length(d);
+            let g = if len > GRADIENT_EPS {
+                scale(d, 1.0 / len)
+            } else if ab2 > GRADIENT_EPS * GRADIENT_EPS {
+                any_perpendicular(ab)
+            } else {
+                [0.0, 0.0, 1.0]
+            };
+            (len - o.a[3] - radius, g)
+        }
+        2 => {
+            let rot = mat_of(&o.c);
+            let pb = mv(&transpose(&rot), sub(c, oa));
+            let h = xyz(&o.b);
+            let q = [pb[0].abs() - h[0], pb[1].abs() - h[1], pb[2].abs() - h[2]];
+            let outside = [q[0].max(0.0), q[1].max(0.0), q[2].max(0.0)];
+            let outside_len = length(outside);
+            let inside = q[0].max(q[1].max(q[2])).min(0.0);
+            let sg = |x: f32| if x < 0.0 { -1.0 } else { 1.0 };
+            let s = [sg(pb[0]), sg(pb[1]), sg(pb[2])];
+            let gb = if outside_len > GRADIENT_EPS {
+                [outside[0] * s[0] / outside_len, outside[1] * s[1] / outside_len, outside[2] * s[2] / outside_len]
+            } else if q[0] >= q[1] && q[0] >= q[2] {
+                [s[0], 0.0, 0.0]
+            } else if q[1] >= q[2] {
+                [0.0, s[1], 0.0]
+            } else {
+                [0.0, 0.0, s[2]]
+            };
+            (outside_len + inside - radius, mv(&rot, gb))
+        }
+        _ => (dot(oa, c) - o.a[3] - radius, oa),
+    }
+}
+
+/// Per-invocation state of `ik.wgsl` (its `var<private>`s).
+struct State {
+    axes: [V3; MAX_JOINTS],
+    origins: [V3; MAX_JOINTS],
+    frame_r: [M3; MAX_JOINTS + 1],
+    frame_p: [V3; MAX_JOINTS + 1],
+    hess: [f32; 64],
+    grad: [f32; 8],
+    clearance: f32,
+}
+
+impl State {
+    fn new() -> Self {
+        Self {
+            axes: [[0.0; 3]; MAX_JOINTS],
+            origins: [[0.0; 3]; MAX_JOINTS],
+            frame_r: [[[0.0; 3]; 3]; MAX_JOINTS + 1],
+            frame_p: [[0.0; 3]; MAX_JOINTS + 1],
+            hess: [0.0; 64],
+            grad: [0.0; 8],
+            clearance: 0.0,
+        }
+    }
+
+    /// `fk` of `ik.wgsl`: fills axes, origins and frames.
+    fn fk(&mut self, model: &PackedModel, dof: usize, q: &[f32; MAX_JOINTS]) -> Pose {
+        let mut r: M3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let mut p: V3 = [0.0; 3];
+        self.frame_r[0] = r;
+        self.frame_p[0] = p;
+        for i in 0..dof {
+            let jt = &model.joints[i];
+            p = add(p, mv(&r, xyz(&jt.pos)));
+            r = mm(&r, &mat_of(&jt.c));
+            if jt.pos[3] > 0.5 {
+                p = add(p, scale(r[2], q[i]));
+            } else {
+                let c = q[i].cos();
+                let s = q[i].sin();
+                let a = r[0];
+                let b = r[1];
+                r = [add(scale(a, c), scale(b, s)), sub(scale(b, c), scale(a, s)), r[2]];
+            }
+            self.axes[i] = r[2];
+            self.origins[i] = p;
+            self.frame_r[i + 1] = r;
+            self.frame_p[i + 1] = p;
+        }
+        let t = &model.tip;
+        Pose { r: mm(&r, &mat_of(&t.c)), p: add(p, mv(&r, xyz(&t.pos))) }
+    }
+
+    /// `collision` of `ik.wgsl`.
+    fn collision(&mut self, prm: &Params, model: &PackedModel, obstacles: &[PackedObstacle], lin: bool) -> f32 {
+        self.clearance = 1e30;
+        let mut cost = 0.0f32;
+        for sp in &model.spheres[..prm.n_spheres as usize] {
+            let f = sp.info[0] as usize;
+            if f == 0 || f > prm.dof as usize {
+                continue;
+            }
+            let c = add(self.frame_p[f], mv(&self.frame_r[f], xyz(&sp.c)));
+            for o in &obstacles[..prm.n_obstacles as usize] {
+                if o.kind[0] == 3 && f <= 1 {
+                    continue;
+                }
+                let (d, u) = sphere_distance(c, sp.c[3], o);
+                self.clearance = self.clearance.min(d);
+                if d >= prm.d_safe {
+                    continue;
+                }
+                let r = prm.d_safe - d;
+                cost += prm.w_collision * r * r;
+                if lin {
+                    let mut a = [0.0f32; 8];
+                    for j in 0..f {
+                        a[j] = if model.joints[j].pos[3] > 0.5 {
+                            dot(u, self.axes[j])
+                        } else {
+                            dot(u, cross(self.axes[j], sub(c, self.origins[j])))
+                        };
+                    }
+                    for i in 0..f {
+                        self.grad[i] -= prm.w_collision * r * a[i];
+                        for jj in 0..=i {
+                            self.hess[i * 8 + jj] += prm.w_collision * a[i] * a[jj];
+                        }
+                    }
+                }
+            }
+        }
+        cost
+    }
+}
+
+fn posture_cost(prm: &Params, q: &[f32; MAX_JOINTS], q_rest: &[f32; MAX_JOINTS], w: f32) -> f32 {
+    let mut s = 0.0f32;
+    for i in 0..prm.dof as usize {
+        let d = q[i] - q_rest[i];
+        s += d * d;
+    }
+    w * s
 }
 
 /// `solve` of `ik.wgsl` for one (problem, seed).
 pub(crate) fn solve_seed(
     prm: &Params,
     model: &PackedModel,
+    obstacles: &[PackedObstacle],
     target: &PackedTarget,
     seed: &PackedConfig,
+    q_rest: &PackedConfig,
 ) -> PackedSeedResult {
     let dof = prm.dof as usize;
-    let mut axes = [[0.0f32; 3]; MAX_JOINTS];
-    let mut origins = [[0.0f32; 3]; MAX_JOINTS];
+    let q_rest = &q_rest.q;
+    let mut st = State::new();
     let mut q = seed.q;
     for i in 0..dof {
         q[i] = q[i].clamp(model.joints[i].lim[0], model.joints[i].lim[1]);
     }
     let mut lambda = prm.lambda0;
     let mut iters = 0u32;
-    let mut converged = false;
+    let mut converged;
     let mut e;
+    let mut clear_q;
     loop {
-        let x = fk(model, dof, &q, &mut axes, &mut origins);
+        let x = st.fk(model, dof, &q);
         e = pose_error(&x, target);
-        if length(e.ep) <= prm.tol_p && length(e.er) <= prm.tol_r {
-            converged = true;
-            break;
-        }
-        if iters >= prm.max_iters {
+        let w_post = prm.w_posture * lambda / prm.lambda0;
+        st.hess = [0.0; 64];
+        st.grad = [0.0; 8];
+        let cost = dot(e.ep, e.ep)
+            + dot(e.er, e.er)
+            + posture_cost(prm, &q, q_rest, w_post)
+            + st.collision(prm, model, obstacles, true);
+        clear_q = st.clearance;
+        converged = length(e.ep) <= prm.tol_p && length(e.er) <= prm.tol_r && clear_q >= prm.margin;
+        if converged || iters >= prm.max_iters {
             break;
         }
         iters += 1;
-        let cost = cost_of(&e);
+        let jli = jl_inv(e.er);
         let mut jac = [[0.0f32; 6]; MAX_JOINTS];
         for j in 0..dof {
-            let z = axes[j];
+            let z = st.axes[j];
             let mut lin = z;
             let mut ang = [0.0f32; 3];
             if model.joints[j].pos[3] <= 0.5 {
-                lin = cross(z, sub(x.p, origins[j]));
-                ang = z;
+                lin = cross(z, sub(x.p, st.origins[j]));
+                ang = mv(&jli, z);
             }
             jac[j] = [lin[0], lin[1], lin[2], ang[0], ang[1], ang[2]];
         }
-        let mut a = [0.0f32; 36];
-        for r in 0..6 {
+        let ev = [e.ep[0], e.ep[1], e.ep[2], e.er[0], e.er[1], e.er[2]];
+        let (hess, grad) = (&mut st.hess, &mut st.grad);
+        for r in 0..dof {
+            let mut gs = 0.0f32;
+            for k in 0..6 {
+                gs += jac[r][k] * ev[k];
+            }
+            grad[r] = grad[r] + gs + w_post * (q[r] - q_rest[r]);
             for c in 0..=r {
-                let mut s = 0.0f32;
-                for j in 0..dof {
-                    s += jac[j][r] * jac[j][c];
+                let mut s = hess[r * 8 + c];
+                for k in 0..6 {
+                    s += jac[r][k] * jac[c][k];
                 }
                 if r == c {
-                    s += lambda;
+                    s = s + w_post + lambda;
                 }
-                a[r * 6 + c] = s;
+                hess[r * 8 + c] = s;
             }
         }
-        for c in 0..6 {
-            let mut d = a[c * 6 + c];
+        for c in 0..dof {
+            let mut d = hess[c * 8 + c];
             for k in 0..c {
-                d -= a[c * 6 + k] * a[c * 6 + k];
+                d -= hess[c * 8 + k] * hess[c * 8 + k];
             }
             d = d.max(1e-30).sqrt();
-            a[c * 6 + c] = d;
-            for r in (c + 1)..6 {
-                let mut s = a[r * 6 + c];
+            hess[c * 8 + c] = d;
+            for r in (c + 1)..dof {
+                let mut s = hess[r * 8 + c];
                 for k in 0..c {
-                    s -= a[r * 6 + k] * a[c * 6 + k];
+                    s -= hess[r * 8 + k] * hess[c * 8 + k];
                 }
-                a[r * 6 + c] = s / d;
+                hess[r * 8 + c] = s / d;
             }
         }
-        let mut y = [e.ep[0], e.ep[1], e.ep[2], e.er[0], e.er[1], e.er[2]];
-        for r in 0..6 {
-            let mut s = y[r];
+        let mut y = [0.0f32; 8];
+        for r in 0..dof {
+            let mut s = -grad[r];
             for k in 0..r {
-                s -= a[r * 6 + k] * y[k];
+                s -= hess[r * 8 + k] * y[k];
             }
-            y[r] = s / a[r * 6 + r];
+            y[r] = s / hess[r * 8 + r];
         }
-        for rr in 0..6 {
-            let r = 5 - rr;
+        for rr in 0..dof {
+            let r = dof - 1 - rr;
             let mut s = y[r];
-            for k in (r + 1)..6 {
-                s -= a[k * 6 + r] * y[k];
+            for k in (r + 1)..dof {
+                s -= hess[k * 8 + r] * y[k];
             }
-            y[r] = s / a[r * 6 + r];
+            y[r] = s / hess[r * 8 + r];
         }
-        let mut dq = [0.0f32; MAX_JOINTS];
         let mut biggest = 0.0f32;
-        for j in 0..dof {
-            let mut s = 0.0f32;
-            for k in 0..6 {
-                s -= jac[j][k] * y[k];
-            }
-            dq[j] = s;
-            biggest = biggest.max(s.abs());
+        for v in &y[..dof] {
+            biggest = biggest.max(v.abs());
         }
         let step = if biggest > prm.max_step { prm.max_step / biggest } else { 1.0 };
         let mut cand = q;
         for j in 0..dof {
-            cand[j] = (q[j] + step * dq[j]).clamp(model.joints[j].lim[0], model.joints[j].lim[1]);
+            cand[j] = (q[j] + step * y[j]).clamp(model.joints[j].lim[0], model.joints[j].lim[1]);
         }
-        let ec = pose_error(&fk(model, dof, &cand, &mut axes, &mut origins), target);
-        if cost_of(&ec) < cost {
+        let ec = pose_error(&st.fk(model, dof, &cand), target);
+        let cost_c = dot(ec.ep, ec.ep)
+            + dot(ec.er, ec.er)
+            + posture_cost(prm, &cand, q_rest, w_post)
+            + st.collision(prm, model, obstacles, false);
+        if cost_c < cost {
             q = cand;
             lambda = (lambda * prm.lambda_down).max(prm.lambda_min);
         } else {
             lambda = (lambda * prm.lambda_up).min(prm.lambda_max);
         }
     }
-    PackedSeedResult { q, err: [length(e.ep), length(e.er), iters as f32, if converged { 1.0 } else { 0.0 }] }
+    PackedSeedResult {
+        q,
+        err: [length(e.ep), length(e.er), iters as f32, if converged { 1.0 } else { 0.0 }],
+        ext: [clear_q, 0.0, 0.0, 0.0],
+    }
 }
 
 /// `choose` of `ik.wgsl` for one problem (`results` in seed order).
@@ -278,7 +448,7 @@ pub(crate) fn choose(prm: &Params, results: &[PackedSeedResult], reference: &[f3
                 score += d * d;
             }
         } else {
-            score = (r.err[0] / prm.tol_p).max(r.err[1] / prm.tol_r);
+            score = (r.err[0] / prm.tol_p).max(r.err[1] / prm.tol_r).max((prm.margin - r.ext[0]) / prm.tol_p);
         }
         if k == 0 || (conv && !best_conv) || (conv == best_conv && score < best_score) {
             best_k = k;
@@ -287,7 +457,7 @@ pub(crate) fn choose(prm: &Params, results: &[PackedSeedResult], reference: &[f3
         }
     }
     let b = &results[best_k];
-    PackedBest { q: b.q, err: b.err, info: [best_k as u32, best_conv as u32, n_conv, total_iters] }
+    PackedBest { q: b.q, err: b.err, ext: b.ext, info: [best_k as u32, best_conv as u32, n_conv, total_iters] }
 }
 
 /// The CPU fallback solver: the same algorithm as the shader, in Rust `f32`,
@@ -296,9 +466,11 @@ pub(crate) fn choose(prm: &Params, results: &[PackedSeedResult], reference: &[f3
 pub struct CpuIk {
     model: PackedModel,
     dof: usize,
+    n_spheres: usize,
     cfg: BatchIkConfig,
     capacity: Capacity,
     threads: usize,
+    pub(crate) fallback_reason: Option<String>,
 }
 
 impl CpuIk {
@@ -318,7 +490,19 @@ impl CpuIk {
     ) -> Result<Self, GpuIkError> {
         cfg.validate()?;
         capacity.validate()?;
-        Ok(Self { model: pack_model(model, &cfg), dof: model.dof(), cfg, capacity, threads: threads.max(1) })
+        Ok(Self::from_packed(pack_model(model, &cfg), model.dof(), model.spheres().len(), cfg, capacity, threads))
+    }
+
+    /// A fallback for a GPU solver's model (already packed and validated).
+    pub(crate) fn from_packed(
+        model: PackedModel,
+        dof: usize,
+        n_spheres: usize,
+        cfg: BatchIkConfig,
+        capacity: Capacity,
+        threads: usize,
+    ) -> Self {
+        Self { model, dof, n_spheres, cfg, capacity, threads: threads.max(1), fallback_reason: None }
     }
 
     /// Worker threads per batch.
@@ -335,12 +519,16 @@ impl CpuIk {
 
     /// Every seed's outcome, problem-major (`problem * seeds + seed`). Blocks; allocates.
     pub fn solve_seeds(&self, batch: &PreparedBatch) -> Result<Vec<SeedOutcome>, GpuIkError> {
-        check_batch(batch, self.capacity, self.dof)?;
+        check_batch(batch, self.capacity, self.dof, self.n_spheres)?;
         Ok(self.run_seeds(batch).iter().map(SeedOutcome::from_packed).collect())
     }
 
+    fn params(&self, batch: &PreparedBatch) -> Params {
+        params(&self.cfg, batch.n_problems, batch.n_seeds, self.dof, self.n_spheres, batch.n_obstacles)
+    }
+
     fn run_seeds(&self, batch: &PreparedBatch) -> Vec<PackedSeedResult> {
-        let prm = params(&self.cfg, batch.n_problems, batch.n_seeds, self.dof);
+        let prm = self.params(batch);
         let s = batch.n_seeds;
         let mut out = vec![PackedSeedResult::default(); batch.n_problems * s];
         let per_thread = batch.n_problems.div_ceil(self.threads).max(1);
@@ -350,7 +538,15 @@ impl CpuIk {
                 scope.spawn(move || {
                     for (i, slot) in chunk.iter_mut().enumerate() {
                         let idx = chunk_idx * per_thread * s + i;
-                        *slot = solve_seed(prm, model, &batch.targets[idx / s], &batch.seeds[idx]);
+                        let p = idx / s;
+                        *slot = solve_seed(
+                            prm,
+                            model,
+                            &batch.obstacles,
+                            &batch.targets[p],
+                            &batch.seeds[idx],
+                            &batch.refs[p],
+                        );
                     }
                 });
             }
@@ -360,8 +556,8 @@ impl CpuIk {
 
     /// Solve a batch: one answer per problem, in order. Blocks; allocates.
     pub fn solve(&mut self, batch: &PreparedBatch) -> Result<Vec<BatchAnswer>, GpuIkError> {
-        check_batch(batch, self.capacity, self.dof)?;
-        let prm = params(&self.cfg, batch.n_problems, batch.n_seeds, self.dof);
+        check_batch(batch, self.capacity, self.dof, self.n_spheres)?;
+        let prm = self.params(batch);
         let results = self.run_seeds(batch);
         Ok(results
             .chunks(batch.n_seeds)

@@ -4,10 +4,15 @@
 //! blocks on the GPU (upload, two dispatches, readback).
 
 use super::{
-    check_batch, pack_model, params, BatchAnswer, BatchIkConfig, Capacity, GpuIkError, PackedBest, PackedConfig,
-    PackedModel, PackedSeedResult, PackedTarget, Params, PreparedBatch, SHADER_WGSL, WORKGROUP_SIZE,
+    check_batch, pack_model, pack_primitive, params, BatchAnswer, BatchIkConfig, Capacity, CpuIk, GpuIkError,
+    PackedBest, PackedConfig, PackedModel, PackedObstacle, PackedSeedResult, PackedTarget, Params, PreparedBatch,
+    SHADER_WGSL, WORKGROUP_SIZE,
 };
+use rt_core::geometry::Primitive;
+use rt_core::math::{Mat3, Vec3};
 use rt_core::model::RobotModel;
+use rt_core::obstacles::MAX_OBSTACLES;
+use std::sync::{Arc, Mutex};
 use wgpu::util::DeviceExt;
 
 /// The batched solver on a wgpu device (any backend wgpu finds: a real GPU,
@@ -18,16 +23,25 @@ pub struct GpuIk {
     info: wgpu::AdapterInfo,
     solve_pipeline: wgpu::ComputePipeline,
     choose_pipeline: wgpu::ComputePipeline,
+    probe_pipeline: wgpu::ComputePipeline,
     bind_group: wgpu::BindGroup,
     params_buf: wgpu::Buffer,
     targets_buf: wgpu::Buffer,
     seeds_buf: wgpu::Buffer,
     refs_buf: wgpu::Buffer,
+    results_buf: wgpu::Buffer,
     best_buf: wgpu::Buffer,
+    obstacles_buf: wgpu::Buffer,
     readback_buf: wgpu::Buffer,
     cfg: BatchIkConfig,
     capacity: Capacity,
     dof: usize,
+    n_spheres: usize,
+    packed_model: PackedModel,
+    /// Set by the device-lost callback: why the device was lost.
+    lost: Arc<Mutex<Option<String>>>,
+    /// Created by `BatchIk::new` with `Auto`: a GPU failure falls back to the CPU.
+    pub(crate) auto_fallback: bool,
 }
 
 fn size_of_n<T>(n: usize) -> u64 {
@@ -72,9 +86,9 @@ impl GpuIk {
                 capacity.max_problems, capacity.max_seeds, info.name, limits.max_storage_buffer_binding_size
             )));
         }
-        if limits.max_storage_buffers_per_shader_stage < 6 {
+        if limits.max_storage_buffers_per_shader_stage < 7 {
             return Err(GpuIkError::NoAdapter(format!(
-                "adapter '{}' allows {} storage buffers per stage, the shader needs 6",
+                "adapter '{}' allows {} storage buffers per stage, the shader needs 7",
                 info.name, limits.max_storage_buffers_per_shader_stage
             )));
         }
@@ -85,6 +99,13 @@ impl GpuIk {
             ..Default::default()
         }))
         .map_err(|e| GpuIkError::NoAdapter(format!("adapter '{}': cannot create a device: {e}", info.name)))?;
+        let lost = Arc::new(Mutex::new(None));
+        let lost_cb = Arc::clone(&lost);
+        device.set_device_lost_callback(move |reason, message| {
+            if let Ok(mut l) = lost_cb.lock() {
+                *l = Some(format!("device lost ({reason:?}): {message}"));
+            }
+        });
 
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -109,6 +130,7 @@ impl GpuIk {
                 entry(4, ro),
                 entry(5, rw),
                 entry(6, rw),
+                entry(7, ro),
             ],
         });
         let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
@@ -128,6 +150,7 @@ impl GpuIk {
         };
         let solve_pipeline = pipeline("solve");
         let choose_pipeline = pipeline("choose");
+        let probe_pipeline = pipeline("probe_distance");
 
         let storage = |label: &str, size: u64, extra: wgpu::BufferUsages| {
             device.create_buffer(&wgpu::BufferDescriptor {
@@ -154,7 +177,8 @@ impl GpuIk {
         let seeds_buf = storage("gpu-ik seeds", size_of_n::<PackedConfig>(slots), dst);
         let refs_buf = storage("gpu-ik references", size_of_n::<PackedConfig>(capacity.max_problems), dst);
         let results_buf =
-            storage("gpu-ik seed results", size_of_n::<PackedSeedResult>(slots), wgpu::BufferUsages::empty());
+            storage("gpu-ik seed results", size_of_n::<PackedSeedResult>(slots), wgpu::BufferUsages::COPY_SRC);
+        let obstacles_buf = storage("gpu-ik obstacles", size_of_n::<PackedObstacle>(MAX_OBSTACLES), dst);
         let best_size = size_of_n::<PackedBest>(capacity.max_problems);
         let best_buf = storage("gpu-ik best", best_size, wgpu::BufferUsages::COPY_SRC);
         let readback_buf = device.create_buffer(&wgpu::BufferDescriptor {
@@ -174,6 +198,7 @@ impl GpuIk {
                 wgpu::BindGroupEntry { binding: 4, resource: refs_buf.as_entire_binding() },
                 wgpu::BindGroupEntry { binding: 5, resource: results_buf.as_entire_binding() },
                 wgpu::BindGroupEntry { binding: 6, resource: best_buf.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 7, resource: obstacles_buf.as_entire_binding() },
             ],
         });
         if let Some(e) = pollster::block_on(scope.pop()) {
@@ -185,17 +210,125 @@ impl GpuIk {
             info,
             solve_pipeline,
             choose_pipeline,
+            probe_pipeline,
             bind_group,
             params_buf,
             targets_buf,
             seeds_buf,
             refs_buf,
+            results_buf,
             best_buf,
+            obstacles_buf,
             readback_buf,
             cfg,
             capacity,
             dof: model.dof(),
+            n_spheres: model.spheres().len(),
+            packed_model,
+            lost,
+            auto_fallback: false,
         })
+    }
+
+    /// The CPU fallback for this solver's model, configuration and capacity,
+    /// remembering `reason`. Not real-time (allocates).
+    pub(crate) fn cpu_fallback(&self, reason: String) -> Result<CpuIk, GpuIkError> {
+        let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+        let mut c = CpuIk::from_packed(self.packed_model, self.dof, self.n_spheres, self.cfg, self.capacity, threads);
+        c.fallback_reason = Some(reason);
+        Ok(c)
+    }
+
+    /// Test hook: destroys the wgpu device (`wgpu::Device::destroy`), as a
+    /// driver reset would; every later batch on this solver fails with
+    /// [`GpuIkError::Device`] (and `auto` falls back to the CPU).
+    #[doc(hidden)]
+    pub fn force_device_loss(&self) {
+        self.device.destroy();
+    }
+
+    fn check_lost(&self) -> Result<(), GpuIkError> {
+        match self.lost.lock().ok().and_then(|l| l.clone()) {
+            Some(m) => Err(GpuIkError::Device(m)),
+            None => Ok(()),
+        }
+    }
+
+    /// Test hook: the shader's `sphere_distance` for every (query sphere,
+    /// primitive) pair, query-major: `(signed distance, unit gradient)` in
+    /// `f32`. At most 64 primitives and `capacity.max_problems` queries.
+    /// Blocks; allocates a readback buffer per call.
+    #[doc(hidden)]
+    pub fn probe_distances(
+        &mut self,
+        queries: &[(Vec3, f64)],
+        primitives: &[Primitive],
+    ) -> Result<Vec<(f32, [f32; 3])>, GpuIkError> {
+        self.check_lost()?;
+        let (n, s) = (queries.len(), primitives.len());
+        if n == 0 || n > self.capacity.max_problems || s == 0 || s > MAX_OBSTACLES.min(self.capacity.max_seeds) {
+            return Err(GpuIkError::BadConfig(format!(
+                "probe_distances: {n} queries x {s} primitives exceed the capacity or are empty"
+            )));
+        }
+        let prm = params(&self.cfg, n, s, self.dof, 0, s);
+        let targets: Vec<PackedTarget> = queries
+            .iter()
+            .map(|(c, r)| {
+                let (cols, _) = super::pack_transform(&rt_core::math::Transform::new(Mat3::identity(), *c));
+                PackedTarget { c: cols, pos: [c.x as f32, c.y as f32, c.z as f32, *r as f32] }
+            })
+            .collect();
+        let obstacles: Vec<PackedObstacle> = primitives.iter().map(pack_primitive).collect();
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        self.queue.write_buffer(&self.params_buf, 0, bytemuck::bytes_of(&prm));
+        self.queue.write_buffer(&self.targets_buf, 0, bytemuck::cast_slice(&targets));
+        self.queue.write_buffer(&self.obstacles_buf, 0, bytemuck::cast_slice(&obstacles));
+        let bytes = size_of_n::<PackedSeedResult>(n * s);
+        let readback = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("gpu-ik probe readback"),
+            size: bytes,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("probe") });
+        {
+            let mut pass =
+                enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("probe"), timestamp_writes: None });
+            pass.set_pipeline(&self.probe_pipeline);
+            pass.set_bind_group(0, &self.bind_group, &[]);
+            pass.dispatch_workgroups(((n * s) as u32).div_ceil(WORKGROUP_SIZE), 1, 1);
+        }
+        enc.copy_buffer_to_buffer(&self.results_buf, 0, &readback, 0, bytes);
+        self.queue.submit([enc.finish()]);
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(GpuIkError::Device(format!("probe submission failed: {e}")));
+        }
+        let raw: Vec<PackedSeedResult> = self.read_back(&readback, bytes)?;
+        Ok(raw.iter().map(|r| (r.err[0], [r.err[1], r.err[2], r.err[3]])).collect())
+    }
+
+    /// Map `buf[..bytes]`, copy it out, unmap. Any failure (including a lost
+    /// device) is [`GpuIkError::Device`].
+    fn read_back<T: bytemuck::Pod>(&self, buf: &wgpu::Buffer, bytes: u64) -> Result<Vec<T>, GpuIkError> {
+        let slice = buf.slice(..bytes);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| GpuIkError::Device(format!("waiting for the batch: {e}")))?;
+        self.check_lost()?;
+        rx.recv()
+            .map_err(|e| GpuIkError::Device(format!("readback callback lost: {e}")))?
+            .map_err(|e| GpuIkError::Device(format!("mapping the readback buffer: {e}")))?;
+        let out = {
+            let view = slice.get_mapped_range().map_err(|e| GpuIkError::Device(format!("readback view: {e}")))?;
+            bytemuck::pod_collect_to_vec(&view)
+        };
+        buf.unmap();
+        Ok(out)
     }
 
     /// The adapter's name, driver, backend and device type.
@@ -219,10 +352,12 @@ impl GpuIk {
     /// seed)) and `choose` (one per problem), read the chosen answers back.
     /// Blocks until the GPU is done; allocates only the result vector.
     pub fn solve(&mut self, batch: &PreparedBatch) -> Result<Vec<BatchAnswer>, GpuIkError> {
-        check_batch(batch, self.capacity, self.dof)?;
+        check_batch(batch, self.capacity, self.dof, self.n_spheres)?;
+        self.check_lost()?;
         let (n, s) = (batch.n_problems, batch.n_seeds);
-        let prm = params(&self.cfg, n, s, self.dof);
+        let prm = params(&self.cfg, n, s, self.dof, self.n_spheres, batch.n_obstacles);
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        self.queue.write_buffer(&self.obstacles_buf, 0, bytemuck::cast_slice(&batch.obstacles));
         self.queue.write_buffer(&self.params_buf, 0, bytemuck::bytes_of(&prm));
         self.queue.write_buffer(&self.targets_buf, 0, bytemuck::cast_slice(&batch.targets));
         self.queue.write_buffer(&self.seeds_buf, 0, bytemuck::cast_slice(&batch.seeds));
@@ -244,23 +379,8 @@ impl GpuIk {
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(GpuIkError::Device(format!("batch submission failed: {e}")));
         }
-        let slice = self.readback_buf.slice(..bytes);
-        let (tx, rx) = std::sync::mpsc::channel();
-        slice.map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        self.device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| GpuIkError::Device(format!("waiting for the batch: {e}")))?;
-        rx.recv()
-            .map_err(|e| GpuIkError::Device(format!("readback callback lost: {e}")))?
-            .map_err(|e| GpuIkError::Device(format!("mapping the readback buffer: {e}")))?;
-        let answers = {
-            let view = slice.get_mapped_range().map_err(|e| GpuIkError::Device(format!("readback view: {e}")))?;
-            let best: Vec<PackedBest> = bytemuck::pod_collect_to_vec(&view);
-            best.iter().map(|b| BatchAnswer::from_packed(b, self.dof)).collect()
-        };
-        self.readback_buf.unmap();
+        let best: Vec<PackedBest> = self.read_back(&self.readback_buf, bytes)?;
+        let answers = best.iter().map(|b| BatchAnswer::from_packed(b, self.dof)).collect();
         Ok(answers)
     }
 }

@@ -13,18 +13,38 @@
 //! (problem, seed)): clamp the seed into the joint limits inset by
 //! [`BatchIkConfig::joint_limit_margin_rad`], then up to
 //! [`BatchIkConfig::max_iterations`] Levenberg-Marquardt iterations on the
-//! 6-D pose error `e = [p - p_t; log(R R_t^T)]` (metres, radians):
-//! `dq = -J^T (J J^T + lambda I)^-1 e` (6 x 6 Cholesky), scaled so that no
-//! joint moves more than [`BatchIkConfig::max_step_rad`], clamped into the
-//! limits; the step is accepted when it lowers `|e|^2` (then `lambda *=
-//! lambda_down`, floored at `lambda_min`), otherwise rejected (`lambda *=
-//! lambda_up`, capped at `lambda_max`). A seed has converged when
-//! `|e_p| <= tol_position_m` and `|e_r| <= tol_rotation_rad`.
+//! stacked residuals
+//!
+//! * pose: `e = [p - p_t; log(R R_t^T)]` (metres, radians), the rotation
+//!   rows of the Jacobian through `J_l^-1(e_r)` (as rt-core's solver);
+//! * posture: `sqrt(w) (q - q_rest)`, `q_rest` the problem's
+//!   [`IkProblem::reference`] (by default the Franka ready pose), with a
+//!   small weight `w = w_posture lambda / lambda_initial`
+//!   ([`BatchIkConfig::w_posture`]) that fades with the damping: it steers
+//!   the early steps within the redundancy and leaves no bias on the
+//!   converged pose;
+//! * collision: for every robot collision sphere on a moving frame and every
+//!   obstacle of the batch ([`PreparedBatch::with_obstacles`]; the table
+//!   half-space not against frame 1, as in rt-core's solver),
+//!   `sqrt(w_collision) max(0, d_safe - d)` with `d` the sphere-primitive
+//!   signed distance and `d_safe = collision_margin_m +
+//!   collision_activation_m` (rt-core's IK-mode hard distance), its Jacobian
+//!   row `-sqrt(w_collision) grad_d . J_point(centre)`;
+//!
+//! solving `(J^T J + lambda I) dq = -J^T r` (dof x dof Cholesky), scaled so
+//! that no joint moves more than [`BatchIkConfig::max_step_rad`], clamped
+//! into the limits (the limits are a hard box); the step is accepted when it
+//! lowers the total cost `|r|^2` (then `lambda *= lambda_down`, floored at
+//! `lambda_min`), otherwise rejected (`lambda *= lambda_up`, capped at
+//! `lambda_max`). A seed has converged when `|e_p| <= tol_position_m`,
+//! `|e_r| <= tol_rotation_rad` and the clearance (smallest sphere-obstacle
+//! distance) is `>= collision_margin_m`; it stops once converged or when
+//! the iterations run out.
 //! Then per problem the seed choice rule ([`choose_best`]): a converged seed
 //! beats any other; among converged seeds the closest (squared joint
 //! distance) to the problem's reference configuration wins; among the others
-//! the smallest `max(|e_p| / tol_p, |e_r| / tol_r)`; ties keep the lower
-//! seed index.
+//! the smallest `max(|e_p| / tol_p, |e_r| / tol_r, (margin - clearance) /
+//! tol_p)`; ties keep the lower seed index.
 //!
 //! Arithmetic is `f32` on both backends (the shader in `ik.wgsl`, the fallback
 //! in [`CpuIk`] transcribing it line by line); seeds come from
@@ -46,10 +66,13 @@ pub use cpu::CpuIk;
 pub use gpu::GpuIk;
 
 use bytemuck::{Pod, Zeroable};
+use rt_core::geometry::Primitive;
+use rt_core::kinematics::sphere_centers;
 use rt_core::kinematics::{forward_kinematics, Kinematics};
 use rt_core::math::Transform;
-use rt_core::model::{JointKind, JointVector, RobotModel, MAX_JOINTS};
-use rt_core::solver::{pose_error, SeedRng};
+use rt_core::model::{JointKind, JointVector, RobotModel, MAX_JOINTS, MAX_SPHERES};
+use rt_core::obstacles::{FrameId, ObstacleBuffer, MAX_OBSTACLES};
+use rt_core::solver::{pose_error, SeedRng, SolverConfig};
 
 /// The WGSL source of the compute shader (entry points `solve` and `choose`).
 pub const SHADER_WGSL: &str = include_str!("ik.wgsl");
@@ -91,11 +114,26 @@ pub struct BatchIkConfig {
     pub max_step_rad: f32,
     /// Joint limits are inset by this much (as `teleop ik` does), radians.
     pub joint_limit_margin_rad: f64,
+    /// Weight of the posture residual `q - q_rest` at the initial damping
+    /// (1/rad^2, relative to the pose residual's 1/m^2 and 1/rad^2); it is
+    /// scaled by `lambda / lambda_initial`, so it fades as the iterations
+    /// converge and leaves no bias on the answer. Small: it only steers the
+    /// redundancy; 0 switches it off.
+    pub w_posture: f32,
+    /// Weight of the collision residual `max(0, d_safe - d)` (1/m^2).
+    pub w_collision: f32,
+    /// Clearance a converged seed must keep from every obstacle, metres.
+    pub collision_margin_m: f32,
+    /// The collision residual acts below `collision_margin_m` plus this, metres.
+    pub collision_activation_m: f32,
 }
 
 impl Default for BatchIkConfig {
-    /// The tolerances of `teleop ik` (0.1 mm, 1e-3 rad), 60 iterations.
+    /// The tolerances of `teleop ik` (0.1 mm, 1e-3 rad), 60 iterations;
+    /// rt-core's [`SolverConfig::default`] collision margin (0.03 m) and
+    /// buffer (0.01 m, as the activation distance).
     fn default() -> Self {
+        let sc = SolverConfig::default();
         Self {
             max_iterations: 60,
             tol_position_m: crate::commands::ik::TOL_POSITION_M as f32,
@@ -107,6 +145,10 @@ impl Default for BatchIkConfig {
             lambda_down: 0.3,
             max_step_rad: 0.5,
             joint_limit_margin_rad: 0.02,
+            w_posture: 1e-2,
+            w_collision: 100.0,
+            collision_margin_m: sc.collision_margin_m as f32,
+            collision_activation_m: sc.collision_buffer_m as f32,
         }
     }
 }
@@ -142,6 +184,19 @@ impl BatchIkConfig {
         }
         if !(self.joint_limit_margin_rad.is_finite() && self.joint_limit_margin_rad >= 0.0) {
             return bad("joint_limit_margin_rad", "must be finite and >= 0");
+        }
+        let nonneg = |v: f32| v.is_finite() && v >= 0.0;
+        if !nonneg(self.w_posture) || self.w_posture > 1.0 {
+            return bad("w_posture", "must be in [0, 1]");
+        }
+        if !nonneg(self.w_collision) {
+            return bad("w_collision", "must be finite and >= 0");
+        }
+        if !nonneg(self.collision_margin_m) || self.collision_margin_m >= 0.5 {
+            return bad("collision_margin_m", "must be in [0, 0.5) m");
+        }
+        if !nonneg(self.collision_activation_m) || self.collision_activation_m >= 0.5 {
+            return bad("collision_activation_m", "must be in [0, 0.5) m");
         }
         Ok(())
     }
@@ -272,6 +327,14 @@ pub(crate) struct Params {
     pub lambda_up: f32,
     pub lambda_down: f32,
     pub max_step: f32,
+    pub n_spheres: u32,
+    pub n_obstacles: u32,
+    pub w_posture: f32,
+    pub w_collision: f32,
+    pub d_safe: f32,
+    pub margin: f32,
+    pub pad0: u32,
+    pub pad1: u32,
 }
 
 /// `Joint` of `ik.wgsl`: origin rotation columns, position (w = 1 prismatic), limits.
@@ -283,12 +346,37 @@ pub(crate) struct PackedJoint {
     pub lim: [f32; 4],
 }
 
-/// `Model` of `ik.wgsl`.
+/// `RobotSphere` of `ik.wgsl`: centre in its frame and radius; frame index.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+pub(crate) struct PackedSphere {
+    pub c: [f32; 4],
+    pub info: [u32; 4],
+}
+
+/// `Model` of `ik.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub(crate) struct PackedModel {
     pub joints: [PackedJoint; MAX_JOINTS],
     pub tip: PackedJoint,
+    pub spheres: [PackedSphere; MAX_SPHERES],
+}
+
+impl Default for PackedModel {
+    fn default() -> Self {
+        Zeroable::zeroed()
+    }
+}
+
+/// `Obstacle` of `ik.wgsl` (see there for the encoding of each kind).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, Pod, Zeroable)]
+pub(crate) struct PackedObstacle {
+    pub kind: [u32; 4],
+    pub a: [f32; 4],
+    pub b: [f32; 4],
+    pub c: [[f32; 4]; 3],
 }
 
 /// `Target` of `ik.wgsl`.
@@ -312,6 +400,7 @@ pub(crate) struct PackedConfig {
 pub(crate) struct PackedSeedResult {
     pub q: [f32; MAX_JOINTS],
     pub err: [f32; 4],
+    pub ext: [f32; 4],
 }
 
 /// `Best` of `ik.wgsl`.
@@ -320,13 +409,15 @@ pub(crate) struct PackedSeedResult {
 pub(crate) struct PackedBest {
     pub q: [f32; MAX_JOINTS],
     pub err: [f32; 4],
+    pub ext: [f32; 4],
     pub info: [u32; 4],
 }
 
-const _: () = assert!(size_of::<Params>() == 48 && size_of::<PackedModel>() == 720);
-const _: () = assert!(size_of::<PackedSeedResult>() == 48 && size_of::<PackedBest>() == 64);
+const _: () = assert!(size_of::<Params>() == 80 && size_of::<PackedModel>() == 720 + 32 * MAX_SPHERES);
+const _: () = assert!(size_of::<PackedSeedResult>() == 64 && size_of::<PackedBest>() == 80);
+const _: () = assert!(size_of::<PackedObstacle>() == 96);
 
-fn pack_transform(t: &Transform) -> ([[f32; 4]; 3], [f32; 4]) {
+pub(crate) fn pack_transform(t: &Transform) -> ([[f32; 4]; 3], [f32; 4]) {
     let mut c = [[0.0f32; 4]; 3];
     for (col, out) in c.iter_mut().enumerate() {
         for row in 0..3 {
@@ -357,10 +448,42 @@ pub(crate) fn pack_model(model: &RobotModel, cfg: &BatchIkConfig) -> PackedModel
     }
     let (c, pos) = pack_transform(model.tip_offset());
     m.tip = PackedJoint { c, pos, lim: [0.0; 4] };
+    for (o, s) in m.spheres.iter_mut().zip(model.spheres()) {
+        let c = &s.center_frame;
+        *o = PackedSphere { c: [c.x as f32, c.y as f32, c.z as f32, s.radius as f32], info: [s.frame as u32, 0, 0, 0] };
+    }
     m
 }
 
-pub(crate) fn params(cfg: &BatchIkConfig, n_problems: usize, n_seeds: usize, dof: usize) -> Params {
+fn v4(v: &rt_core::math::Vec3, w: f64) -> [f32; 4] {
+    [v.x as f32, v.y as f32, v.z as f32, w as f32]
+}
+
+/// One primitive in the shader's encoding.
+pub(crate) fn pack_primitive(p: &Primitive) -> PackedObstacle {
+    match p {
+        Primitive::Sphere(s) => PackedObstacle { kind: [0; 4], a: v4(&s.center, s.radius), ..Default::default() },
+        Primitive::Capsule(c) => {
+            PackedObstacle { kind: [1, 0, 0, 0], a: v4(&c.a, c.radius), b: v4(&c.b, 0.0), ..Default::default() }
+        }
+        Primitive::Box(b) => {
+            let (c, _) = pack_transform(&Transform::new(b.rot, b.center));
+            PackedObstacle { kind: [2, 0, 0, 0], a: v4(&b.center, 0.0), b: v4(&b.half_extents, 0.0), c }
+        }
+        Primitive::HalfSpace(h) => {
+            PackedObstacle { kind: [3, 0, 0, 0], a: v4(&h.normal, h.offset), ..Default::default() }
+        }
+    }
+}
+
+pub(crate) fn params(
+    cfg: &BatchIkConfig,
+    n_problems: usize,
+    n_seeds: usize,
+    dof: usize,
+    n_spheres: usize,
+    n_obstacles: usize,
+) -> Params {
     Params {
         n_problems: n_problems as u32,
         n_seeds: n_seeds as u32,
@@ -374,6 +497,14 @@ pub(crate) fn params(cfg: &BatchIkConfig, n_problems: usize, n_seeds: usize, dof
         lambda_up: cfg.lambda_up,
         lambda_down: cfg.lambda_down,
         max_step: cfg.max_step_rad,
+        n_spheres: n_spheres as u32,
+        n_obstacles: n_obstacles as u32,
+        w_posture: cfg.w_posture,
+        w_collision: cfg.w_collision,
+        d_safe: cfg.collision_margin_m + cfg.collision_activation_m,
+        margin: cfg.collision_margin_m,
+        pad0: 0,
+        pad1: 0,
     }
 }
 
@@ -395,6 +526,8 @@ pub struct PreparedBatch {
     targets: Vec<PackedTarget>,
     seeds: Vec<PackedConfig>,
     refs: Vec<PackedConfig>,
+    obstacles: [PackedObstacle; MAX_OBSTACLES],
+    n_obstacles: usize,
 }
 
 impl PreparedBatch {
@@ -409,6 +542,30 @@ impl PreparedBatch {
     /// Seed `k` of problem `p` as the backends receive it (`f32`, before clamping).
     pub fn seed(&self, p: usize, k: usize) -> [f32; MAX_JOINTS] {
         self.seeds[p * self.n_seeds + k].q
+    }
+
+    /// Obstacles the whole batch avoids (the collision residual); a fresh
+    /// batch has none. Errors when the buffer is not in the world frame
+    /// (the robot's base frame). The solver then needs a model with
+    /// collision spheres. Not real-time; O(obstacles).
+    pub fn with_obstacles(mut self, obstacles: &ObstacleBuffer) -> Result<Self, GpuIkError> {
+        if obstacles.frame != FrameId::World {
+            return Err(GpuIkError::BadConfig(format!(
+                "obstacles: frame {:?}, the batched solver needs them in the world (base) frame",
+                obstacles.frame
+            )));
+        }
+        self.obstacles = [PackedObstacle::default(); MAX_OBSTACLES];
+        for (o, ob) in self.obstacles.iter_mut().zip(obstacles.as_slice()) {
+            *o = pack_primitive(&ob.primitive);
+        }
+        self.n_obstacles = obstacles.len();
+        Ok(self)
+    }
+
+    /// Obstacles in the batch.
+    pub fn obstacle_count(&self) -> usize {
+        self.n_obstacles
     }
 }
 
@@ -481,7 +638,16 @@ pub fn prepare_batch_from(
             seeds.push(pack_config(&q));
         }
     }
-    Ok(PreparedBatch { n_problems: problems.len(), n_seeds: seeds_per_problem, dof, targets, seeds, refs })
+    Ok(PreparedBatch {
+        n_problems: problems.len(),
+        n_seeds: seeds_per_problem,
+        dof,
+        targets,
+        seeds,
+        refs,
+        obstacles: [PackedObstacle::default(); MAX_OBSTACLES],
+        n_obstacles: 0,
+    })
 }
 
 /// The outcome of one seed.
@@ -495,8 +661,19 @@ pub struct SeedOutcome {
     pub rotation_error_rad: f32,
     /// Iterations run.
     pub iterations: u32,
-    /// Within the convergence tolerances.
+    /// Within the convergence tolerances and clear of the obstacles by the margin.
     pub converged: bool,
+    /// Smallest sphere-obstacle distance at `q` (`f32`, metres); `f32::INFINITY`
+    /// when the batch has no obstacles (or the model no spheres).
+    pub clearance_m: f32,
+}
+
+fn clearance_of(ext: f32) -> f32 {
+    if ext >= 1e29 {
+        f32::INFINITY
+    } else {
+        ext
+    }
 }
 
 impl SeedOutcome {
@@ -507,6 +684,7 @@ impl SeedOutcome {
             rotation_error_rad: r.err[1],
             iterations: r.err[2] as u32,
             converged: r.err[3] > 0.5,
+            clearance_m: clearance_of(r.ext[0]),
         }
     }
 }
@@ -528,6 +706,8 @@ pub struct BatchAnswer {
     pub position_error_m_f32: f32,
     /// The chosen seed's rotation error in `f32`, radians.
     pub rotation_error_rad_f32: f32,
+    /// The chosen seed's clearance in `f32`, metres (`f32::INFINITY` without obstacles).
+    pub min_clearance_m_f32: f32,
 }
 
 impl BatchAnswer {
@@ -544,6 +724,7 @@ impl BatchAnswer {
             total_iterations: b.info[3],
             position_error_m_f32: b.err[0],
             rotation_error_rad_f32: b.err[1],
+            min_clearance_m_f32: clearance_of(b.ext[0]),
         }
     }
 }
@@ -563,9 +744,10 @@ pub fn choose_best(
         .map(|o| PackedSeedResult {
             q: o.q,
             err: [o.position_error_m, o.rotation_error_rad, o.iterations as f32, if o.converged { 1.0 } else { 0.0 }],
+            ext: [o.clearance_m.min(1e30), 0.0, 0.0, 0.0],
         })
         .collect();
-    let p = params(cfg, 1, outcomes.len(), dof);
+    let p = params(cfg, 1, outcomes.len(), dof, 0, 0);
     BatchAnswer::from_packed(&cpu::choose(&p, &packed, reference), dof)
 }
 
@@ -578,21 +760,63 @@ pub struct Verified {
     pub rotation_error_rad: f64,
     /// Every joint within the model's (published) position limits.
     pub within_limits: bool,
+    /// Smallest signed distance (metres, rt-core's `f64` geometry) between a
+    /// robot collision sphere on a moving frame and an obstacle (the table
+    /// half-space not against frame 1), the pairs the solver measures;
+    /// `f64::INFINITY` without obstacles or spheres.
+    pub min_clearance_m: f64,
     /// The success criteria of `teleop ik`: within [`crate::commands::ik::SUCCESS_POSITION_M`]
-    /// and [`crate::commands::ik::SUCCESS_ROTATION_RAD`], and within limits.
+    /// and [`crate::commands::ik::SUCCESS_ROTATION_RAD`], within limits, and
+    /// (with obstacles) `min_clearance_m >= margin_m` of [`verify_with_obstacles`].
     pub success: bool,
 }
 
-/// Check `q` against `target` with `f64` forward kinematics. O(dof), no allocation.
+/// Check `q` against `target` with `f64` forward kinematics, no obstacles.
+/// O(dof), no allocation.
 pub fn verify(model: &RobotModel, target: &Transform, q: &JointVector) -> Verified {
+    verify_with_obstacles(model, target, q, &ObstacleBuffer::new(), 0.0)
+}
+
+/// [`verify`], plus the clearance from `obstacles` in `f64` (rt-core's
+/// geometry): `success` also needs `min_clearance_m >= margin_m`. O(dof +
+/// spheres x obstacles), no allocation.
+pub fn verify_with_obstacles(
+    model: &RobotModel,
+    target: &Transform,
+    q: &JointVector,
+    obstacles: &ObstacleBuffer,
+    margin_m: f64,
+) -> Verified {
     let mut kin = Kinematics::new();
     forward_kinematics(model, q, &mut kin);
     let (ep, er) = pose_error(&kin.world_t_tip, target);
     let within_limits = model.joints().iter().zip(q).all(|(j, v)| *v >= j.limits.q_min && *v <= j.limits.q_max);
+    let min_clearance_m = clearance(model, &kin, obstacles);
     let success = ep <= crate::commands::ik::SUCCESS_POSITION_M
         && er <= crate::commands::ik::SUCCESS_ROTATION_RAD
-        && within_limits;
-    Verified { position_error_m: ep, rotation_error_rad: er, within_limits, success }
+        && within_limits
+        && min_clearance_m >= margin_m;
+    Verified { position_error_m: ep, rotation_error_rad: er, within_limits, min_clearance_m, success }
+}
+
+/// The smallest sphere-obstacle distance at the frames of `kin`, over the
+/// pairs the batched solver measures. O(spheres x obstacles), no allocation.
+pub fn clearance(model: &RobotModel, kin: &Kinematics, obstacles: &ObstacleBuffer) -> f64 {
+    let mut centres = [rt_core::math::Vec3::zeros(); MAX_SPHERES];
+    sphere_centers(model, kin, &mut centres);
+    let mut best = f64::INFINITY;
+    for (s, c) in model.spheres().iter().zip(&centres) {
+        if s.frame == 0 || s.frame as usize > model.dof() {
+            continue;
+        }
+        for o in obstacles.as_slice() {
+            if matches!(o.primitive, Primitive::HalfSpace(_)) && s.frame <= 1 {
+                continue;
+            }
+            best = best.min(o.primitive.distance_to_sphere(c, s.radius).distance);
+        }
+    }
+    best
 }
 
 /// Which backend to use.
@@ -659,7 +883,8 @@ pub enum BatchIk {
 impl BatchIk {
     /// Create the solver for `model`. With `Auto`, a GPU failure is logged to
     /// stderr (one line saying why and that the CPU fallback is used) and the
-    /// CPU fallback returned; with `Gpu` it is an error.
+    /// CPU fallback returned; with `Gpu` it is an error. With `Auto`, a GPU
+    /// failure during a later [`BatchIk::solve`] also falls back (see there).
     pub fn new(
         model: &RobotModel,
         cfg: BatchIkConfig,
@@ -670,11 +895,16 @@ impl BatchIk {
             BackendChoice::Cpu => Ok(BatchIk::Cpu(CpuIk::new(model, cfg, capacity)?)),
             BackendChoice::Gpu => Ok(BatchIk::Gpu(GpuIk::new(model, cfg, capacity)?)),
             BackendChoice::Auto => match GpuIk::new(model, cfg, capacity) {
-                Ok(g) => Ok(BatchIk::Gpu(g)),
+                Ok(mut g) => {
+                    g.auto_fallback = true;
+                    Ok(BatchIk::Gpu(g))
+                }
                 Err(e @ (GpuIkError::BadConfig(_) | GpuIkError::DofMismatch { .. })) => Err(e),
                 Err(e) => {
                     eprintln!("teleop: gpu-ik: {e}; using the CPU fallback");
-                    Ok(BatchIk::Cpu(CpuIk::new(model, cfg, capacity)?))
+                    let mut c = CpuIk::new(model, cfg, capacity)?;
+                    c.fallback_reason = Some(e.to_string());
+                    Ok(BatchIk::Cpu(c))
                 }
             },
         }
@@ -705,18 +935,56 @@ impl BatchIk {
         }
     }
 
+    /// Why this solver runs on the CPU although `auto` was asked for (no
+    /// adapter at creation, or a GPU failure during a batch); `None` on the
+    /// GPU or when the CPU was chosen.
+    pub fn fallback_reason(&self) -> Option<&str> {
+        match self {
+            BatchIk::Gpu(_) => None,
+            BatchIk::Cpu(c) => c.fallback_reason.as_deref(),
+        }
+    }
+
     /// Solve a batch: one answer per problem, in order. Blocks; allocates the result.
+    ///
+    /// Created with `Auto`: when the GPU fails during the batch (device lost,
+    /// validation error, mapping failure: [`GpuIkError::Device`]), one line
+    /// goes to stderr, the solver replaces itself with the CPU fallback
+    /// (same model, configuration and capacity; the GPU is not retried: it
+    /// keeps using the CPU, [`BatchIk::kind`] then says `Cpu` and
+    /// [`BatchIk::fallback_reason`] why) and re-runs the batch there.
     pub fn solve(&mut self, batch: &PreparedBatch) -> Result<Vec<BatchAnswer>, GpuIkError> {
         match self {
-            BatchIk::Gpu(g) => g.solve(batch),
+            BatchIk::Gpu(g) => match g.solve(batch) {
+                Err(GpuIkError::Device(m)) if g.auto_fallback => {
+                    let reason = GpuIkError::Device(m).to_string();
+                    eprintln!("teleop: gpu-ik: {reason}; re-running the batch on the CPU fallback, used from now on");
+                    let c = g.cpu_fallback(reason)?;
+                    *self = BatchIk::Cpu(c);
+                    self.solve(batch)
+                }
+                r => r,
+            },
             BatchIk::Cpu(c) => c.solve(batch),
         }
     }
 }
 
-pub(crate) fn check_batch(batch: &PreparedBatch, capacity: Capacity, dof: usize) -> Result<(), GpuIkError> {
+pub(crate) fn check_batch(
+    batch: &PreparedBatch,
+    capacity: Capacity,
+    dof: usize,
+    n_spheres: usize,
+) -> Result<(), GpuIkError> {
     if batch.dof != dof {
         return Err(GpuIkError::DofMismatch { solver: dof, batch: batch.dof });
+    }
+    if batch.n_obstacles > 0 && n_spheres == 0 {
+        return Err(GpuIkError::BadConfig(format!(
+            "the batch has {} obstacles but the solver's robot model has no collision spheres \
+             (load the model with its spheres)",
+            batch.n_obstacles
+        )));
     }
     if batch.n_problems > capacity.max_problems {
         return Err(GpuIkError::TooManyProblems { problems: batch.n_problems, capacity: capacity.max_problems });
@@ -725,4 +993,20 @@ pub(crate) fn check_batch(batch: &PreparedBatch, capacity: Capacity, dof: usize)
         return Err(GpuIkError::TooManySeeds { seeds: batch.n_seeds, capacity: capacity.max_seeds });
     }
     Ok(())
+}
+
+/// Test hook: the CPU fallback's `f32` `sphere_distance` (the shader's
+/// transcription) for every (query sphere, primitive) pair, query-major:
+/// `(signed distance, unit gradient)`. Not real-time; allocates.
+#[doc(hidden)]
+pub fn probe_distances_cpu(queries: &[(rt_core::math::Vec3, f64)], primitives: &[Primitive]) -> Vec<(f32, [f32; 3])> {
+    let packed: Vec<PackedObstacle> = primitives.iter().map(pack_primitive).collect();
+    let mut out = Vec::with_capacity(queries.len() * packed.len());
+    for (c, r) in queries {
+        for o in &packed {
+            let (d, g) = cpu::sphere_distance([c.x as f32, c.y as f32, c.z as f32], *r as f32, o);
+            out.push((d, g));
+        }
+    }
+    out
 }
