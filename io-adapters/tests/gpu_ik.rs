@@ -318,7 +318,7 @@ fn the_wgsl_shader_validates_with_naga() {
     let mut v = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty());
     v.validate(&module).unwrap_or_else(|e| panic!("{}", e.emit_to_string(SHADER_WGSL)));
     let entries: Vec<&str> = module.entry_points.iter().map(|e| e.name.as_str()).collect();
-    assert_eq!(entries, ["solve", "choose", "probe_distance"]);
+    assert_eq!(entries, ["init", "solve", "choose", "probe_distance"]);
     for e in &module.entry_points {
         assert_eq!(e.workgroup_size, [io_adapters::gpu_ik::WORKGROUP_SIZE, 1, 1]);
     }

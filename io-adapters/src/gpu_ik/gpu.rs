@@ -21,6 +21,7 @@ pub struct GpuIk {
     device: wgpu::Device,
     queue: wgpu::Queue,
     info: wgpu::AdapterInfo,
+    init_pipeline: wgpu::ComputePipeline,
     solve_pipeline: wgpu::ComputePipeline,
     choose_pipeline: wgpu::ComputePipeline,
     probe_pipeline: wgpu::ComputePipeline,
@@ -148,6 +149,7 @@ impl GpuIk {
                 cache: None,
             })
         };
+        let init_pipeline = pipeline("init");
         let solve_pipeline = pipeline("solve");
         let choose_pipeline = pipeline("choose");
         let probe_pipeline = pipeline("probe_distance");
@@ -208,6 +210,7 @@ impl GpuIk {
             device,
             queue,
             info,
+            init_pipeline,
             solve_pipeline,
             choose_pipeline,
             probe_pipeline,
@@ -308,6 +311,25 @@ impl GpuIk {
         Ok(raw.iter().map(|r| (r.err[0], [r.err[1], r.err[2], r.err[3]])).collect())
     }
 
+    /// Every seed's outcome, problem-major, as [`CpuIk::solve_seeds`] (solves
+    /// the batch, then reads the per-seed results back through a readback
+    /// buffer allocated per call). Blocks; allocates.
+    pub fn solve_seeds(&mut self, batch: &PreparedBatch) -> Result<Vec<super::SeedOutcome>, GpuIkError> {
+        self.solve(batch)?;
+        let bytes = size_of_n::<PackedSeedResult>(batch.n_problems * batch.n_seeds);
+        let readback = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("gpu-ik seed readback"),
+            size: bytes,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("seeds") });
+        enc.copy_buffer_to_buffer(&self.results_buf, 0, &readback, 0, bytes);
+        self.queue.submit([enc.finish()]);
+        let raw: Vec<PackedSeedResult> = self.read_back(&readback, bytes)?;
+        Ok(raw.iter().map(super::SeedOutcome::from_packed).collect())
+    }
+
     /// Map `buf[..bytes]`, copy it out, unmap. Any failure (including a lost
     /// device) is [`GpuIkError::Device`].
     fn read_back<T: bytemuck::Pod>(&self, buf: &wgpu::Buffer, bytes: u64) -> Result<Vec<T>, GpuIkError> {
@@ -347,9 +369,11 @@ impl GpuIk {
         self.capacity
     }
 
-    /// Solve a batch: upload targets, seeds and references into the
-    /// pre-allocated buffers, dispatch `solve` (one invocation per (problem,
-    /// seed)) and `choose` (one per problem), read the chosen answers back.
+    /// Solve a batch: upload targets, seeds, references and obstacles into
+    /// the pre-allocated buffers, dispatch `init` and then `solve` (one
+    /// invocation per (problem, seed), a bounded number of iterations per
+    /// dispatch, repeated until every seed is done) and `choose` (one per
+    /// problem), read the chosen answers back.
     /// Blocks until the GPU is done; allocates only the result vector.
     pub fn solve(&mut self, batch: &PreparedBatch) -> Result<Vec<BatchAnswer>, GpuIkError> {
         check_batch(batch, self.capacity, self.dof, self.n_spheres)?;
@@ -366,9 +390,16 @@ impl GpuIk {
         {
             let mut pass =
                 enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("gpu-ik"), timestamp_writes: None });
-            pass.set_pipeline(&self.solve_pipeline);
+            let groups = ((n * s) as u32).div_ceil(WORKGROUP_SIZE);
             pass.set_bind_group(0, &self.bind_group, &[]);
-            pass.dispatch_workgroups(((n * s) as u32).div_ceil(WORKGROUP_SIZE), 1, 1);
+            pass.set_pipeline(&self.init_pipeline);
+            pass.dispatch_workgroups(groups, 1, 1);
+            // `solve` runs `prm.chunk` iterations per dispatch; one more
+            // dispatch gives every seed its final convergence check.
+            pass.set_pipeline(&self.solve_pipeline);
+            for _ in 0..self.cfg.max_iterations.div_ceil(prm.chunk) + 1 {
+                pass.dispatch_workgroups(groups, 1, 1);
+            }
             pass.set_pipeline(&self.choose_pipeline);
             pass.set_bind_group(0, &self.bind_group, &[]);
             pass.dispatch_workgroups((n as u32).div_ceil(WORKGROUP_SIZE), 1, 1);

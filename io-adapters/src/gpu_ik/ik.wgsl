@@ -33,7 +33,8 @@ struct Params {
     w_collision: f32,
     d_safe: f32,
     margin: f32,
-    pad0: u32,
+    // Iterations per dispatch of `solve` (see there).
+    chunk: u32,
     pad1: u32,
 }
 
@@ -86,7 +87,8 @@ struct Config {
 }
 
 // err = (position error m, rotation error rad, iterations, converged 0/1);
-// ext.x = clearance (m; 1e30 when nothing is measured).
+// ext = (clearance m, 1e30 when nothing is measured; lambda; done 0/1; 0).
+// Between dispatches of `solve` this is the seed's state.
 struct SeedResult {
     q0: vec4<f32>,
     q1: vec4<f32>,
@@ -384,22 +386,49 @@ fn cost_at(q: array<f32, 8>, q_rest: array<f32, 8>, w_post: f32, t: Target, e_ou
     return dot(e.ep, e.ep) + dot(e.er, e.er) + posture_cost(q, q_rest, w_post) + collision(false).x;
 }
 
+// The seed's starting state: the seed clamped into the box, lambda0, 0 iterations.
+@compute @workgroup_size(64)
+fn init(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let idx = gid.x;
+    if (idx >= params.n_problems * params.n_seeds) {
+        return;
+    }
+    var q = load_q(seeds[idx]);
+    for (var i = 0u; i < params.dof; i = i + 1u) {
+        q[i] = clamp(q[i], model.joints[i].lim.x, model.joints[i].lim.y);
+    }
+    results[idx] = SeedResult(
+        vec4<f32>(q[0], q[1], q[2], q[3]),
+        vec4<f32>(q[4], q[5], q[6], q[7]),
+        vec4<f32>(0.0, 0.0, 0.0, 0.0),
+        vec4<f32>(1e30, params.lambda0, 0.0, 0.0),
+    );
+}
+
+// Up to `chunk` iterations of one seed, continuing from its state in
+// `results`; the host dispatches it until every seed is done. (Mesa's
+// llvmpipe/lavapipe ends a shader's loops after a fixed budget of loop
+// iterations, which the collision loops would exhaust within one long
+// dispatch; the result is the same as one uninterrupted loop.)
 @compute @workgroup_size(64)
 fn solve(@builtin(global_invocation_id) gid: vec3<u32>) {
     let idx = gid.x;
     if (idx >= params.n_problems * params.n_seeds) {
         return;
     }
+    let state = results[idx];
+    if (state.ext.z > 0.5) {
+        return;
+    }
     let p_idx = idx / params.n_seeds;
     let target_pose = targets[p_idx];
     var q_rest = load_q(refs[p_idx]);
     let dof = params.dof;
-    var q = load_q(seeds[idx]);
-    for (var i = 0u; i < dof; i = i + 1u) {
-        q[i] = clamp(q[i], model.joints[i].lim.x, model.joints[i].lim.y);
-    }
-    var lambda = params.lambda0;
-    var iters = 0u;
+    var q = load_q(Config(state.q0, state.q1));
+    var lambda = state.ext.y;
+    var iters = u32(state.err.z);
+    let stop_at = min(iters + params.chunk, params.max_iters);
+    var done = false;
     var converged = false;
     var e: PoseError;
     var clear_q = 1e30;
@@ -422,6 +451,10 @@ fn solve(@builtin(global_invocation_id) gid: vec3<u32>) {
         clear_q = coll.y;
         converged = length(e.ep) <= params.tol_p && length(e.er) <= params.tol_r && clear_q >= params.margin;
         if (converged || iters >= params.max_iters) {
+            done = true;
+            break;
+        }
+        if (iters >= stop_at) {
             break;
         }
         iters = iters + 1u;
@@ -513,11 +546,15 @@ fn solve(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (converged) {
         conv_flag = 1.0;
     }
+    var done_flag = 0.0;
+    if (done) {
+        done_flag = 1.0;
+    }
     results[idx] = SeedResult(
         vec4<f32>(q[0], q[1], q[2], q[3]),
         vec4<f32>(q[4], q[5], q[6], q[7]),
         vec4<f32>(length(e.ep), length(e.er), f32(iters), conv_flag),
-        vec4<f32>(clear_q, 0.0, 0.0, 0.0),
+        vec4<f32>(clear_q, lambda, done_flag, 0.0),
     );
 }
 

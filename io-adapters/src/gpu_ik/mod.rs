@@ -333,7 +333,7 @@ pub(crate) struct Params {
     pub w_collision: f32,
     pub d_safe: f32,
     pub margin: f32,
-    pub pad0: u32,
+    pub chunk: u32,
     pub pad1: u32,
 }
 
@@ -476,6 +476,19 @@ pub(crate) fn pack_primitive(p: &Primitive) -> PackedObstacle {
     }
 }
 
+/// Loop iterations (of every loop) one `solve` dispatch may spend per seed,
+/// well inside the budget after which Mesa's llvmpipe ends a shader's loops
+/// (measured: about 26000 on this machine's lavapipe).
+const LOOP_BUDGET: usize = 12_000;
+
+/// Iterations per dispatch of the shader's `solve`: as many as fit
+/// [`LOOP_BUDGET`] (about 300 loop iterations per solver iteration, plus two
+/// distance evaluations per sphere-obstacle pair), at least 1.
+pub(crate) fn iterations_per_dispatch(max_iterations: u32, n_spheres: usize, n_obstacles: usize) -> u32 {
+    let per_iteration = 300 + 2 * n_spheres * n_obstacles;
+    ((LOOP_BUDGET / per_iteration) as u32).clamp(1, max_iterations.max(1))
+}
+
 pub(crate) fn params(
     cfg: &BatchIkConfig,
     n_problems: usize,
@@ -503,7 +516,7 @@ pub(crate) fn params(
         w_collision: cfg.w_collision,
         d_safe: cfg.collision_margin_m + cfg.collision_activation_m,
         margin: cfg.collision_margin_m,
-        pad0: 0,
+        chunk: iterations_per_dispatch(cfg.max_iterations, n_spheres, n_obstacles),
         pad1: 0,
     }
 }
