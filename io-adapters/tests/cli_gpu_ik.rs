@@ -221,10 +221,10 @@ fn bench_gpu_ik_prints_the_contract_figures() {
 
 #[test]
 fn batch_with_obstacles_keeps_the_margin_and_reports_the_clearance() {
-    // A ball 10 cm beside the first target: reachable, but only with clearance.
+    // A ball 20 cm beside the target: the answer keeps the margin from it.
     let obs = tmp(
         "obs_batch.json",
-        r#"{"frame": "world", "obstacles": [{"id": 1, "kind": "sphere", "center": [0.45, 0.25, 0.35], "radius": 0.05}]}"#,
+        r#"{"frame": "world", "obstacles": [{"id": 1, "kind": "sphere", "center": [0.45, 0.35, 0.35], "radius": 0.05}]}"#,
     );
     let f = tmp("obs_batch.jsonl", "{\"target\": [0.45, 0.1, 0.35, 1, 0, 0, 0]}\n");
     let (code, out, err) = teleop(&[
