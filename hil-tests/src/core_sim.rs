@@ -6,6 +6,7 @@ use rt_core::control_core::{ControlCore, CoreConfig, CycleInput, CycleOutput, Op
 use rt_core::math::Transform;
 use rt_core::model::{JointVector, RobotModel};
 use rt_core::obstacles::ObstacleBuffer;
+use rt_core::reseed::IkSuggestion;
 use rt_core::solver::{Clock, NoClock};
 
 /// Period of the simulated loop, nanoseconds.
@@ -31,6 +32,8 @@ pub struct CoreSim {
     pub commands: Vec<Vec<f64>>,
     /// Record commands (the recording allocates; off for allocation tests).
     pub record: bool,
+    /// A batched-IK suggestion offered to the next cycle only (then cleared).
+    pub suggestion: Option<IkSuggestion>,
     next_seq: u64,
     dof: usize,
 }
@@ -49,6 +52,7 @@ impl CoreSim {
             watchdog_fault: false,
             commands: Vec::new(),
             record: true,
+            suggestion: None,
             next_seq: 1,
             dof: model.dof(),
         }
@@ -89,8 +93,11 @@ impl CoreSim {
             robot: self.robot.as_ref(),
             obstacles: &self.obstacles,
             watchdog_fault: self.watchdog_fault,
+            suggestion: self.suggestion.as_ref(),
         };
         let out = self.core.cycle(&input, clock);
+        // A suggestion is offered once (the runtime passes fresh slot values only).
+        self.suggestion = None;
         if self.record {
             self.commands.push(out.q_cmd[..self.dof].to_vec());
         }

@@ -99,6 +99,7 @@ impl Sim {
             robot: self.robot.as_ref(),
             obstacles: &self.obstacles,
             watchdog_fault: self.watchdog,
+            suggestion: None,
         };
         let out = self.core.cycle(&input, clock);
         self.cmds.push(out.q_cmd[..self.model.dof()].to_vec());

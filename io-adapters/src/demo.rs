@@ -303,6 +303,7 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
         stop: None,
         operator_link: None,
         live: None,
+        reseed: None,
     };
     let mut session = session;
     let link = match cfg.operator_link.as_deref() {

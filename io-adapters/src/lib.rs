@@ -17,6 +17,7 @@ pub mod perception;
 pub mod plant;
 pub mod plots;
 pub mod recorder;
+pub mod reseed;
 pub mod robot_description;
 pub mod runtime;
 pub mod timing;

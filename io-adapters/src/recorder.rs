@@ -9,7 +9,7 @@
 //! | topic | schema | when |
 //! |---|---|---|
 //! | `/meta` | `teleop.SessionMeta` | once: robot, start configuration, core configuration |
-//! | `/teleop/cycle` | `teleop.CycleRecord` | every cycle: all inputs and outputs (replay reads this) |
+//! | `/teleop/cycle` | `teleop.CycleRecord` | every cycle: all inputs and outputs, including the batched-IK suggestion seen and the request emitted (replay reads this) |
 //! | `/command` | `teleop.JointCommand` | every cycle |
 //! | `/robot/state` | `teleop.RobotState` | every cycle with a state |
 //! | `/vr/input` | `teleop.OperatorSample` | each new operator sample the core saw |
@@ -29,6 +29,7 @@ use rt_core::kinematics::{forward_kinematics, link_pose, sphere_centers, Kinemat
 use rt_core::math::Vec3;
 use rt_core::model::{JointVector, RobotModel, MAX_SPHERES};
 use rt_core::obstacles::ObstacleBuffer;
+use rt_core::reseed::{IkRequest, IkSuggestion, RequestReason, SuggestionSource, SuggestionVerdict};
 use rt_core::solver::SolveStatus;
 use rt_core::supervisor::{Reason, SupervisorState};
 use rt_core::telemetry::CycleRecord;
@@ -211,6 +212,50 @@ fn state_from(v: &Value) -> Option<RobotState> {
     })
 }
 
+/// A batched-IK request as JSON.
+pub fn request_json(r: &IkRequest) -> Value {
+    json!({"id": r.id, "reason": r.reason.name(), "position": r.position, "quaternion_xyzw": r.quaternion_xyzw,
+        "q_from": r.q_from, "stamp_ns": r.stamp_ns})
+}
+
+fn request_from(v: &Value) -> Option<IkRequest> {
+    let p = v.get("position")?.as_array()?;
+    let q = v.get("quaternion_xyzw")?.as_array()?;
+    if p.len() != 3 || q.len() != 4 {
+        return None;
+    }
+    Some(IkRequest {
+        id: v.get("id")?.as_u64()?,
+        reason: RequestReason::from_name(v.get("reason")?.as_str()?)?,
+        position: [p[0].as_f64()?, p[1].as_f64()?, p[2].as_f64()?],
+        quaternion_xyzw: [q[0].as_f64()?, q[1].as_f64()?, q[2].as_f64()?, q[3].as_f64()?],
+        q_from: jv(v.get("q_from")?)?,
+        stamp_ns: v.get("stamp_ns")?.as_u64()?,
+    })
+}
+
+/// A batched-IK suggestion as JSON (non-finite numbers as `null`, read back as NaN).
+pub fn suggestion_json(s: &IkSuggestion) -> Value {
+    json!({"request_id": s.request_id, "q": s.q.iter().map(|x| f(*x)).collect::<Vec<_>>(), "source": s.source.name(),
+        "position_error_m": f(s.position_error_m), "rotation_error_rad": f(s.rotation_error_rad), "stamp_ns": s.stamp_ns})
+}
+
+fn suggestion_from(v: &Value) -> Option<IkSuggestion> {
+    let a = v.get("q")?.as_array()?;
+    let mut q = [0.0; rt_core::model::MAX_JOINTS];
+    for (i, x) in a.iter().enumerate().take(q.len()) {
+        q[i] = x.as_f64().unwrap_or(f64::NAN);
+    }
+    Some(IkSuggestion {
+        request_id: v.get("request_id")?.as_u64()?,
+        q,
+        source: SuggestionSource::from_name(v.get("source")?.as_str()?)?,
+        position_error_m: v.get("position_error_m")?.as_f64().unwrap_or(f64::NAN),
+        rotation_error_rad: v.get("rotation_error_rad")?.as_f64().unwrap_or(f64::NAN),
+        stamp_ns: v.get("stamp_ns")?.as_u64()?,
+    })
+}
+
 /// A cycle record as JSON (lossless for replay: floats round-trip exactly).
 pub fn cycle_json(r: &CycleRecord) -> Value {
     json!({
@@ -227,6 +272,9 @@ pub fn cycle_json(r: &CycleRecord) -> Value {
         "solver_fallback": r.solver_fallback, "operator_rejected": r.operator_rejected,
         "speed_scale": r.speed_scale, "jitter_ns": r.jitter_ns, "compute_ns": r.compute_ns,
         "clock_reads": &r.clock_reads[..r.n_clock_reads as usize],
+        "suggestion": r.suggestion.as_ref().map(suggestion_json),
+        "suggestion_verdict": r.suggestion_verdict.map(|v| v.name()),
+        "ik_request": r.ik_request.as_ref().map(request_json),
     })
 }
 
@@ -273,6 +321,19 @@ pub fn cycle_from(v: &Value) -> Option<CycleRecord> {
             c
         },
         n_clock_reads: v.get("clock_reads")?.as_array()?.len().min(rt_core::telemetry::MAX_CLOCK_READS) as u8,
+        // Absent in recordings made before re-seeding existed: none.
+        suggestion: match v.get("suggestion") {
+            None | Some(Value::Null) => None,
+            Some(s) => Some(suggestion_from(s)?),
+        },
+        suggestion_verdict: match v.get("suggestion_verdict") {
+            None | Some(Value::Null) => None,
+            Some(s) => Some(SuggestionVerdict::from_name(s.as_str()?)?),
+        },
+        ik_request: match v.get("ik_request") {
+            None | Some(Value::Null) => None,
+            Some(r) => Some(request_from(r)?),
+        },
     })
 }
 
@@ -629,6 +690,8 @@ pub fn replay(bytes: &[u8]) -> Result<ReplayResult, String> {
             robot: r.robot.as_ref(),
             obstacles,
             watchdog_fault: r.watchdog_fault,
+            // The recorded suggestion: replay needs no GPU.
+            suggestion: r.suggestion.as_ref(),
         };
         let clock = ReplayClock::new(r.clock_reads, r.n_clock_reads);
         let out = core.cycle(&input, &clock);

@@ -16,6 +16,7 @@ use rt_core::executor::{monotonic_ns, CycleInfo, Executor, ExecutorConfig, Execu
 use rt_core::math::Transform;
 use rt_core::model::{JointVector, RobotModel};
 use rt_core::obstacles::ObstacleBuffer;
+use rt_core::reseed::{IkRequest, IkSuggestion, SuggestionSource};
 use rt_core::rt_setup::RtSettings;
 use rt_core::slot::Slot;
 use rt_core::spsc::Spsc;
@@ -77,6 +78,9 @@ pub struct SessionConfig {
     pub operator_link: Option<Arc<crate::operator::link::OperatorLink>>,
     /// The live view the recorder keeps current (the operator page, the clutch latch).
     pub live: Option<Arc<crate::operator::live::LiveView>>,
+    /// Start the re-seeding worker (batched IK off the deadline path,
+    /// `crate::reseed`) on this backend; `None`: off.
+    pub reseed: Option<crate::reseed::ReseedWorkerConfig>,
 }
 
 /// What a session did.
@@ -112,6 +116,49 @@ pub struct SessionReport {
     pub command_stamps_ns: Vec<u64>,
     /// Errors from the recorder, if any.
     pub recorder_error: Option<String>,
+    /// Re-seeding, as the core saw it: requests, suggestions, accepted and ignored (from the records).
+    pub reseed: ReseedCounts,
+    /// The re-seeding worker's own report (`None`: not started).
+    pub reseed_worker: Option<crate::reseed::ReseedWorkerReport>,
+}
+
+/// Re-seeding counters from the cycle records.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ReseedCounts {
+    /// Requests the core emitted.
+    pub requests: u64,
+    /// Suggestions the core saw (duplicates not counted).
+    pub suggestions: u64,
+    /// Suggestions accepted (blended into the warm start), from the GPU.
+    pub accepted_gpu: u64,
+    /// Suggestions accepted, from the CPU fallback.
+    pub accepted_cpu: u64,
+    /// Suggestions ignored (wrong id, not finite, out of limits, stale, poor fit, obsolete).
+    pub rejected: u64,
+}
+
+impl ReseedCounts {
+    /// Count one record. O(1).
+    pub fn add(&mut self, r: &CycleRecord) {
+        use rt_core::reseed::SuggestionVerdict as V;
+        if r.ik_request.is_some() {
+            self.requests += 1;
+        }
+        match (r.suggestion_verdict, r.suggestion) {
+            (None | Some(V::Duplicate), _) => {}
+            (Some(V::Accepted), Some(s)) => {
+                self.suggestions += 1;
+                match s.source {
+                    SuggestionSource::Gpu => self.accepted_gpu += 1,
+                    SuggestionSource::Cpu => self.accepted_cpu += 1,
+                }
+            }
+            (Some(_), _) => {
+                self.suggestions += 1;
+                self.rejected += 1;
+            }
+        }
+    }
 }
 
 enum Robot {
@@ -135,6 +182,8 @@ struct RtCycle {
     still_cycles: u32,
     prev_cmd: JointVector,
     over: Arc<AtomicBool>,
+    /// Re-seeding: where requests go, where suggestions come from (`None`: off).
+    reseed: Option<(rt_core::slot::SlotWriter<'static, IkRequest>, rt_core::slot::SlotReader<'static, IkSuggestion>)>,
 }
 
 struct Mono;
@@ -177,12 +226,23 @@ impl rt_core::executor::Cycle for RtCycle {
         let (obs, _) = self.obstacles.latest();
         let obstacles = &obs.value;
         let wd = self.watchdog_fault.load(Ordering::Relaxed);
+        // A fresh suggestion, if the worker offered one (wait-free; never waited for).
+        let suggestion = self.reseed.as_mut().and_then(|(_, r)| r.read_fresh().map(|s| s.value));
         // Update.
         let clock = RecordingClock::new(&Mono);
-        let input =
-            CycleInput { now_ns: now, operator: op.as_ref(), robot: state.as_ref(), obstacles, watchdog_fault: wd };
+        let input = CycleInput {
+            now_ns: now,
+            operator: op.as_ref(),
+            robot: state.as_ref(),
+            obstacles,
+            watchdog_fault: wd,
+            suggestion: suggestion.as_ref(),
+        };
         let out = self.core.cycle(&input, &clock);
         // Write.
+        if let (Some(req), Some((w, _))) = (out.ik_request, self.reseed.as_mut()) {
+            w.publish(now, req);
+        }
         if let Some(s) = &state {
             self.state_out.publish(now, *s);
         }
@@ -262,6 +322,43 @@ pub fn run_session(
         }
     };
     let core = ControlCore::new(&cfg.model, cfg.core, &q_start).map_err(|e| e.to_string())?;
+    // Re-seeding: a request slot (core -> worker) and a suggestion slot (worker -> core).
+    let stop_reseed = Arc::new(AtomicBool::new(false));
+    let mut reseed_worker = None;
+    let mut reseed_ends = None;
+    if let Some(rc) = cfg.reseed {
+        let req_slot: &'static Slot<IkRequest> = Box::leak(Box::new(Slot::new(IkRequest {
+            id: 0,
+            reason: rt_core::reseed::RequestReason::TargetJump,
+            position: [0.0; 3],
+            quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
+            q_from: q_start,
+            stamp_ns: 0,
+        })));
+        let sug_slot: &'static Slot<IkSuggestion> = Box::leak(Box::new(Slot::new(IkSuggestion {
+            request_id: 0,
+            q: q_start,
+            source: SuggestionSource::Cpu,
+            position_error_m: f64::INFINITY,
+            rotation_error_rad: f64::INFINITY,
+            stamp_ns: 0,
+        })));
+        reseed_ends = Some((
+            req_slot.writer().ok_or("request slot writer taken")?,
+            sug_slot.reader().ok_or("suggestion slot reader taken")?,
+        ));
+        let (reader, writer) = (
+            req_slot.reader().ok_or("request slot reader taken")?,
+            sug_slot.writer().ok_or("suggestion slot writer taken")?,
+        );
+        let (model, stop) = (cfg.model.clone(), stop_reseed.clone());
+        reseed_worker = Some(
+            std::thread::Builder::new()
+                .name("reseed".into())
+                .spawn(move || crate::reseed::run_worker(model, rc, reader, writer, stop, monotonic_ns))
+                .map_err(|e| e.to_string())?,
+        );
+    }
     let watchdog_fault = Arc::new(AtomicBool::new(false));
     let over = Arc::new(AtomicBool::new(false));
     let start = monotonic_ns();
@@ -282,6 +379,7 @@ pub fn run_session(
         still_cycles: 0,
         prev_cmd: q_start,
         over: over.clone(),
+        reseed: reseed_ends,
     };
 
     // Recorder thread.
@@ -330,6 +428,7 @@ pub fn run_session(
                     }
                     rep.commands.push(c.q_cmd[..rec_model.dof()].to_vec());
                     rep.command_stamps_ns.push(c.now_ns);
+                    rep.reseed.add(&c);
                     if let Some(l) = &live {
                         l.update_from_record(&c);
                     }
@@ -444,12 +543,18 @@ pub fn run_session(
     stop_prod.store(true, Ordering::SeqCst);
     let _ = op_thread.join();
     let _ = obs_thread.join();
+    stop_reseed.store(true, Ordering::SeqCst);
+    let reseed_report = match reseed_worker {
+        Some(h) => Some(h.join().map_err(|_| "reseed thread panicked".to_string())?),
+        None => None,
+    };
     stop_rec.store(true, Ordering::Release);
     let (mut rep, err) = recorder.join().map_err(|_| "recorder thread panicked".to_string())?;
     rep.executor = Some(stats);
     rep.telemetry_dropped = queue.dropped();
     rep.watchdog_tripped = watchdog_fault.load(Ordering::SeqCst);
     rep.recorder_error = err;
+    rep.reseed_worker = reseed_report;
     if let Robot::Udp { link, .. } = &cyc.robot {
         rep.link = Some(link.stats());
     }

@@ -72,6 +72,7 @@ fn clutch_regrip_does_not_move_the_arm() {
         stop: None,
         operator_link: Some(endpoints.link.clone()),
         live: Some(live.clone()),
+        reseed: None,
     };
     // The publisher: 100 Hz, timed from the session's start.
     let publisher = std::thread::spawn(move || {

@@ -72,6 +72,7 @@ fn udp_plant_session_records_every_channel_and_replays_bit_identically() {
         stop: None,
         operator_link: None,
         live: None,
+        reseed: None,
     };
     // The operator engages at the arm's pose, circles, releases the deadman for a while, re-engages.
     let operator = Box::new(move |t: f64| {
@@ -201,6 +202,7 @@ fn replay_reports_the_first_divergence_of_a_tampered_recording() {
         stop: None,
         operator_link: None,
         live: None,
+        reseed: None,
     };
     let operator = Box::new(move |t: f64| {
         let p = Transform::new(start.rot, start.pos + Vec3::new(0.0, 0.03 * (t * 3.0).sin(), 0.0));

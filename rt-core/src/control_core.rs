@@ -13,6 +13,7 @@ use crate::kinematics::{forward_kinematics, Kinematics};
 use crate::math::Transform;
 use crate::model::{JointVector, RobotModel, MAX_JOINTS};
 use crate::obstacles::{FrameId, ObstacleBuffer};
+use crate::reseed::{IkRequest, IkSuggestion, ReseedConfig, ReseedInput, ReseedStats, Reseeder, SuggestionVerdict};
 use crate::shaping::ShapingConfig;
 use crate::solver::{Clock, SolveReport, SolveStatus, SolverConfig, READY_Q};
 use crate::supervisor::{Decision, Facts, Supervisor, SupervisorConfig, SupervisorState, Transition};
@@ -77,6 +78,8 @@ pub struct CoreConfig {
     pub safe_q: JointVector,
     /// SUP-05: stop for the cycle when the solver exceeds its time budget.
     pub stop_on_overrun: bool,
+    /// Re-seeding from batched IK (requests and suggestions, `crate::reseed`).
+    pub reseed: ReseedConfig,
 }
 
 impl Default for CoreConfig {
@@ -89,6 +92,7 @@ impl Default for CoreConfig {
             supervisor: SupervisorConfig::default(),
             safe_q,
             stop_on_overrun: true,
+            reseed: ReseedConfig::default(),
         }
     }
 }
@@ -104,6 +108,8 @@ pub enum CoreError {
     SafePosture,
     /// The measured start position is not finite or outside the limits.
     StartState,
+    /// Re-seeding configuration (names the key).
+    Reseed(&'static str),
 }
 
 impl core::fmt::Display for CoreError {
@@ -111,6 +117,7 @@ impl core::fmt::Display for CoreError {
         match self {
             Self::Controller(e) => write!(f, "{e}"),
             Self::Supervisor(e) => write!(f, "{e}"),
+            Self::Reseed(e) => write!(f, "{e}"),
             Self::SafePosture => write!(f, "safe_q: outside the joint limits or not finite"),
             Self::StartState => write!(f, "the measured start position is not finite or outside the joint limits"),
         }
@@ -130,6 +137,9 @@ pub struct CycleInput<'a> {
     pub obstacles: &'a ObstacleBuffer,
     /// The watchdog has latched a fault.
     pub watchdog_fault: bool,
+    /// Newest batched-IK suggestion (fresh values only; `None`: nothing new).
+    /// A suggestion the core may blend in; it never waits for one.
+    pub suggestion: Option<&'a IkSuggestion>,
 }
 
 /// What the core did this cycle.
@@ -149,6 +159,12 @@ pub struct CycleOutput {
     pub obstacles_rejected: bool,
     /// The target the controller used this cycle.
     pub target: Transform,
+    /// The batched-IK request emitted this cycle (the runtime publishes it).
+    pub ik_request: Option<IkRequest>,
+    /// The suggestion this cycle saw (echoed for the recording).
+    pub suggestion: Option<IkSuggestion>,
+    /// What the core did with it.
+    pub suggestion_verdict: Option<SuggestionVerdict>,
 }
 
 /// The control core.
@@ -165,6 +181,7 @@ pub struct ControlCore {
     empty: ObstacleBuffer,
     last_valid_operator: Option<(u64, bool, bool, Transform)>,
     last_operator_seq: u64,
+    reseed: Reseeder,
 }
 
 fn within_limits(model: &RobotModel, q: &JointVector) -> bool {
@@ -185,6 +202,7 @@ impl ControlCore {
             Controller::new(model, cfg.solver, cfg.shaping, q_measured).map_err(CoreError::Controller)?;
         controller.set_stop_on_overrun(cfg.stop_on_overrun);
         let supervisor = Supervisor::new(cfg.supervisor).map_err(CoreError::Supervisor)?;
+        let reseed = Reseeder::new(cfg.reseed).map_err(CoreError::Reseed)?;
         let mut kin = Kinematics::new();
         forward_kinematics(model, &cfg.safe_q, &mut kin);
         let safe_target = kin.world_t_tip;
@@ -202,6 +220,7 @@ impl ControlCore {
             empty: ObstacleBuffer::new(),
             last_valid_operator: None,
             last_operator_seq: 0,
+            reseed,
         })
     }
 
@@ -220,6 +239,11 @@ impl ControlCore {
         self.supervisor.state()
     }
 
+    /// The re-seeding counters (requests, suggestions accepted and ignored).
+    pub fn reseed_stats(&self) -> &ReseedStats {
+        self.reseed.stats()
+    }
+
     /// The last command sent.
     pub fn last_command(&self) -> &JointVector {
         &self.last_cmd
@@ -235,6 +259,7 @@ impl ControlCore {
     pub fn reset_fault(&mut self, q_measured: &JointVector) -> Option<Transition> {
         let t = self.supervisor.reset()?;
         self.controller.reset(q_measured);
+        self.reseed.reset();
         self.controller.solver_mut().set_posture(&self.cfg.solver.rest_q, self.cfg.solver.w_posture);
         self.last_cmd = *q_measured;
         forward_kinematics(&self.model, q_measured, &mut self.kin);
@@ -305,6 +330,23 @@ impl ControlCore {
             _ => self.hold_target,
         };
 
+        // Re-seeding: judge and blend the suggestion into the warm start, maybe request.
+        let reseed = self.reseed.step(
+            &self.model,
+            &ReseedInput {
+                now_ns: input.now_ns,
+                state: decision.state,
+                entered_safe_posture: decision.transition.is_some_and(|t| t.to == SupervisorState::SafePosture),
+                target: &target,
+                tip: &arm_pose,
+                q_cmd: &self.last_cmd,
+                suggestion: input.suggestion,
+                rest_q: &self.cfg.solver.rest_q,
+                w_posture: self.cfg.solver.w_posture,
+            },
+            self.controller.solver_mut(),
+        );
+
         // Update.
         let mode = if decision.stop { UpdateMode::Stop } else { UpdateMode::Track };
         let out = self.controller.update(&self.model, &target, obstacles, decision.speed_scale, mode, clock);
@@ -321,6 +363,9 @@ impl ControlCore {
             operator_rejected,
             obstacles_rejected,
             target,
+            ik_request: reseed.request,
+            suggestion: input.suggestion.copied(),
+            suggestion_verdict: reseed.verdict,
         }
     }
 }

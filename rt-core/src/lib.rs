@@ -19,6 +19,7 @@ pub mod math;
 pub mod model;
 pub mod obstacles;
 pub mod qp;
+pub mod reseed;
 pub mod shaping;
 pub mod slot;
 pub mod solver;

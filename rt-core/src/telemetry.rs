@@ -7,6 +7,7 @@
 
 use crate::control_core::{CycleOutput, OperatorSample, RobotState};
 use crate::model::{JointVector, MAX_JOINTS};
+use crate::reseed::{IkRequest, IkSuggestion, SuggestionVerdict};
 use crate::solver::{Clock, SolveStatus};
 use core::cell::Cell;
 
@@ -58,6 +59,12 @@ pub struct CycleRecord {
     pub clock_reads: [u64; MAX_CLOCK_READS],
     /// How many of `clock_reads` are used.
     pub n_clock_reads: u8,
+    /// The batched-IK suggestion the cycle saw (replay feeds it back, so no GPU is needed).
+    pub suggestion: Option<IkSuggestion>,
+    /// What the core did with it.
+    pub suggestion_verdict: Option<SuggestionVerdict>,
+    /// The batched-IK request the cycle emitted.
+    pub ik_request: Option<IkRequest>,
 }
 
 /// Most clock readings one cycle records.
@@ -163,6 +170,9 @@ impl CycleRecord {
             compute_ns: 0,
             clock_reads: [0; MAX_CLOCK_READS],
             n_clock_reads: 0,
+            suggestion: out.suggestion,
+            suggestion_verdict: out.suggestion_verdict,
+            ik_request: out.ik_request,
         }
     }
 
@@ -189,5 +199,8 @@ impl CycleRecord {
         compute_ns: 0,
         clock_reads: [0; MAX_CLOCK_READS],
         n_clock_reads: 0,
+        suggestion: None,
+        suggestion_verdict: None,
+        ik_request: None,
     };
 }

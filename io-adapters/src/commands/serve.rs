@@ -468,6 +468,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         stop: Some(stop),
         operator_link: live_endpoints.as_ref().map(|(e, _)| e.link.clone()),
         live: live_endpoints.as_ref().map(|(_, l)| l.clone()),
+        reseed: None,
     };
     eprintln!("teleop serve: running ({}; SIGINT/SIGTERM stops)", loaded.robot_name);
     let rep = run_session(session, operator, obstacles).map_err(|e| {
