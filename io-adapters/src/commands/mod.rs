@@ -1,8 +1,8 @@
 //! The `teleop` subcommands. Not real-time.
 
 pub mod bench;
-pub mod bench_operator;
 pub mod bench_gpu;
+pub mod bench_operator;
 pub mod calibrate;
 pub mod certify;
 pub mod demo;
