@@ -25,6 +25,7 @@ fn run_via(sc: Scenario, dir: &str, link: Option<&str>) -> io_adapters::demo::Sc
         perception: io_adapters::demo_perception::factory(),
         progress: false,
         operator_link: link.map(str::to_string),
+        reseed: None,
     };
     let r = run_scenario(sc, &model, &cfg).unwrap();
     eprintln!("{}", serde_json::to_string(&r).unwrap());

@@ -148,3 +148,61 @@ fn hundred_thousand_core_cycles_with_every_input_changing_allocate_nothing() {
     assert_eq!(ALLOCS.load(Ordering::SeqCst), 0, "allocations during the core cycles");
     assert_eq!(FREES.load(Ordering::SeqCst), 0, "deallocations during the core cycles");
 }
+
+#[test]
+fn core_cycles_that_emit_requests_and_receive_suggestions_allocate_nothing() {
+    use hil_tests::core_sim::CoreSim;
+    use rt_core::control_core::CoreConfig;
+    use rt_core::math::{rot_from_axis_angle, Vec3};
+    use rt_core::reseed::{IkSuggestion, SuggestionSource, SuggestionVerdict};
+    let m = fr3();
+    let q0 = ready();
+    let start = tip_pose(&m, &q0);
+    let mut cfg = CoreConfig::default();
+    cfg.supervisor.perception_required = false;
+    let mut sim = CoreSim::new(&m, cfg, &q0);
+    sim.record = false;
+    let far = Transform::new(
+        start.rot * rot_from_axis_angle(&Vec3::new(0.0, 0.0, 1.0), 2.0),
+        start.pos + Vec3::new(0.0, 0.1, -0.1),
+    );
+    let (mut requests, mut accepted, mut rejected) = (0u32, 0u32, 0u32);
+    let mut pending = None;
+    COUNTING.store(true, Ordering::SeqCst);
+    for k in 0..6000u64 {
+        let phase = k % 3000;
+        let t = if phase < 400 { tip_pose(&m, sim.core.last_command()) } else { far };
+        sim.send_operator(&t, (20..2900).contains(&phase), false);
+        if let Some((due, id, q)) = pending {
+            if sim.cycle >= due {
+                // The answer: the command it was asked from (valid), every other one spoiled (wrong id).
+                let request_id = if k % 2 == 0 { id } else { id + 100 };
+                let s = IkSuggestion {
+                    request_id,
+                    q,
+                    source: SuggestionSource::Gpu,
+                    position_error_m: 1e-4,
+                    rotation_error_rad: 1e-4,
+                    stamp_ns: sim.now_ns(),
+                };
+                sim.suggestion = Some(s);
+                pending = None;
+            }
+        }
+        let out = sim.step();
+        if let Some(r) = out.ik_request {
+            requests += 1;
+            pending = Some((sim.cycle + 10, r.id, r.q_from));
+        }
+        match out.suggestion_verdict {
+            Some(SuggestionVerdict::Accepted) => accepted += 1,
+            Some(_) => rejected += 1,
+            None => {}
+        }
+    }
+    COUNTING.store(false, Ordering::SeqCst);
+    eprintln!("requests {requests}, suggestions accepted {accepted}, ignored {rejected}");
+    assert!(requests > 0 && accepted > 0 && rejected > 0, "requests {requests}, verdicts {accepted} + {rejected}");
+    assert_eq!(ALLOCS.load(Ordering::SeqCst), 0, "allocations during the core cycles");
+    assert_eq!(FREES.load(Ordering::SeqCst), 0, "deallocations during the core cycles");
+}

@@ -215,6 +215,11 @@ pub struct ScenarioResult {
     /// The operator link's counters, when the operator went through it
     /// (`teleop demo --operator-link zmq|websocket`).
     pub operator_link: Option<crate::operator::link::LinkCounters>,
+    /// Re-seeding (`teleop demo --reseed`): requests, suggestions, accepted
+    /// blends by source, ignored; `None` when off.
+    pub reseed: Option<crate::runtime::ReseedCounts>,
+    /// The re-seeding worker's report (backend, adapter, solves); `None` when off.
+    pub reseed_worker: Option<crate::reseed::ReseedWorkerReport>,
 }
 
 /// Builds the obstacle source (perception) of a scenario.
@@ -233,6 +238,8 @@ pub struct DemoConfig {
     /// Send the operator's script through the live operator link over a
     /// real loopback socket: `zmq` or `websocket` (`None`: straight into the slot).
     pub operator_link: Option<String>,
+    /// Start the re-seeding worker on this backend (`None`: off, the demo as before).
+    pub reseed: Option<crate::gpu_ik::BackendChoice>,
 }
 
 /// The FR3 model the demo runs.
@@ -303,7 +310,7 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
         stop: None,
         operator_link: None,
         live: None,
-        reseed: None,
+        reseed: cfg.reseed.map(crate::reseed::ReseedWorkerConfig::new),
     };
     let mut session = session;
     let link = match cfg.operator_link.as_deref() {
@@ -408,6 +415,8 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
         recording: file.display().to_string(),
         plots: plots.iter().map(|p| p.display().to_string()).collect(),
         operator_link,
+        reseed: cfg.reseed.map(|_| rep.reseed),
+        reseed_worker: rep.reseed_worker.clone(),
     })
 }
 

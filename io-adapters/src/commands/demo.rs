@@ -2,11 +2,14 @@
 //!
 //! Contract: prints a table like the paper's Table 1; `--json` prints
 //! `{"scenarios": [{"name", "latency_us": {"min", "avg", "p99", "p999", "max"},
-//! "tracking_rmse_m", "min_clearance_m", "collisions", "deadline_misses", ...}]}`.
+//! "tracking_rmse_m", "min_clearance_m", "collisions", "deadline_misses", ...,
+//! "reseed": {"requests", "suggestions", "accepted_gpu", "accepted_cpu", "rejected"} | null,
+//! "reseed_worker": {"backend", "adapter", "solved", "published", ...} | null}]}`.
 //! Writes an MCAP per scenario and SVG plots into `--out DIR`.
 
 use super::CliError;
 use crate::demo::{default_out, demo_model, run_scenario, table, DemoConfig, Scenario};
+use crate::gpu_ik::BackendChoice;
 use std::path::PathBuf;
 
 /// Arguments of `teleop demo`.
@@ -31,6 +34,10 @@ pub struct DemoArgs {
     /// socket: `zmq` or `websocket` (default: straight into the slot).
     #[arg(long)]
     operator_link: Option<String>,
+    /// Re-seed the controller from batched IK off the deadline path: `auto`,
+    /// `gpu`, `cpu` or `off` (default; the demo as without it).
+    #[arg(long, default_value = "off")]
+    reseed: String,
 }
 
 /// Run `teleop demo`.
@@ -47,6 +54,13 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
             return Err(CliError::usage(format!("--duration-s: {d} is out of range (0.5, 3600]")));
         }
     }
+    let reseed = match args.reseed.to_ascii_lowercase().as_str() {
+        "off" => None,
+        "auto" => Some(BackendChoice::Auto),
+        "gpu" => Some(BackendChoice::Gpu),
+        "cpu" => Some(BackendChoice::Cpu),
+        other => return Err(CliError::usage(format!("--reseed: '{other}' (expected auto, gpu, cpu or off)"))),
+    };
     let model = demo_model().map_err(CliError::runtime)?;
     let perception = if args.ground_truth { None } else { crate::demo_perception::factory() };
     let cfg = DemoConfig {
@@ -55,6 +69,7 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
         perception,
         progress: true,
         operator_link: args.operator_link.clone(),
+        reseed,
     };
     if let Some(t) = &args.operator_link {
         if t != "zmq" && t != "websocket" {

@@ -78,6 +78,9 @@ pub struct ServeConfig {
     /// Core configuration (solver, shaping, supervisor, safe_q), overrides of the defaults.
     #[serde(default)]
     pub core: CoreConfig,
+    /// Re-seeding from batched IK (`[reseed] backend = "auto"`).
+    #[serde(default)]
+    pub reseed: ReseedSection,
     /// Stop after this many seconds (default: run until SIGINT/SIGTERM).
     pub duration_s: Option<f64>,
 }
@@ -265,6 +268,52 @@ pub struct CalibrationSection {
     pub path: Option<PathBuf>,
 }
 
+/// `[reseed]`: the batched-IK worker that answers the core's requests.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReseedSection {
+    /// `off` (default), `auto`, `gpu` or `cpu`.
+    #[serde(default = "reseed_off")]
+    pub backend: String,
+    /// Seeds per request.
+    #[serde(default = "reseed_seeds")]
+    pub seeds: usize,
+}
+
+fn reseed_off() -> String {
+    "off".into()
+}
+fn reseed_seeds() -> usize {
+    32
+}
+
+impl Default for ReseedSection {
+    fn default() -> Self {
+        Self { backend: reseed_off(), seeds: reseed_seeds() }
+    }
+}
+
+impl ReseedSection {
+    /// The worker's settings (`None`: off); errors name the key.
+    pub fn worker(&self) -> Result<Option<crate::reseed::ReseedWorkerConfig>, String> {
+        use crate::gpu_ik::BackendChoice;
+        let backend = match self.backend.as_str() {
+            "off" => return Ok(None),
+            "auto" => BackendChoice::Auto,
+            "gpu" => BackendChoice::Gpu,
+            "cpu" => BackendChoice::Cpu,
+            other => return Err(format!("reseed.backend: '{other}' (expected off, auto, gpu or cpu)")),
+        };
+        if !(1..=4096).contains(&self.seeds) {
+            return Err(format!("reseed.seeds: {} is out of range [1, 4096]", self.seeds));
+        }
+        Ok(Some(crate::reseed::ReseedWorkerConfig {
+            seeds: self.seeds,
+            ..crate::reseed::ReseedWorkerConfig::new(backend)
+        }))
+    }
+}
+
 /// `[recording]`.
 #[derive(Debug, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
@@ -287,6 +336,8 @@ pub fn load_config(path: &Path) -> Result<ServeConfig, CliError> {
     cfg.core.solver.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
     cfg.core.shaping.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
     cfg.core.supervisor.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
+    cfg.core.reseed.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
+    cfg.reseed.worker().map_err(|e| cfg_err(path, e))?;
     match cfg.plant.kind.as_str() {
         "in-process" => {}
         "udp" => {
@@ -468,7 +519,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         stop: Some(stop),
         operator_link: live_endpoints.as_ref().map(|(e, _)| e.link.clone()),
         live: live_endpoints.as_ref().map(|(_, l)| l.clone()),
-        reseed: None,
+        reseed: cfg.reseed.worker().map_err(CliError::usage)?,
     };
     eprintln!("teleop serve: running ({}; SIGINT/SIGTERM stops)", loaded.robot_name);
     let rep = run_session(session, operator, obstacles).map_err(|e| {
