@@ -283,3 +283,34 @@ fn a_recording_with_suggestions_replays_bit_for_bit_without_a_gpu() {
     assert!(differs, "without the recorded suggestions the commands differ");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn entering_the_safe_posture_requests_once() {
+    let m = fr3();
+    let mut cfg = CoreConfig::default();
+    cfg.supervisor.perception_required = false;
+    let mut sim = CoreSim::new(&m, cfg, &ready());
+    engage(&mut sim, &m);
+    // The operator goes silent: Hold after 100 ms, SafePosture after 1 s.
+    let mut requests = Vec::new();
+    let mut entered = None;
+    for _ in 0..2500 {
+        let out = sim.step();
+        if entered.is_none() && out.decision.state == SupervisorState::SafePosture {
+            entered = Some(sim.cycle - 1);
+        }
+        if let Some(r) = out.ik_request {
+            requests.push((sim.cycle - 1, r));
+        }
+    }
+    let entered = entered.expect("reached SafePosture");
+    assert_eq!(requests.len(), 1, "one request: {requests:?}");
+    let (at, r) = requests[0];
+    assert_eq!(r.reason, RequestReason::SafePosture);
+    assert_eq!(at, entered, "requested on entry");
+    // The request's target is the safe posture's tip pose.
+    let (pe, re) = pose_error(&r.target(), &tip_pose(&m, &cfg.safe_q));
+    assert!(pe < 1e-9 && re < 1e-6, "{pe} {re}");
+    // Unanswered, given up after the request timeout (not repeated: the state still has no new reason).
+    assert_eq!(sim.core.reseed_stats().timeouts, 1);
+}

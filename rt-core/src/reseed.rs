@@ -618,3 +618,36 @@ impl Reseeder {
         out
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_validate_and_bad_values_name_their_key() {
+        assert!(ReseedConfig::default().validate().is_ok());
+        let mut c = ReseedConfig { jump_position_m: f64::NAN, ..ReseedConfig::default() };
+        assert!(c.validate().unwrap_err().starts_with("reseed.jump_position_m:"));
+        c = ReseedConfig { blend: 1.5, ..ReseedConfig::default() };
+        assert!(c.validate().unwrap_err().starts_with("reseed.blend:"));
+        c = ReseedConfig { suggestion_timeout_ns: 2_000_000_000, ..ReseedConfig::default() };
+        assert!(c.validate().unwrap_err().starts_with("reseed.suggestion_timeout_ns:"));
+        c = ReseedConfig { guide_weight: -1.0, ..ReseedConfig::default() };
+        assert!(c.validate().unwrap_err().starts_with("reseed.guide_weight:"));
+        assert!(Reseeder::new(c).is_err());
+    }
+
+    #[test]
+    fn names_round_trip() {
+        for v in SuggestionVerdict::ALL {
+            assert_eq!(SuggestionVerdict::from_name(v.name()), Some(v));
+        }
+        for r in [RequestReason::TargetJump, RequestReason::Stuck, RequestReason::SafePosture] {
+            assert_eq!(RequestReason::from_name(r.name()), Some(r));
+        }
+        for s in [SuggestionSource::Gpu, SuggestionSource::Cpu] {
+            assert_eq!(SuggestionSource::from_name(s.name()), Some(s));
+        }
+        assert_eq!(SuggestionVerdict::from_name("nope"), None);
+    }
+}
