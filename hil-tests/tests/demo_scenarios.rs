@@ -26,6 +26,7 @@ fn run_via(sc: Scenario, dir: &str, link: Option<&str>) -> io_adapters::demo::Sc
         progress: false,
         operator_link: link.map(str::to_string),
         horizon_knots: None,
+        reseed: None,
     };
     let r = run_scenario(sc, &model, &cfg).unwrap();
     eprintln!("{}", serde_json::to_string(&r).unwrap());

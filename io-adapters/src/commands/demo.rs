@@ -2,11 +2,14 @@
 //!
 //! Contract: prints a table like the paper's Table 1; `--json` prints
 //! `{"scenarios": [{"name", "latency_us": {"min", "avg", "p99", "p999", "max"},
-//! "tracking_rmse_m", "min_clearance_m", "collisions", "deadline_misses", ...}]}`.
+//! "tracking_rmse_m", "min_clearance_m", "collisions", "deadline_misses", ...,
+//! "reseed": {"requests", "suggestions", "accepted_gpu", "accepted_cpu", "rejected"} | null,
+//! "reseed_worker": {"backend", "adapter", "solved", "published", ...} | null}]}`.
 //! Writes an MCAP per scenario and SVG plots into `--out DIR`.
 
 use super::CliError;
 use crate::demo::{default_out, demo_model, run_scenario, table, DemoConfig, Scenario};
+use crate::gpu_ik::BackendChoice;
 use std::path::PathBuf;
 
 /// Arguments of `teleop demo`.
@@ -34,6 +37,10 @@ pub struct DemoArgs {
     /// Run the controller in horizon mode with H knots (2-16); default single-step.
     #[arg(long, value_name = "H")]
     horizon: Option<u32>,
+    /// Re-seed the controller from batched IK off the deadline path: `auto`,
+    /// `gpu`, `cpu` or `off` (default; the demo as without it).
+    #[arg(long, default_value = "off")]
+    reseed: String,
 }
 
 /// Run `teleop demo`.
@@ -58,6 +65,13 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
             )));
         }
     }
+    let reseed = match args.reseed.to_ascii_lowercase().as_str() {
+        "off" => None,
+        "auto" => Some(BackendChoice::Auto),
+        "gpu" => Some(BackendChoice::Gpu),
+        "cpu" => Some(BackendChoice::Cpu),
+        other => return Err(CliError::usage(format!("--reseed: '{other}' (expected auto, gpu, cpu or off)"))),
+    };
     let model = demo_model().map_err(CliError::runtime)?;
     let perception = if args.ground_truth { None } else { crate::demo_perception::factory() };
     let cfg = DemoConfig {
@@ -67,6 +81,7 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
         progress: true,
         operator_link: args.operator_link.clone(),
         horizon_knots: args.horizon,
+        reseed,
     };
     if let Some(t) = &args.operator_link {
         if t != "zmq" && t != "websocket" {
