@@ -36,9 +36,12 @@ pub struct ReseedWorkerConfig {
 }
 
 impl ReseedWorkerConfig {
-    /// The defaults (32 seeds, the batched solver's defaults) on `backend`.
+    /// 32 seeds, the batched solver's defaults without the posture term, on `backend`.
     pub fn new(backend: BackendChoice) -> Self {
-        Self { backend, seeds: 32, rng_seed: 0x5eed, ik: BatchIkConfig::default() }
+        // No posture pull: the suggestion is wanted exactly where the local
+        // solver does not go; the seed choice already prefers the answer
+        // closest to the arm (the reference).
+        Self { backend, seeds: 32, rng_seed: 0x5eed, ik: BatchIkConfig { w_posture: 0.0, ..BatchIkConfig::default() } }
     }
 }
 
