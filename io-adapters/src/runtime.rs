@@ -286,15 +286,7 @@ pub fn run_session(
     mut obstacles: ObstacleScript,
 ) -> Result<SessionReport, String> {
     // The slots and the queue live for the process (the control thread is 'static).
-    let op_slot: &'static Slot<OperatorSample> = Box::leak(Box::new(Slot::new(OperatorSample {
-        seq: 0,
-        stamp_ns: 0,
-        deadman: false,
-        clutch: false,
-        gripper: false,
-        position: [0.0; 3],
-        quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
-    })));
+    let op_slot: &'static Slot<OperatorSample> = Box::leak(Box::new(Slot::new(OperatorSample::EMPTY)));
     let obs_slot: &'static Slot<ObstacleBuffer> = Box::leak(Box::new(Slot::new(ObstacleBuffer::new())));
     let queue: &'static Spsc<CycleRecord, TELEMETRY_QUEUE_LEN> = Box::leak(Box::new(Spsc::new()));
     let state_slot: &'static Slot<RobotState> = Box::leak(Box::new(Slot::new(RobotState::at_rest(0, cfg.q0))));

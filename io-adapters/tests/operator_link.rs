@@ -33,15 +33,7 @@ fn absolute() -> LinkConfig {
 }
 
 fn slot_reader() -> (&'static Slot<OperatorSample>, SlotReader<'static, OperatorSample>) {
-    let slot: &'static Slot<OperatorSample> = Box::leak(Box::new(Slot::new(OperatorSample {
-        seq: 0,
-        stamp_ns: 0,
-        deadman: false,
-        clutch: false,
-        gripper: false,
-        position: [0.0; 3],
-        quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
-    })));
+    let slot: &'static Slot<OperatorSample> = Box::leak(Box::new(Slot::new(OperatorSample::EMPTY)));
     let r = slot.reader().unwrap();
     (slot, r)
 }

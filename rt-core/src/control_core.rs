@@ -42,6 +42,20 @@ pub struct OperatorSample {
     pub quaternion_xyzw: [f64; 4],
 }
 
+impl OperatorSample {
+    /// The empty sample: nothing received, deadman released, identity
+    /// orientation (the initial value of the operator slot).
+    pub const EMPTY: OperatorSample = OperatorSample {
+        seq: 0,
+        stamp_ns: 0,
+        deadman: false,
+        clutch: false,
+        gripper: false,
+        position: [0.0; 3],
+        quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
+    };
+}
+
 /// Measured robot state as the robot adapter publishes it.
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -12,17 +12,7 @@ static SLOT: std::sync::OnceLock<Slot<OperatorSample>> = std::sync::OnceLock::ne
 fuzz_target!(|data: &[u8]| {
     // One slot for the process (the link needs a 'static writer); each run
     // takes its writer and reader and gives them back when it ends.
-    let slot: &'static Slot<OperatorSample> = SLOT.get_or_init(|| {
-        Slot::new(OperatorSample {
-            seq: 0,
-            stamp_ns: 0,
-            deadman: false,
-            clutch: false,
-            gripper: false,
-            position: [0.0; 3],
-            quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
-        })
-    });
+    let slot: &'static Slot<OperatorSample> = SLOT.get_or_init(|| Slot::new(OperatorSample::EMPTY));
     let cfg = LinkConfig::default();
     let (lo, hi) = (cfg.workspace_min_m, cfg.workspace_max_m);
     let link = OperatorLink::new(cfg, None);

@@ -79,15 +79,7 @@ pub fn run(a: &OperatorBenchArgs) -> Result<(), CliError> {
 }
 
 fn run_one(transport: &str, a: &OperatorBenchArgs) -> Result<serde_json::Value, CliError> {
-    let slot: &'static Slot<OperatorSample> = Box::leak(Box::new(Slot::new(OperatorSample {
-        seq: 0,
-        stamp_ns: 0,
-        deadman: false,
-        clutch: false,
-        gripper: false,
-        position: [0.0; 3],
-        quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
-    })));
+    let slot: &'static Slot<OperatorSample> = Box::leak(Box::new(Slot::new(OperatorSample::EMPTY)));
     let cfg = LinkConfig {
         mapping: MappingConfig { mode: MappingMode::Absolute, ..Default::default() },
         max_rate_hz: a.rate_hz * 2.0 + 100.0,
