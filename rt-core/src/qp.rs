@@ -2,7 +2,8 @@
 //! `min 0.5 x^T H x + g^T x` subject to `lb <= x <= ub` and `c_i^T x >= d_i`.
 //!
 //! * Box constraints only: a primal active-set method, exact in at most
-//!   `2 * MAX_JOINTS` passes.
+//!   `2 * MAX_JOINTS + 2` passes, started from the bounds active in the
+//!   caller's multipliers (a similar problem's: usually one pass).
 //! * With inequality rows: Hildreth's dual coordinate ascent (box bounds as
 //!   rows too), a bounded number of sweeps, then a final clamp to the box so
 //!   the box always holds exactly.
@@ -41,6 +42,8 @@ pub enum QpStatus {
     /// The sweep budget ran out; the box holds, rows may be violated slightly.
     SweepBudget,
     /// `H` is not positive definite or an input is not finite; `x` is zero.
+    /// (Box-only with a warm start, only `H`'s block over the joints left
+    /// free is factored, so only that block is checked.)
     Failed,
 }
 
@@ -66,7 +69,8 @@ pub fn solve(h: &MatN, g: &VecN, lb: &VecN, ub: &VecN, rows: &[Row], sweeps: usi
 
 /// [`solve`] with Hildreth started from `duals` (any non-negative values;
 /// those of a similar problem make it converge in fewer sweeps), which are
-/// left at the solution's (zero for the box-only method).
+/// left at the solution's. Without rows the box-only method starts its
+/// active set from the bounds whose multiplier in `duals` is positive.
 #[allow(clippy::too_many_arguments)]
 pub fn solve_warm(
     h: &MatN,
@@ -84,9 +88,29 @@ pub fn solve_warm(
         return QpStatus::Failed;
     }
     if rows.is_empty() {
+        // The active set starts from the bounds with a positive multiplier
+        // in `duals` (a similar problem's: often the answer, one pass), and
+        // leaves the solution's multipliers there. A guess that does not
+        // settle within the pass budget is retried from the empty set.
+        let mut fixed = [0i8; MAX_JOINTS];
+        for j in 0..MAX_JOINTS {
+            let (lo, hi) = (duals.boxes[j][0], duals.boxes[j][1]);
+            fixed[j] = if lo > 0.0 && lo >= hi {
+                -1
+            } else if hi > 0.0 {
+                1
+            } else {
+                0
+            };
+        }
+        let warm = fixed != [0i8; MAX_JOINTS];
         *duals = Duals::ZERO;
-        // The first pass factors all of `H`: it also checks definiteness.
-        return solve_box(h, g, lb, ub, x);
+        let st = solve_box(h, g, lb, ub, x, &mut fixed, &mut duals.boxes);
+        if st == QpStatus::Failed && warm {
+            *duals = Duals::ZERO;
+            return solve_box(h, g, lb, ub, x, &mut [0i8; MAX_JOINTS], &mut duals.boxes);
+        }
+        return st;
     }
     let Some(chol) = Cholesky::new(*h) else {
         *duals = Duals::ZERO;
@@ -236,9 +260,20 @@ fn cholesky_solve(l: &[[f64; MAX_JOINTS]; MAX_JOINTS], n: usize, b: &mut [f64; M
 
 /// Box-constrained QP by a primal active-set method. Each pass factors
 /// only the free joints' block.
-fn solve_box(h: &MatN, g: &VecN, lb: &VecN, ub: &VecN, x: &mut VecN) -> QpStatus {
-    // fixed[j]: 0 free, -1 at lower bound, +1 at upper bound.
-    let mut fixed = [0i8; MAX_JOINTS];
+/// Box-only QP by a primal active set, starting from `fixed` (per joint: 0
+/// free, -1 at the lower bound, +1 at the upper bound; left at the
+/// solution's), writing the bounds' multipliers into `mult` (`[lower, upper]`).
+/// The first pass factors the free block of `H`, so an indefinite `H` over
+/// the free joints fails.
+fn solve_box(
+    h: &MatN,
+    g: &VecN,
+    lb: &VecN,
+    ub: &VecN,
+    x: &mut VecN,
+    fixed: &mut [i8; MAX_JOINTS],
+    mult: &mut [[f64; 2]; MAX_JOINTS],
+) -> QpStatus {
     for _ in 0..(2 * MAX_JOINTS + 2) {
         // Reduced system over the free joints, fixed joints pinned to their bound.
         let mut xr = VecN::zeros();
@@ -317,6 +352,14 @@ fn solve_box(h: &MatN, g: &VecN, lb: &VecN, ub: &VecN, x: &mut VecN) -> QpStatus
                     x.fill(0.0);
                     return QpStatus::Failed;
                 }
+                for j in 0..MAX_JOINTS {
+                    let grad = h.row(j).transpose().dot(&xr) + g[j];
+                    mult[j] = match fixed[j] {
+                        -1 => [grad.max(0.0), 0.0],
+                        1 => [0.0, (-grad).max(0.0)],
+                        _ => [0.0, 0.0],
+                    };
+                }
                 *x = xr;
                 for j in 0..MAX_JOINTS {
                     x[j] = x[j].clamp(lb[j], ub[j]);
@@ -365,6 +408,56 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The box-only method's warm start (the bounds with a positive
+    /// multiplier) changes where the active set starts, never the answer:
+    /// from the solution's own multipliers, from a similar problem's, and
+    /// from arbitrary (wrong) guesses.
+    #[test]
+    fn box_qp_warm_start_gives_the_cold_answer() {
+        let mut s = 99u64;
+        let mut rnd = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut active_seen = 0;
+        for seed in 0..300u64 {
+            let h = spd(seed + 77);
+            let g = VecN::from_fn(|i, _| ((seed as f64 * 0.37 + i as f64) * 2.3).sin() * 4.0);
+            let lb = VecN::from_fn(|_, _| -0.1 - 0.5 * rnd());
+            let ub = VecN::from_fn(|_, _| 0.1 + 0.5 * rnd());
+            let mut cold = VecN::zeros();
+            let mut d_cold = Duals::ZERO;
+            assert_eq!(solve_warm(&h, &g, &lb, &ub, &[], 50, &mut cold, &mut d_cold), QpStatus::Solved);
+            // The multipliers are the bounds' KKT multipliers.
+            let grad = h * cold + g;
+            for j in 0..MAX_JOINTS {
+                let [lo, hi] = d_cold.boxes[j];
+                assert!(lo >= 0.0 && hi >= 0.0 && (lo == 0.0 || hi == 0.0));
+                if lo > 0.0 {
+                    assert_eq!(cold[j], lb[j]);
+                    assert!((grad[j] - lo).abs() < 1e-9);
+                }
+                if hi > 0.0 {
+                    assert_eq!(cold[j], ub[j]);
+                    assert!((grad[j] + hi).abs() < 1e-9);
+                }
+                active_seen += (lo > 0.0 || hi > 0.0) as usize;
+            }
+            let mut guesses = [d_cold, Duals::ZERO, Duals::ZERO];
+            for j in 0..MAX_JOINTS {
+                guesses[1].boxes[j] = [rnd() - 0.5, rnd() - 0.5];
+                guesses[2].boxes[j] = [1.0, 0.0];
+            }
+            for (k, mut d) in guesses.into_iter().enumerate() {
+                let mut warm = VecN::zeros();
+                assert_eq!(solve_warm(&h, &g, &lb, &ub, &[], 50, &mut warm, &mut d), QpStatus::Solved);
+                assert!((warm - cold).amax() < 1e-12, "seed {seed}, guess {k}: {warm} vs {cold}");
+                assert_eq!(d.boxes.map(|b| [b[0] > 0.0, b[1] > 0.0]), d_cold.boxes.map(|b| [b[0] > 0.0, b[1] > 0.0]));
+            }
+        }
+        assert!(active_seen > 300, "the problems exercise active bounds ({active_seen})");
     }
 
     #[test]

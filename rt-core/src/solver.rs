@@ -900,6 +900,7 @@ impl Solver {
         let mut it = 0;
         let mut dq = VecN::zeros();
         let mut nu = 2.0;
+        let mut ik_boxes = [[0.0f64; 2]; MAX_JOINTS];
         while it < max_iterations {
             if converged(&self.evs[cur]) {
                 status = SolveStatus::Converged;
@@ -929,9 +930,12 @@ impl Solver {
             }
             let rows = &ev.rows[..ev.n_rows];
             let sweeps = self.cfg.qp_sweeps as usize;
-            // Per cycle, Hildreth starts from the last QP's multipliers of the
-            // same rows (IK: from zero).
+            // Per cycle, the QP starts from the last QP's multipliers of the
+            // same rows (IK: from this solve's last bounds' only).
             let mut duals = Duals::ZERO;
+            if mode == Mode::Ik {
+                duals.boxes = ik_boxes;
+            }
             if mode == Mode::Cycle {
                 duals.boxes = self.duals.boxes;
                 for k in 0..ev.n_rows {
@@ -952,6 +956,8 @@ impl Solver {
                 self.duals = duals;
                 self.dual_keys = ev.row_key;
                 self.n_duals = ev.n_rows;
+            } else {
+                ik_boxes = duals.boxes;
             }
             // Decrease of the cost's Gauss-Newton model (cost = sum of w r^2, g and H halved).
             let predicted = -(2.0 * ev.g.dot(&dq) + (ev.h * dq).dot(&dq));

@@ -66,8 +66,8 @@ pub struct IkBenchArgs {
     /// Print JSON.
     #[arg(long)]
     json: bool,
-    /// Random starts per target.
-    #[arg(long, default_value_t = 16)]
+    /// Random starts per target (at most; a target stops at its first converged start).
+    #[arg(long, default_value_t = 32)]
     starts: u32,
     /// Iterations per start.
     #[arg(long, default_value_t = 60)]
@@ -205,6 +205,7 @@ fn bench_ik(a: &IkBenchArgs) -> Result<(), CliError> {
         "max_us": p.max,
         "mean_iterations": iters as f64 / n,
         "mean_starts": starts as f64 / n,
+        "max_starts": a.starts,
         "criteria": {"position_m": crate::commands::ik::SUCCESS_POSITION_M, "rotation_rad": crate::commands::ik::SUCCESS_ROTATION_RAD},
     });
     if a.json {
