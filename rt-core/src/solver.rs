@@ -367,6 +367,11 @@ const MOTION_BOUND_M: f64 = 1.3;
 /// the way is smaller still, and the next cycle continues from here.
 const CYCLE_STEP_TOL_RAD: f64 = 2e-5;
 
+/// A cycle also stops after an accepted, feasible step whose actual
+/// decrease matched the Gauss-Newton model's prediction to this fraction:
+/// the model is exact there, so the next step would be negligible.
+const CYCLE_MODEL_TOL: f64 = 0.02;
+
 /// Extra reach of the broad phase (metres), so that its candidates serve the
 /// following cycles while the command moves less than this.
 const BROAD_PHASE_SLACK_M: f64 = 0.05;
@@ -966,6 +971,16 @@ impl Solver {
             for i in 0..model.dof() {
                 q_try[i] = (q_try[i] + dq[i]).clamp(lb[i], ub[i]);
             }
+            if mode == Mode::Cycle && it > 1 && dq.amax() < CYCLE_STEP_TOL_RAD && predicted >= 0.0 {
+                // The QP's step is below the tolerance after a full step:
+                // take it without evaluating it (the cycle ends here either
+                // way, and the next cycle's first evaluation measures it).
+                // The report describes the last evaluated iterate, which is
+                // within the tolerance of the returned one.
+                self.q_sol = q_try;
+                status = SolveStatus::Converged;
+                break;
+            }
             self.evaluate(model, target, mode, &q_try, q_cmd, false, 1 - cur);
             let merit_new = self.evs[1 - cur].merit();
             if !self.evs[1 - cur].cost.is_finite() {
@@ -1001,7 +1016,12 @@ impl Solver {
                     }
                 }
             }
-            if step < 1e-10 || (accepted && step < CYCLE_STEP_TOL_RAD) {
+            let model_exact = mode == Mode::Cycle
+                && accepted
+                && self.evs[cur].violation == 0.0
+                && predicted > 0.0
+                && ((merit_old - merit_new) / predicted - 1.0).abs() < CYCLE_MODEL_TOL;
+            if step < 1e-10 || (accepted && step < CYCLE_STEP_TOL_RAD) || model_exact {
                 status = SolveStatus::Converged;
                 break;
             }
