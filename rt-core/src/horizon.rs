@@ -72,6 +72,10 @@ const BROAD_PHASE_SLACK_M: f64 = 0.05;
 /// An iteration whose accepted step moved no knot's joint by more than this ends the cycle.
 const STEP_TOL_RAD: f64 = 2e-5;
 
+/// An accepted, feasible iteration whose actual decrease matched the
+/// Gauss-Newton model's prediction to this fraction ends the cycle.
+const MODEL_TOL: f64 = 0.02;
+
 /// Settings of the horizon mode (`[core.solver.horizon]`). Times in seconds.
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[cfg_attr(feature = "serde", serde(default, deny_unknown_fields))]
@@ -591,13 +595,35 @@ impl HorizonSolver {
                 // The trial left the candidates' reach: collect them around it.
                 self.broad_phase(model);
             }
+            // The Gauss-Newton model's decrease for the step actually taken
+            // (after the clamp and the projection; cost = sum of w r^2, g and H halved).
+            let mut predicted = 0.0;
+            for k in 1..=h_n {
+                let d = VecN::from_fn(|i, _| self.plan[k][i] - accepted_plan[k][i]);
+                predicted -= 2.0 * ev.g[k].dot(&d) + (ev.h[k] * d).dot(&d);
+                for m in 0..2 {
+                    let k2 = k + 1 + m;
+                    if k2 <= h_n {
+                        for i in 0..MAX_JOINTS {
+                            predicted -= 2.0 * ev.couple[k][m][i] * d[i] * (self.plan[k2][i] - accepted_plan[k2][i]);
+                        }
+                    }
+                }
+            }
             self.evaluate(model, input.q_cmd, false, &mut evs[1 - cur]);
             if !evs[1 - cur].cost.is_finite() {
                 self.plan = accepted_plan;
                 status = SolveStatus::NonFinite;
                 break;
             }
-            let accepted = evs[1 - cur].merit() <= merit_old;
+            let merit_new = evs[1 - cur].merit();
+            let accepted = merit_new <= merit_old;
+            // As in single-step mode: a feasible step whose decrease the model
+            // predicted to MODEL_TOL ends the cycle.
+            let model_exact = accepted
+                && evs[1 - cur].violation == 0.0
+                && predicted > 0.0
+                && ((merit_old - merit_new) / predicted - 1.0).abs() < MODEL_TOL;
             if accepted {
                 cur = 1 - cur;
                 self.lambda = (self.lambda * 0.3).max(1e-9);
@@ -605,7 +631,7 @@ impl HorizonSolver {
                 self.plan = accepted_plan;
                 self.lambda = (self.lambda * 8.0).min(1e3);
             }
-            if step < 1e-10 || (accepted && step < STEP_TOL_RAD) {
+            if step < 1e-10 || (accepted && step < STEP_TOL_RAD) || model_exact {
                 status = SolveStatus::Converged;
                 break;
             }
