@@ -124,6 +124,39 @@ fn a_suggestion_gets_the_arm_to_a_far_twisted_target_sooner() {
 }
 
 #[test]
+fn a_suggestion_steers_the_horizon_optimizer_too() {
+    // The same trap in horizon mode: the suggestion is blended into every
+    // knot of the plan and guides its posture term.
+    let m = fr3();
+    let mut solver = ReseedSolver::new(&m, ReseedWorkerConfig::new(BackendChoice::Cpu)).expect("cpu solver");
+    let mut cfg = CoreConfig::default();
+    cfg.solver.mode = rt_core::solver::SolverMode::Horizon;
+    let without = run(cfg, None, 0, 6000);
+    let with = run(cfg, Some(&mut solver), 30, 6000);
+    eprintln!(
+        "horizon without re-seeding: reached {:?} s, final error {:.4} m / {:.4} rad; with: reached {:?} s, \
+         final error {:.5} m / {:.5} rad, {} requests, {} accepted",
+        without.reached_s,
+        without.final_pos_err_m,
+        without.final_rot_err_rad,
+        with.reached_s,
+        with.final_pos_err_m,
+        with.final_rot_err_rad,
+        with.requests.len(),
+        with.accepted
+    );
+    assert_eq!(without.requests[0].reason, RequestReason::TargetJump);
+    assert!(with.accepted >= 1);
+    let t_with = with.reached_s.expect("re-seeded horizon run reaches the target");
+    if let Some(t_without) = without.reached_s {
+        assert!(t_with + 0.2 < t_without, "re-seeding {t_with} s is not sooner than {t_without} s");
+    }
+    assert!(with.final_pos_err_m < 0.01 && with.final_rot_err_rad < 0.02);
+    // The suggestion changed the commands (it was not only counted).
+    assert_ne!(with.commands, without.commands);
+}
+
+#[test]
 fn no_suggestion_ever_gives_the_commands_of_a_core_without_reseeding() {
     let mut off = CoreConfig::default();
     off.reseed.enabled = false;

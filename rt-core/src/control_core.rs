@@ -358,7 +358,7 @@ impl ControlCore {
                 rest_q: &self.cfg.solver.rest_q,
                 w_posture: self.cfg.solver.w_posture,
             },
-            self.controller.solver_mut(),
+            &mut self.controller,
         );
 
         // Update.

@@ -128,6 +128,26 @@ impl Controller {
         self.mode
     }
 
+    /// Blend `q` into the warm start of whichever optimizer runs (the
+    /// single-step solution, or every knot of the plan) by `alpha` in
+    /// `[0, 1]`; anything else, or a non-finite `q`, is ignored. Wait-free,
+    /// O(knots dof).
+    pub fn blend_warm_start(&mut self, q: &JointVector, alpha: f64) {
+        match self.mode {
+            SolverMode::SingleStep => self.solver.blend_warm_start(q, alpha),
+            SolverMode::Horizon => self.horizon.blend_warm_start(q, alpha),
+        }
+    }
+
+    /// The running optimizer's current solution: the single-step solution,
+    /// or the plan's knot 1. Wait-free, O(1).
+    pub fn solution(&self) -> &JointVector {
+        match self.mode {
+            SolverMode::SingleStep => self.solver.solution(),
+            SolverMode::Horizon => self.horizon.plan().get(1).unwrap_or(self.solver.solution()),
+        }
+    }
+
     /// Change the posture term's rest configuration and weight in whichever
     /// optimizer runs. Wait-free, O(dof).
     pub fn set_posture(&mut self, rest_q: &JointVector, w_posture: f64) {

@@ -396,6 +396,21 @@ impl HorizonSolver {
         self.target_w = Vec3::zeros();
     }
 
+    /// Move every knot of the plan `alpha` of the way to `q` (a re-seeding
+    /// suggestion; knot 0 stays the command). Ignored unless `alpha` is in
+    /// `[0, 1]` and `q` is finite. The next cycle's clamps, projection and
+    /// broad-phase check apply as to any plan. Wait-free, O(H dof).
+    pub fn blend_warm_start(&mut self, q: &JointVector, alpha: f64) {
+        if !(0.0..=1.0).contains(&alpha) || !q.iter().all(|v| v.is_finite()) {
+            return;
+        }
+        for k in 1..=self.n_knots {
+            for i in 0..MAX_JOINTS {
+                self.plan[k][i] += alpha * (q[i] - self.plan[k][i]);
+            }
+        }
+    }
+
     /// Change the posture term's rest configuration and weight. Non-finite
     /// or negative values are ignored. Wait-free, O(dof).
     pub fn set_posture(&mut self, rest_q: &JointVector, w_posture: f64) {

@@ -18,9 +18,10 @@
 //!   request, reports a small pose error, and the request still applies (same
 //!   supervisor state, target not moved on). Everything else is ignored and
 //!   counted ([`ReseedStats`]).
-//! * **Blending.** An accepted suggestion is blended into the solver's warm
-//!   start ([`Solver::blend_warm_start`]) and, while tracking, becomes the
-//!   solver's posture reference with weight `guide_weight` (the *guide*) until
+//! * **Blending.** An accepted suggestion is blended into the warm start of
+//!   whichever optimizer runs ([`Controller::blend_warm_start`]: the
+//!   single-step solution, or every knot of the horizon plan) and, while
+//!   tracking, becomes its posture reference with weight `guide_weight` (the *guide*) until
 //!   the command is within `guide_release_rad` of it, the target moves on, the
 //!   supervisor leaves Tracking or `guide_timeout_ns` passes; then the rest
 //!   posture returns. The command itself is never touched: the solver's box,
@@ -33,9 +34,9 @@
 //!
 //! Wait-free, O(dof) per cycle, no allocation.
 
+use crate::controller::Controller;
 use crate::math::{so3_log, Transform};
 use crate::model::{JointVector, RobotModel};
-use crate::solver::Solver;
 use crate::supervisor::SupervisorState;
 
 /// Why the core asks for a batched IK answer.
@@ -487,7 +488,7 @@ impl Reseeder {
         SuggestionVerdict::Accepted
     }
 
-    fn end_guide(&mut self, input: &ReseedInput<'_>, solver: &mut Solver) {
+    fn end_guide(&mut self, input: &ReseedInput<'_>, solver: &mut Controller) {
         if self.guide.take().is_some() && input.state != SupervisorState::SafePosture {
             // In SafePosture the core has already set the safe posture.
             solver.set_posture(input.rest_q, input.w_posture);
@@ -497,7 +498,7 @@ impl Reseeder {
     /// One cycle: judge the suggestion (blend it in when accepted), keep or
     /// end the guide, decide whether to request. Call after the supervisor's
     /// decision and before the solver runs. Wait-free, O(dof), no allocation.
-    pub fn step(&mut self, model: &RobotModel, input: &ReseedInput<'_>, solver: &mut Solver) -> ReseedOutput {
+    pub fn step(&mut self, model: &RobotModel, input: &ReseedInput<'_>, solver: &mut Controller) -> ReseedOutput {
         let mut out = ReseedOutput::default();
         let now = input.now_ns;
 
