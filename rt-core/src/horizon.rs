@@ -725,7 +725,7 @@ impl HorizonSolver {
         if self.obs_valid
             && self.obs_dt.to_bits() == dt.to_bits()
             && self.obstacles.frame == input.obstacles.frame
-            && self.obstacles.as_slice() == input.obstacles.as_slice()
+            && self.obstacles.same_obstacles(input.obstacles)
         {
             return false;
         }

@@ -9,6 +9,7 @@
 
 use crate::geometry::{Primitive, Sphere, SphereDistance};
 use crate::math::Vec3;
+use core::sync::atomic::{AtomicU64, Ordering};
 
 /// Most obstacles one buffer holds.
 pub const MAX_OBSTACLES: usize = 64;
@@ -108,6 +109,20 @@ pub struct ObstacleBuffer {
     pub seq: u64,
     obstacles: [Obstacle; MAX_OBSTACLES],
     len: usize,
+    /// Content version: 0 for a new (empty) buffer, a process-wide unique
+    /// value after every mutation of the obstacles, copied with the buffer.
+    /// Equal versions imply equal obstacles ([`ObstacleBuffer::same_obstacles`]).
+    version: u64,
+}
+
+/// The next content version (process-wide, so two buffers built apart never
+/// share one). Relaxed: only uniqueness matters, which `fetch_add` gives in
+/// any order; the buffer's contents travel with it by copy, not through this.
+static NEXT_VERSION: AtomicU64 = AtomicU64::new(1);
+
+/// A fresh content version. Wait-free, O(1).
+fn fresh_version() -> u64 {
+    NEXT_VERSION.fetch_add(1, Ordering::Relaxed)
 }
 
 impl Default for ObstacleBuffer {
@@ -130,6 +145,7 @@ impl ObstacleBuffer {
     /// Move every obstacle along its velocity estimate by `dt_s` seconds
     /// (prediction). Wait-free, O(len), no allocation.
     pub fn translate_by_velocity(&mut self, dt_s: f64) {
+        self.version = fresh_version();
         for o in self.obstacles[..self.len].iter_mut() {
             o.primitive = o.primitive.translated(&(o.velocity * dt_s));
         }
@@ -138,6 +154,7 @@ impl ObstacleBuffer {
     /// Mutable access to the live obstacles (for in-place prediction).
     /// Wait-free, O(1).
     pub fn as_mut_slice(&mut self) -> &mut [Obstacle] {
+        self.version = fresh_version();
         &mut self.obstacles[..self.len]
     }
 
@@ -145,13 +162,21 @@ impl ObstacleBuffer {
     ///
     /// Wait-free, O(1), no allocation.
     pub const fn new() -> Self {
-        Self { frame: FrameId::World, stamp_ns: 0, seq: 0, obstacles: [Obstacle::FILLER; MAX_OBSTACLES], len: 0 }
+        Self {
+            frame: FrameId::World,
+            stamp_ns: 0,
+            seq: 0,
+            obstacles: [Obstacle::FILLER; MAX_OBSTACLES],
+            len: 0,
+            version: 0,
+        }
     }
 
     /// Remove every obstacle; the header (`frame`, `stamp_ns`, `seq`) is kept.
     ///
     /// Wait-free, O(1), no allocation.
     pub fn clear(&mut self) {
+        self.version = fresh_version();
         self.len = 0;
     }
 
@@ -176,8 +201,18 @@ impl ObstacleBuffer {
         if let Some(slot) = self.obstacles.get_mut(self.len) {
             *slot = obstacle;
             self.len += 1;
+            self.version = fresh_version();
         }
         Ok(())
+    }
+
+    /// Whether the two buffers hold the same obstacles (headers aside).
+    /// O(1) when one is a copy of the other since its last change (equal
+    /// content versions); otherwise it compares the obstacles, O(len).
+    /// Wait-free, no allocation.
+    #[inline]
+    pub fn same_obstacles(&self, other: &Self) -> bool {
+        (self.version == other.version && self.len == other.len) || self.as_slice() == other.as_slice()
     }
 
     /// The obstacles, in insertion order.
@@ -507,5 +542,51 @@ mod tests {
             count += 1
         });
         assert_eq!(count, 2);
+    }
+
+    /// Copies share the content version (O(1) comparison); every mutation
+    /// gives a fresh one; buffers built apart with the same obstacles still
+    /// compare equal (by content), and different obstacles never do.
+    #[test]
+    fn same_obstacles_follows_copies_and_every_mutation() {
+        let o = |id: u32, x: f64| Obstacle {
+            id,
+            primitive: Sphere { center: Vec3::new(x, 0.0, 0.5), radius: 0.1 }.into(),
+            velocity: Vec3::new(0.1, 0.0, 0.0),
+        };
+        let mut a = ObstacleBuffer::new();
+        assert!(a.same_obstacles(&ObstacleBuffer::new()));
+        a.push(o(1, 0.3)).unwrap();
+        let copy = a;
+        assert_eq!(copy.version, a.version);
+        assert!(copy.same_obstacles(&a));
+        // Built apart, same obstacles: different versions, equal content.
+        let mut b = ObstacleBuffer::new();
+        b.push(o(1, 0.3)).unwrap();
+        assert_ne!(b.version, a.version);
+        assert!(b.same_obstacles(&a));
+        // Built apart, different obstacles.
+        let mut c = ObstacleBuffer::new();
+        c.push(o(1, 0.31)).unwrap();
+        assert!(!c.same_obstacles(&a));
+        // Each way of mutating a copy makes it differ from the original.
+        let mut m = a;
+        m.translate_by_velocity(0.5);
+        assert_ne!(m.version, a.version);
+        assert!(!m.same_obstacles(&a));
+        let mut m = a;
+        m.as_mut_slice()[0].id = 9;
+        assert!(!m.same_obstacles(&a));
+        let mut m = a;
+        m.clear();
+        assert!(!m.same_obstacles(&a));
+        let mut m = a;
+        m.push(o(2, 0.8)).unwrap();
+        assert!(!m.same_obstacles(&a));
+        // A rejected push leaves the buffer (and its version) as it was.
+        let mut m = a;
+        let bad = Obstacle { velocity: Vec3::new(f64::NAN, 0.0, 0.0), ..o(3, 0.1) };
+        assert!(m.push(bad).is_err());
+        assert_eq!(m.version, a.version);
     }
 }

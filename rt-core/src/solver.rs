@@ -760,7 +760,7 @@ impl Solver {
         if self.obs_valid
             && self.obs_dt.to_bits() == dt.to_bits()
             && self.obs_input.frame == input.obstacles.frame
-            && self.obs_input.as_slice() == input.obstacles.as_slice()
+            && self.obs_input.same_obstacles(input.obstacles)
         {
             return false;
         }
