@@ -54,8 +54,8 @@ use crate::model::{JointKind, JointVector, RobotModel, MAX_FRAMES, MAX_JOINTS, M
 use crate::obstacles::{Obstacle, ObstacleBuffer, MAX_OBSTACLES};
 use crate::qp::{self, Duals, MatN, QpStatus, Row, VecN, MAX_ROWS};
 use crate::solver::{
-    cycle_box, frame_bounds, frame_sphere_lists, lever_bounds, manipulability, manipulability_gradient, Clock,
-    ConfigError, SolveReport, SolveStatus, SolverConfig, StepInput,
+    cycle_box, fold_frame_wrenches, frame_bounds, frame_sphere_lists, lever_bounds, manipulability,
+    manipulability_gradient, row_slot, Clock, ConfigError, SolveReport, SolveStatus, SolverConfig, StepInput,
 };
 
 /// Most knots a horizon has.
@@ -1157,77 +1157,14 @@ impl HorizonSolver {
                     d0 + (d_hard - d0).min(cfg.collision_push_max_m)
                 };
                 let key = ((s.frame as u16) << 8) | c.obstacle as u16;
-                let mut slot = None;
-                let mut placed = false;
-                for m in 0..ev.n_rows {
-                    if ev.row_key[m] == key {
-                        if d < ev.row_dist[m] {
-                            slot = Some(m);
-                        }
-                        placed = true;
-                        break;
-                    }
-                }
-                if !placed {
-                    if ev.n_rows < MAX_ROWS {
-                        slot = Some(ev.n_rows);
-                        ev.n_rows += 1;
-                    } else {
-                        let mut far = 0;
-                        for m in 1..ev.n_rows {
-                            if ev.row_dist[m] > ev.row_dist[far] {
-                                far = m;
-                            }
-                        }
-                        if d < ev.row_dist[far] {
-                            slot = Some(far);
-                        }
-                    }
-                }
-                if let Some(m) = slot {
+                if let Some(m) = row_slot(&ev.row_key, &ev.row_dist, &mut ev.n_rows, key, d) {
                     ev.rows[m] = Row { c: a, d: d_req - d };
                     ev.row_dist[m] = d;
                     ev.row_key[m] = key;
                 }
             }
         }
-        // H_ij += s_i . (sum over frames after joint max(i, j) of M_f) s_j,
-        // g_j -= s_j . (sum over frames after joint j of G_f).
-        let mut c_sum = [0.0f64; 21];
-        let mut g_sum = [0.0f64; 6];
-        for j in (0..top).rev() {
-            for t in 0..21 {
-                c_sum[t] += m_frame[j + 1][t];
-            }
-            for a in 0..6 {
-                g_sum[a] += g_frame[j + 1][a];
-            }
-            let sj = &twist[j];
-            let mut tv = [0.0f64; 6];
-            for t in 0..21 {
-                let (a, b) = (TRI_A[t], TRI_B[t]);
-                tv[a] += c_sum[t] * sj[b];
-                if a != b {
-                    tv[b] += c_sum[t] * sj[a];
-                }
-            }
-            for i in 0..=j {
-                let si = &twist[i];
-                let mut v = 0.0;
-                for a in 0..6 {
-                    v += si[a] * tv[a];
-                }
-                h[(i, j)] += v;
-                if i != j {
-                    h[(j, i)] += v;
-                }
-            }
-            let mut gj = 0.0;
-            for a in 0..6 {
-                gj += sj[a] * g_sum[a];
-            }
-            g[j] -= gj;
-        }
+        fold_frame_wrenches(&twist, &m_frame, &g_frame, top, h, g);
         if first {
             self.lb_ref[k] = *q;
         }

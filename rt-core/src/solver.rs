@@ -1292,35 +1292,7 @@ impl Solver {
                     Mode::Cycle => d0 + (d_hard - d0).min(cfg.collision_push_max_m),
                 };
                 let rhs = d_req - d;
-                let mut slot = None;
-                let mut placed = false;
-                for k in 0..ev.n_rows {
-                    if ev.row_key[k] == key {
-                        if d < ev.row_dist[k] {
-                            slot = Some(k);
-                        }
-                        placed = true;
-                        break;
-                    }
-                }
-                if !placed {
-                    if ev.n_rows < MAX_ROWS {
-                        slot = Some(ev.n_rows);
-                        ev.n_rows += 1;
-                    } else {
-                        // Replace the farthest row if this one is closer.
-                        let mut far = 0;
-                        for k in 1..ev.n_rows {
-                            if ev.row_dist[k] > ev.row_dist[far] {
-                                far = k;
-                            }
-                        }
-                        if d < ev.row_dist[far] {
-                            slot = Some(far);
-                        }
-                    }
-                }
-                if let Some(k) = slot {
+                if let Some(k) = row_slot(&ev.row_key, &ev.row_dist, &mut ev.n_rows, key, d) {
                     ev.rows[k].d = rhs;
                     ev.row_dist[k] = d;
                     ev.row_key[k] = key;
@@ -1328,43 +1300,7 @@ impl Solver {
                     ev.row_frame[k] = fj as u8;
                 }
             }
-            // H_ij = s_i . (sum over frames after joint max(i, j) of M_f) s_j,
-            // g_j -= s_j . (sum over frames after joint j of G_f).
-            let mut c_sum = [0.0f64; 21];
-            let mut g_sum = [0.0f64; 6];
-            for j in (0..top).rev() {
-                for k in 0..21 {
-                    c_sum[k] += m_frame[j + 1][k];
-                }
-                for a in 0..6 {
-                    g_sum[a] += g_frame[j + 1][a];
-                }
-                let sj = &twist[j];
-                let mut t = [0.0f64; 6];
-                for k in 0..21 {
-                    let (a, b) = (TRI_A[k], TRI_B[k]);
-                    t[a] += c_sum[k] * sj[b];
-                    if a != b {
-                        t[b] += c_sum[k] * sj[a];
-                    }
-                }
-                for i in 0..=j {
-                    let si = &twist[i];
-                    let mut v = 0.0;
-                    for a in 0..6 {
-                        v += si[a] * t[a];
-                    }
-                    h[(i, j)] += v;
-                    if i != j {
-                        h[(j, i)] += v;
-                    }
-                }
-                let mut gj = 0.0;
-                for a in 0..6 {
-                    gj += sj[a] * g_sum[a];
-                }
-                g[j] -= gj;
-            }
+            fold_frame_wrenches(&twist, &m_frame, &g_frame, top, &mut h, &mut g);
             for k in 0..ev.n_rows {
                 let w = &ev.row_w[k];
                 let fj = ev.row_frame[k] as usize;
@@ -1401,6 +1337,95 @@ impl Solver {
         ev.cost = if finite { cost } else { f64::NAN };
         ev.h = h;
         ev.g = g;
+    }
+}
+
+/// Where the hard row of `key` (a (frame, obstacle) pair) at distance `d`
+/// goes among the `n_rows` rows so far: its own slot if this is closer than
+/// the row it has, a new slot while there is room, else the farthest row's
+/// if this is closer; `None` to drop it. One row per key, the closest.
+/// Wait-free, O(n_rows), no allocation.
+#[inline(always)]
+pub(crate) fn row_slot(
+    row_key: &[u16; MAX_ROWS],
+    row_dist: &[f64; MAX_ROWS],
+    n_rows: &mut usize,
+    key: u16,
+    d: f64,
+) -> Option<usize> {
+    for k in 0..*n_rows {
+        if row_key[k] == key {
+            return if d < row_dist[k] { Some(k) } else { None };
+        }
+    }
+    if *n_rows < MAX_ROWS {
+        *n_rows += 1;
+        return Some(*n_rows - 1);
+    }
+    // Full: replace the farthest row if this one is closer.
+    let mut far = 0;
+    for k in 1..*n_rows {
+        if row_dist[k] > row_dist[far] {
+            far = k;
+        }
+    }
+    if d < row_dist[far] {
+        Some(far)
+    } else {
+        None
+    }
+}
+
+/// Adds the collision terms accumulated per frame (packed upper triangles
+/// `m_frame[f]` of `sum w_c w w^T` and gradients `g_frame[f]` of
+/// `sum w_c r w`, over wrenches `w` on frames `1..=top`) to the joint-space
+/// Gauss-Newton Hessian `h` and gradient `g` through the joints' twists:
+/// `H_ij += s_i . (sum over frames after joint max(i, j) of M_f) s_j`,
+/// `g_j -= s_j . (sum over frames after joint j of G_f)`. Shared by both
+/// optimizers. Wait-free, O(top^2), no allocation.
+#[inline(always)]
+pub(crate) fn fold_frame_wrenches(
+    twist: &[[f64; 6]; MAX_JOINTS],
+    m_frame: &[[f64; 21]; MAX_FRAMES],
+    g_frame: &[[f64; 6]; MAX_FRAMES],
+    top: usize,
+    h: &mut MatN,
+    g: &mut VecN,
+) {
+    let mut c_sum = [0.0f64; 21];
+    let mut g_sum = [0.0f64; 6];
+    for j in (0..top).rev() {
+        for k in 0..21 {
+            c_sum[k] += m_frame[j + 1][k];
+        }
+        for a in 0..6 {
+            g_sum[a] += g_frame[j + 1][a];
+        }
+        let sj = &twist[j];
+        let mut t = [0.0f64; 6];
+        for k in 0..21 {
+            let (a, b) = (TRI_A[k], TRI_B[k]);
+            t[a] += c_sum[k] * sj[b];
+            if a != b {
+                t[b] += c_sum[k] * sj[a];
+            }
+        }
+        for i in 0..=j {
+            let si = &twist[i];
+            let mut v = 0.0;
+            for a in 0..6 {
+                v += si[a] * t[a];
+            }
+            h[(i, j)] += v;
+            if i != j {
+                h[(j, i)] += v;
+            }
+        }
+        let mut gj = 0.0;
+        for a in 0..6 {
+            gj += sj[a] * g_sum[a];
+        }
+        g[j] -= gj;
     }
 }
 
