@@ -49,13 +49,13 @@
 use crate::banded::{BandedCholesky, MAX_BLOCKS};
 use crate::geometry::Primitive;
 use crate::kinematics::{forward_kinematics, sphere_centers, tip_jacobian, Jacobian, Kinematics};
-use crate::math::{rot_from_axis_angle, so3_left_jacobian_inverse, so3_log, sqrt, Transform, Vec3};
+use crate::math::{rot_from_axis_angle, so3_log, sqrt, Transform, Vec3};
 use crate::model::{JointKind, JointVector, RobotModel, MAX_FRAMES, MAX_JOINTS, MAX_SPHERES};
 use crate::obstacles::{Obstacle, ObstacleBuffer, MAX_OBSTACLES};
 use crate::qp::{self, Duals, MatN, QpStatus, Row, VecN, MAX_ROWS};
 use crate::solver::{
-    cycle_box, fold_frame_wrenches, frame_bounds, frame_sphere_lists, lever_bounds, manipulability,
-    manipulability_gradient, row_slot, Clock, ConfigError, SolveReport, SolveStatus, SolverConfig, StepInput,
+    cycle_box, fold_frame_wrenches, frame_bounds, frame_sphere_lists, lever_bounds, manipulability_term, pose_tracking,
+    row_slot, Clock, ConfigError, SolveReport, SolveStatus, SolverConfig, StepInput,
 };
 
 /// Most knots a horizon has.
@@ -897,18 +897,10 @@ impl HorizonSolver {
             }
             // 1. Pose tracking on the extrapolated target.
             let target = self.target_at(self.t[k]);
-            let tip = &self.kin.world_t_tip;
-            let e_p = tip.pos - target.pos;
-            let e_r = so3_log(&(tip.rot * target.rot.transpose()));
-            let jl_inv = so3_left_jacobian_inverse(&e_r);
-            let jv = self.jac.fixed_rows::<3>(0).into_owned();
-            let jw = jl_inv * self.jac.fixed_rows::<3>(3);
-            h += jv.transpose() * jv * cfg.w_position + jw.transpose() * jw * cfg.w_orientation;
-            g += jv.transpose() * e_p * cfg.w_position + jw.transpose() * e_r * cfg.w_orientation;
-            cost += cfg.w_position * e_p.norm_squared() + cfg.w_orientation * e_r.norm_squared();
+            let (pos_err, rot_err) = pose_tracking(&cfg, &self.kin, &self.jac, &target, &mut h, &mut g, &mut cost);
             if k == 1 {
-                ev.pos_err = e_p.norm();
-                ev.rot_err = e_r.norm();
+                ev.pos_err = pos_err;
+                ev.rot_err = rot_err;
             }
             // 2. Joint-limit barrier, 4. posture.
             for (i, joint) in model.joints().iter().enumerate() {
@@ -936,22 +928,9 @@ impl HorizonSolver {
                 g[i] += cfg.w_posture * rp;
             }
             // 6. Manipulability.
-            if let Some((ch, m)) = manipulability(&self.jac) {
+            if let Some(m) = manipulability_term(&cfg, model, &self.kin, &self.jac, &mut h, &mut g, &mut cost) {
                 if k == 1 {
                     ev.manip = m;
-                }
-                if cfg.w_manipulability > 0.0 && m < cfg.manipulability_threshold {
-                    let inv_m = 1.0 / m.max(1e-9);
-                    let r = inv_m - 1.0 / cfg.manipulability_threshold;
-                    let mut dm = [0.0; MAX_JOINTS];
-                    manipulability_gradient(model, &self.kin, &self.jac, &ch, m, &mut dm);
-                    cost += cfg.w_manipulability * r * r;
-                    let mut row = VecN::zeros();
-                    for j in 0..n {
-                        row[j] = -dm[j] * inv_m * inv_m;
-                    }
-                    h += row * row.transpose() * cfg.w_manipulability;
-                    g += row * (cfg.w_manipulability * r);
                 }
             }
             // 7. Collision against the obstacles predicted for this knot.

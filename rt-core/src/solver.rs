@@ -1078,17 +1078,7 @@ impl Solver {
         }
 
         // 1. Pose tracking.
-        let tip = &self.kin.world_t_tip;
-        let e_p = tip.pos - target.pos;
-        let e_r = so3_log(&(tip.rot * target.rot.transpose()));
-        let jl_inv = so3_left_jacobian_inverse(&e_r);
-        let jv = self.jac.fixed_rows::<3>(0).into_owned();
-        let jw = jl_inv * self.jac.fixed_rows::<3>(3);
-        h += jv.transpose() * jv * cfg.w_position + jw.transpose() * jw * cfg.w_orientation;
-        g += jv.transpose() * e_p * cfg.w_position + jw.transpose() * e_r * cfg.w_orientation;
-        cost += cfg.w_position * e_p.norm_squared() + cfg.w_orientation * e_r.norm_squared();
-        ev.pos_err = e_p.norm();
-        ev.rot_err = e_r.norm();
+        (ev.pos_err, ev.rot_err) = pose_tracking(cfg, &self.kin, &self.jac, target, &mut h, &mut g, &mut cost);
 
         let (w_limit, w_posture) = match mode {
             Mode::Cycle => (cfg.w_joint_limit, cfg.w_posture),
@@ -1148,22 +1138,8 @@ impl Solver {
         // threshold. IK measures it only at the returned iterate.
         ev.manip = 0.0;
         if mode == Mode::Cycle {
-            if let Some((ch, m)) = manipulability(&self.jac) {
+            if let Some(m) = manipulability_term(cfg, model, &self.kin, &self.jac, &mut h, &mut g, &mut cost) {
                 ev.manip = m;
-                if cfg.w_manipulability > 0.0 && m < cfg.manipulability_threshold {
-                    let inv_m = 1.0 / m.max(1e-9);
-                    let r = inv_m - 1.0 / cfg.manipulability_threshold;
-                    let mut dm = [0.0; MAX_JOINTS];
-                    manipulability_gradient(model, &self.kin, &self.jac, &ch, m, &mut dm);
-                    cost += cfg.w_manipulability * r * r;
-                    // dr/dq = -dm / m^2
-                    let mut row = VecN::zeros();
-                    for k in 0..n {
-                        row[k] = -dm[k] * inv_m * inv_m;
-                    }
-                    h += row * row.transpose() * cfg.w_manipulability;
-                    g += row * (cfg.w_manipulability * r);
-                }
             }
             // Exactly singular: the damping term keeps the step bounded.
         }
@@ -1338,6 +1314,66 @@ impl Solver {
         ev.h = h;
         ev.g = g;
     }
+}
+
+/// Pose tracking (cost 1): the SE(3) log error of the tip against `target`,
+/// position and orientation weighted apart, the orientation rows through the
+/// inverse left Jacobian of SO(3). Adds to the Gauss-Newton `h`, `g` (halved)
+/// and `cost`; returns the position and rotation errors. Shared by both
+/// optimizers. Wait-free, O(dof), no allocation.
+#[inline(always)]
+pub(crate) fn pose_tracking(
+    cfg: &SolverConfig,
+    kin: &Kinematics,
+    jac: &Jacobian,
+    target: &Transform,
+    h: &mut MatN,
+    g: &mut VecN,
+    cost: &mut f64,
+) -> (f64, f64) {
+    let tip = &kin.world_t_tip;
+    let e_p = tip.pos - target.pos;
+    let e_r = so3_log(&(tip.rot * target.rot.transpose()));
+    let jl_inv = so3_left_jacobian_inverse(&e_r);
+    let jv = jac.fixed_rows::<3>(0).into_owned();
+    let jw = jl_inv * jac.fixed_rows::<3>(3);
+    *h += jv.transpose() * jv * cfg.w_position + jw.transpose() * jw * cfg.w_orientation;
+    *g += jv.transpose() * e_p * cfg.w_position + jw.transpose() * e_r * cfg.w_orientation;
+    *cost += cfg.w_position * e_p.norm_squared() + cfg.w_orientation * e_r.norm_squared();
+    (e_p.norm(), e_r.norm())
+}
+
+/// Manipulability (cost 6): below `manipulability_threshold`, the inverse of
+/// the Yoshikawa measure as a residual with its analytic gradient, added to
+/// `h`, `g` and `cost`. Returns the measure (`None`: exactly singular; the
+/// damping keeps the step bounded). Shared by both optimizers. Wait-free,
+/// O(dof^2), no allocation.
+#[inline(always)]
+pub(crate) fn manipulability_term(
+    cfg: &SolverConfig,
+    model: &RobotModel,
+    kin: &Kinematics,
+    jac: &Jacobian,
+    h: &mut MatN,
+    g: &mut VecN,
+    cost: &mut f64,
+) -> Option<f64> {
+    let (ch, m) = manipulability(jac)?;
+    if cfg.w_manipulability > 0.0 && m < cfg.manipulability_threshold {
+        let inv_m = 1.0 / m.max(1e-9);
+        let r = inv_m - 1.0 / cfg.manipulability_threshold;
+        let mut dm = [0.0; MAX_JOINTS];
+        manipulability_gradient(model, kin, jac, &ch, m, &mut dm);
+        *cost += cfg.w_manipulability * r * r;
+        // dr/dq = -dm / m^2
+        let mut row = VecN::zeros();
+        for k in 0..model.dof() {
+            row[k] = -dm[k] * inv_m * inv_m;
+        }
+        *h += row * row.transpose() * cfg.w_manipulability;
+        *g += row * (cfg.w_manipulability * r);
+    }
+    Some(m)
 }
 
 /// Where the hard row of `key` (a (frame, obstacle) pair) at distance `d`
