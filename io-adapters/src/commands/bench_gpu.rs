@@ -28,6 +28,10 @@
 //!   then FK of random configurations at least 1 cm beyond the margin from
 //!   every obstacle, and success also needs the `f64` clearance `>=
 //!   collision_margin_m`.
+//! * `targets_outside_box` (added field): how many targets are FK of a
+//!   configuration outside the joint box the solver keeps to (the limits
+//!   inset by `joint_limit_margin_rad`); such a target may be reachable only
+//!   inside that inset, by no answer the solver can give.
 //!
 //! On a machine without a GPU, wgpu finds Mesa's lavapipe, a Vulkan driver
 //! that runs the shader on the CPU cores: the "gpu" figures are then not GPU
@@ -37,8 +41,8 @@ use super::{CliError, RobotArgs};
 use crate::bench_scene::obstacle_scene;
 use crate::commands::ik::default_reference;
 use crate::gpu_ik::{
-    clearance, prepare_batch, verify_with_obstacles, BackendChoice, BackendKind, BatchAnswer, BatchIk, BatchIkConfig,
-    Capacity, CpuIk, IkProblem,
+    clearance, joint_box, prepare_batch, verify_with_obstacles, BackendChoice, BackendKind, BatchAnswer, BatchIk,
+    BatchIkConfig, Capacity, CpuIk, IkProblem,
 };
 use crate::timing::percentiles_us;
 use rt_core::kinematics::{forward_kinematics, Kinematics};
@@ -57,7 +61,7 @@ pub struct GpuIkBenchArgs {
     #[arg(long, default_value_t = 16)]
     seeds: usize,
     /// Levenberg-Marquardt iterations per seed.
-    #[arg(long, default_value_t = 60)]
+    #[arg(long, default_value_t = 100)]
     iterations: u32,
     /// Timed batches per backend (after one warm-up batch each).
     #[arg(long, default_value_t = 10)]
@@ -126,6 +130,8 @@ pub fn run(a: &GpuIkBenchArgs) -> Result<(), CliError> {
     let mut kin = Kinematics::new();
     let mut problems: Vec<IkProblem> = Vec::with_capacity(a.problems);
     let mut tries = 0usize;
+    let (lb, ub) = joint_box(&model, cfg.joint_limit_margin_rad);
+    let mut outside_box = 0usize;
     while problems.len() < a.problems {
         tries += 1;
         if tries > 1000 * a.problems {
@@ -134,6 +140,7 @@ pub fn run(a: &GpuIkBenchArgs) -> Result<(), CliError> {
         let q = rng.config(&model);
         forward_kinematics(&model, &q, &mut kin);
         if clearance(&model, &kin, &obstacles) >= margin + 0.01 {
+            outside_box += usize::from((0..model.dof()).any(|i| q[i] < lb[i] || q[i] > ub[i]));
             problems.push(IkProblem { target: kin.world_t_tip, reference, seed: None });
         }
     }
@@ -184,6 +191,7 @@ pub fn run(a: &GpuIkBenchArgs) -> Result<(), CliError> {
         "gpu_repeatable": null,
         "obstacles": obstacles.len(),
         "collision_margin_m": margin,
+        "targets_outside_box": outside_box,
         "criteria": {"position_m": super::ik::SUCCESS_POSITION_M, "rotation_rad": super::ik::SUCCESS_ROTATION_RAD},
         "note": null,
     });

@@ -319,6 +319,7 @@ pub(crate) fn solve_seed(
         q[i] = q[i].clamp(model.joints[i].lim[0], model.joints[i].lim[1]);
     }
     let mut lambda = prm.lambda0;
+    let mut w_post = prm.w_posture;
     let mut iters = 0u32;
     let mut converged;
     let mut e;
@@ -326,7 +327,6 @@ pub(crate) fn solve_seed(
     loop {
         let x = st.fk(model, dof, &q);
         e = pose_error(&x, target);
-        let w_post = prm.w_posture * lambda / prm.lambda0;
         st.hess = [0.0; 64];
         st.grad = [0.0; 8];
         let cost = dot(e.ep, e.ep)
@@ -421,6 +421,7 @@ pub(crate) fn solve_seed(
         } else {
             lambda = (lambda * prm.lambda_up).min(prm.lambda_max);
         }
+        w_post *= prm.posture_decay;
     }
     PackedSeedResult {
         q,

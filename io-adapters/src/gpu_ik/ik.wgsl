@@ -10,7 +10,8 @@
 //
 // Residuals (all stacked into one Gauss-Newton system over the joints):
 //   pose       e = [p - p_t; log(R R_t^T)]               (rotation rows through J_l^-1)
-//   posture    sqrt(w_posture lambda / lambda0) (q - q_rest)   (q_rest = the problem's reference)
+//   posture    sqrt(w_k) (q - q_rest), w_k = w_posture posture_decay^k at iteration k
+//              (q_rest = the problem's reference)
 //   collision  sqrt(w_collision) max(0, d_safe - d)      per (sphere, obstacle) pair
 // with d_safe = margin + activation; joint limits are a hard box (clamping).
 
@@ -35,7 +36,8 @@ struct Params {
     margin: f32,
     // Iterations per dispatch of `solve` (see there).
     chunk: u32,
-    pad1: u32,
+    // The posture weight is multiplied by this after every iteration.
+    posture_decay: f32,
 }
 
 // origin rotation columns c0..c2 (xyz), origin position (xyz; w = 1 for a
@@ -87,7 +89,7 @@ struct Config {
 }
 
 // err = (position error m, rotation error rad, iterations, converged 0/1);
-// ext = (clearance m, 1e30 when nothing is measured; lambda; done 0/1; 0).
+// ext = (clearance m, 1e30 when nothing is measured; lambda; done 0/1; posture weight).
 // Between dispatches of `solve` this is the seed's state.
 struct SeedResult {
     q0: vec4<f32>,
@@ -386,7 +388,7 @@ fn cost_at(q: array<f32, 8>, q_rest: array<f32, 8>, w_post: f32, t: Target, e_ou
     return dot(e.ep, e.ep) + dot(e.er, e.er) + posture_cost(q, q_rest, w_post) + collision(false).x;
 }
 
-// The seed's starting state: the seed clamped into the box, lambda0, 0 iterations.
+// The seed's starting state: the seed clamped into the box, lambda0, w_posture, 0 iterations.
 @compute @workgroup_size(64)
 fn init(@builtin(global_invocation_id) gid: vec3<u32>) {
     let idx = gid.x;
@@ -401,7 +403,7 @@ fn init(@builtin(global_invocation_id) gid: vec3<u32>) {
         vec4<f32>(q[0], q[1], q[2], q[3]),
         vec4<f32>(q[4], q[5], q[6], q[7]),
         vec4<f32>(0.0, 0.0, 0.0, 0.0),
-        vec4<f32>(1e30, params.lambda0, 0.0, 0.0),
+        vec4<f32>(1e30, params.lambda0, 0.0, params.w_posture),
     );
 }
 
@@ -426,6 +428,7 @@ fn solve(@builtin(global_invocation_id) gid: vec3<u32>) {
     let dof = params.dof;
     var q = load_q(Config(state.q0, state.q1));
     var lambda = state.ext.y;
+    var w_post = state.ext.w;
     var iters = u32(state.err.z);
     let stop_at = min(iters + params.chunk, params.max_iters);
     var done = false;
@@ -436,10 +439,11 @@ fn solve(@builtin(global_invocation_id) gid: vec3<u32>) {
         // FK at the current iterate (its error, its frames, its clearance).
         let x = fk(q);
         e = pose_error(x, target_pose);
-        // The posture weight fades with the damping (w_posture lambda /
-        // lambda0): it steers the early, heavily damped steps through the
-        // null space and leaves no bias on the converged pose.
-        let w_post = params.w_posture * lambda / params.lambda0;
+        // The posture weight w_post fades on a fixed schedule (times
+        // posture_decay after every iteration, accepted or not): it steers
+        // the early steps through the null space and leaves no bias on the
+        // converged pose. (Tied to the damping, it faded only while steps
+        // were accepted, and a seed stalled at the biased minimum.)
         for (var i = 0u; i < 64u; i = i + 1u) {
             hess[i] = 0.0;
         }
@@ -541,6 +545,7 @@ fn solve(@builtin(global_invocation_id) gid: vec3<u32>) {
         } else {
             lambda = min(lambda * params.lambda_up, params.lambda_max);
         }
+        w_post = w_post * params.posture_decay;
     }
     var conv_flag = 0.0;
     if (converged) {
@@ -554,7 +559,7 @@ fn solve(@builtin(global_invocation_id) gid: vec3<u32>) {
         vec4<f32>(q[0], q[1], q[2], q[3]),
         vec4<f32>(q[4], q[5], q[6], q[7]),
         vec4<f32>(length(e.ep), length(e.er), f32(iters), conv_flag),
-        vec4<f32>(clear_q, lambda, done_flag, 0.0),
+        vec4<f32>(clear_q, lambda, done_flag, w_post),
     );
 }
 

@@ -19,10 +19,13 @@
 //!   rows of the Jacobian through `J_l^-1(e_r)` (as rt-core's solver);
 //! * posture: `sqrt(w) (q - q_rest)`, `q_rest` the problem's
 //!   [`IkProblem::reference`] (by default the Franka ready pose), with a
-//!   small weight `w = w_posture lambda / lambda_initial`
-//!   ([`BatchIkConfig::w_posture`]) that fades with the damping: it steers
-//!   the early steps within the redundancy and leaves no bias on the
-//!   converged pose;
+//!   small weight `w_k = w_posture posture_decay^k` at iteration `k`
+//!   ([`BatchIkConfig::w_posture`], [`BatchIkConfig::posture_decay`]) that
+//!   fades on a fixed schedule, accepted step or not: it steers the early
+//!   steps within the redundancy and leaves no bias on the converged pose
+//!   (a weight tied to the damping faded only while steps were accepted, so
+//!   a seed could stall at the biased minimum of pose plus posture, a few
+//!   millimetres off, with every seed of a problem pulled to the same one);
 //! * collision: for every robot collision sphere on a moving frame and every
 //!   obstacle of the batch ([`PreparedBatch::with_obstacles`]; the table
 //!   half-space not against frame 1, as in rt-core's solver),
@@ -114,12 +117,15 @@ pub struct BatchIkConfig {
     pub max_step_rad: f32,
     /// Joint limits are inset by this much (as `teleop ik` does), radians.
     pub joint_limit_margin_rad: f64,
-    /// Weight of the posture residual `q - q_rest` at the initial damping
+    /// Weight of the posture residual `q - q_rest` at the first iteration
     /// (1/rad^2, relative to the pose residual's 1/m^2 and 1/rad^2); it is
-    /// scaled by `lambda / lambda_initial`, so it fades as the iterations
-    /// converge and leaves no bias on the answer. Small: it only steers the
-    /// redundancy; 0 switches it off.
+    /// multiplied by [`BatchIkConfig::posture_decay`] after every iteration,
+    /// so it fades and leaves no bias on the answer. Small: it only steers
+    /// the redundancy; 0 switches it off.
     pub w_posture: f32,
+    /// Factor (in (0, 1)) the posture weight is multiplied by after every
+    /// iteration, whether its step was accepted or not.
+    pub posture_decay: f32,
     /// Weight of the collision residual `max(0, d_safe - d)` (1/m^2).
     pub w_collision: f32,
     /// Clearance a converged seed must keep from every obstacle, metres.
@@ -129,13 +135,15 @@ pub struct BatchIkConfig {
 }
 
 impl Default for BatchIkConfig {
-    /// The tolerances of `teleop ik` (0.1 mm, 1e-3 rad), 60 iterations;
+    /// The tolerances of `teleop ik` (0.1 mm, 1e-3 rad), 100 iterations
+    /// (targets near the workspace boundary converge slowly: 60 left some
+    /// of them a millimetre or two short);
     /// rt-core's [`SolverConfig::default`] collision margin (0.03 m) and
     /// buffer (0.01 m, as the activation distance).
     fn default() -> Self {
         let sc = SolverConfig::default();
         Self {
-            max_iterations: 60,
+            max_iterations: 100,
             tol_position_m: crate::commands::ik::TOL_POSITION_M as f32,
             tol_rotation_rad: crate::commands::ik::TOL_ROTATION_RAD as f32,
             lambda_initial: 1e-2,
@@ -146,6 +154,7 @@ impl Default for BatchIkConfig {
             max_step_rad: 0.5,
             joint_limit_margin_rad: 0.02,
             w_posture: 1e-2,
+            posture_decay: 0.3,
             w_collision: 100.0,
             collision_margin_m: sc.collision_margin_m as f32,
             collision_activation_m: sc.collision_buffer_m as f32,
@@ -188,6 +197,9 @@ impl BatchIkConfig {
         let nonneg = |v: f32| v.is_finite() && v >= 0.0;
         if !nonneg(self.w_posture) || self.w_posture > 1.0 {
             return bad("w_posture", "must be in [0, 1]");
+        }
+        if !(self.posture_decay > 0.0 && self.posture_decay < 1.0) {
+            return bad("posture_decay", "must be in (0, 1)");
         }
         if !nonneg(self.w_collision) {
             return bad("w_collision", "must be finite and >= 0");
@@ -334,7 +346,7 @@ pub(crate) struct Params {
     pub d_safe: f32,
     pub margin: f32,
     pub chunk: u32,
-    pub pad1: u32,
+    pub posture_decay: f32,
 }
 
 /// `Joint` of `ik.wgsl`: origin rotation columns, position (w = 1 prismatic), limits.
@@ -517,7 +529,7 @@ pub(crate) fn params(
         d_safe: cfg.collision_margin_m + cfg.collision_activation_m,
         margin: cfg.collision_margin_m,
         chunk: iterations_per_dispatch(cfg.max_iterations, n_spheres, n_obstacles),
-        pad1: 0,
+        posture_decay: cfg.posture_decay,
     }
 }
 
