@@ -1,5 +1,6 @@
 //! Optional real-time settings of the calling thread: SCHED_FIFO priority,
-//! CPU affinity, `mlockall` and a stack prefault (feature `std`, Linux only).
+//! CPU affinity, `mlockall`, a stack prefault and a CPU wake-up latency
+//! bound (PM QoS, `/dev/cpu_dma_latency`) (feature `std`, Linux only).
 //!
 //! [`apply`] is **not real-time**: it makes system calls that can block, and
 //! builds error and warning strings. Call it once, on the thread that will run
@@ -58,6 +59,11 @@ pub struct RtSettings {
     /// Touch this many KiB of the calling thread's stack, so its pages are
     /// resident (and, after `lock_memory`, locked) before the loop runs.
     pub prefault_stack_kib: usize,
+    /// Ask the kernel (PM QoS, `/dev/cpu_dma_latency`) to keep every CPU's
+    /// wake-up latency at or under this many microseconds, which keeps idle
+    /// CPUs out of deep sleep states (0: they poll when idle, as cyclictest
+    /// asks by default). Process-wide, held until the process exits.
+    pub cpu_latency_us: Option<u32>,
     /// What a failure does.
     pub policy: RtPolicy,
 }
@@ -72,7 +78,14 @@ impl RtSettings {
     /// memory locked, 256 KiB of stack prefaulted, no pinning, with `policy`.
     /// Not real-time.
     pub fn realtime(priority: i32, policy: RtPolicy) -> Self {
-        Self { fifo_priority: Some(priority), cpus: None, lock_memory: true, prefault_stack_kib: 256, policy }
+        Self {
+            fifo_priority: Some(priority),
+            cpus: None,
+            lock_memory: true,
+            prefault_stack_kib: 256,
+            cpu_latency_us: None,
+            policy,
+        }
     }
 }
 
@@ -92,6 +105,8 @@ pub enum RtSetting {
         /// KiB of stack left below the caller's frame (minus a safety margin).
         available_kib: usize,
     },
+    /// A PM QoS CPU latency bound of the given microseconds.
+    CpuLatency(u32),
 }
 
 impl fmt::Display for RtSetting {
@@ -101,6 +116,7 @@ impl fmt::Display for RtSetting {
             Self::CpuAffinity(cpus) => write!(f, "CPU affinity {cpus:?}"),
             Self::LockMemory => f.write_str("mlockall(MCL_CURRENT|MCL_FUTURE)"),
             Self::PrefaultStack { kib, .. } => write!(f, "stack prefault of {kib} KiB"),
+            Self::CpuLatency(us) => write!(f, "CPU latency bound of {us} us (/dev/cpu_dma_latency)"),
         }
     }
 }
@@ -159,6 +175,18 @@ impl RtError {
                     .to_string()
             }
             RtSetting::LockMemory => "see mlockall(2)".to_string(),
+            RtSetting::CpuLatency(_) if e == libc::EACCES || e == libc::EPERM => {
+                "run as root, or let the service's user write /dev/cpu_dma_latency (a udev rule, or \
+                 DeviceAllow=/dev/cpu_dma_latency rw in a systemd unit), or set the idle states on the kernel \
+                 command line (idle=poll / processor.max_cstate=1)"
+                    .to_string()
+            }
+            RtSetting::CpuLatency(_) if e == libc::ENOENT => {
+                "this kernel has no PM QoS device (CONFIG_CPU_IDLE off?); bound the idle states on the kernel \
+                 command line instead (idle=poll / processor.max_cstate=1)"
+                    .to_string()
+            }
+            RtSetting::CpuLatency(_) => "see Documentation/power/pm_qos_interface.rst".to_string(),
             RtSetting::PrefaultStack { available_kib, .. } => format!(
                 "only {available_kib} KiB of this thread's stack are left: lower prefault_stack_kib or give the \
                  thread a bigger stack (ExecutorConfig::stack_kib)"
@@ -186,6 +214,8 @@ pub struct RtReport {
     pub memory_locked: bool,
     /// KiB of stack touched (0 when not asked or when it failed).
     pub stack_prefaulted_kib: usize,
+    /// The PM QoS CPU latency bound now held, when that was applied.
+    pub cpu_latency_us: Option<u32>,
     /// One message per setting that failed under [`RtPolicy::Warn`] (the
     /// [`RtError`]'s text).
     pub warnings: Vec<String>,
@@ -199,8 +229,9 @@ impl RtReport {
 }
 
 /// Apply `settings` to the calling thread (the memory lock is process-wide).
-/// Order: memory lock, stack prefault, CPU affinity, SCHED_FIFO (so the page
-/// faults of locking happen before the thread outranks others).
+/// Order: memory lock, stack prefault, CPU affinity, CPU latency bound,
+/// SCHED_FIFO (so the page faults of locking happen before the thread
+/// outranks others).
 ///
 /// **Not real-time**: system calls that can block, and allocation of the
 /// report. Under [`RtPolicy::Enforce`] the first failure is the error (the
@@ -235,6 +266,12 @@ pub fn apply(settings: &RtSettings) -> Result<RtReport, RtError> {
             Err(e) => fail(&mut report, e)?,
         }
     }
+    if let Some(us) = settings.cpu_latency_us {
+        match hold_cpu_latency(us) {
+            Ok(()) => report.cpu_latency_us = Some(us),
+            Err(e) => fail(&mut report, e)?,
+        }
+    }
     if let Some(p) = settings.fifo_priority {
         match set_fifo_priority(p) {
             Ok(()) => report.fifo_priority = Some(p),
@@ -242,6 +279,42 @@ pub fn apply(settings: &RtSettings) -> Result<RtReport, RtError> {
         }
     }
     Ok(report)
+}
+
+/// The file descriptor holding this process's PM QoS request (-1: none).
+static CPU_LATENCY_FD: std::sync::Mutex<(i32, u32)> = std::sync::Mutex::new((-1, 0));
+
+/// Hold a PM QoS request that every CPU wakes within `max_us` microseconds:
+/// write the bound to `/dev/cpu_dma_latency` and keep the file open (the
+/// kernel drops the request when it closes). A second call replaces the
+/// bound. Process-wide, held until the process exits. Not real-time.
+pub fn hold_cpu_latency(max_us: u32) -> Result<(), RtError> {
+    let err = |errno: i32| RtError { setting: RtSetting::CpuLatency(max_us), errno };
+    let mut held = CPU_LATENCY_FD.lock().unwrap_or_else(|p| p.into_inner());
+    let value = i32::try_from(max_us).map_err(|_| err(libc::EINVAL))?;
+    if held.0 < 0 {
+        // SAFETY: a NUL-terminated path; the flags are plain constants.
+        let fd = unsafe { libc::open(c"/dev/cpu_dma_latency".as_ptr(), libc::O_WRONLY | libc::O_CLOEXEC) };
+        if fd < 0 {
+            return Err(err(std::io::Error::last_os_error().raw_os_error().unwrap_or(libc::EIO)));
+        }
+        held.0 = fd;
+    }
+    let bytes = value.to_ne_bytes();
+    // SAFETY: `bytes` is valid for its 4 bytes during the call; the fd is ours.
+    let n = unsafe { libc::write(held.0, bytes.as_ptr().cast(), bytes.len()) };
+    if n != bytes.len() as isize {
+        return Err(err(std::io::Error::last_os_error().raw_os_error().unwrap_or(libc::EIO)));
+    }
+    held.1 = max_us;
+    Ok(())
+}
+
+/// The PM QoS CPU latency bound this process holds, microseconds (`None`:
+/// none). Not real-time.
+pub fn held_cpu_latency() -> Option<u32> {
+    let held = CPU_LATENCY_FD.lock().unwrap_or_else(|p| p.into_inner());
+    (held.0 >= 0).then_some(held.1)
 }
 
 /// Switch the calling thread to `SCHED_FIFO` at `priority`

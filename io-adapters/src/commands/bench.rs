@@ -52,6 +52,14 @@ pub struct SolveArgs {
     /// Horizon mode with H knots (2-16); without it, single-step mode.
     #[arg(long, value_name = "H")]
     horizon: Option<u32>,
+    /// PM QoS CPU wake-up latency bound held during the run, microseconds
+    /// (`/dev/cpu_dma_latency`, as cyclictest does; 0: idle CPUs poll).
+    /// Not granted (not root): the run goes on without it, and the JSON says null.
+    #[arg(long, value_name = "US", default_value_t = 0)]
+    cpu_latency_us: u32,
+    /// Do not ask for a CPU latency bound (idle CPUs may sleep deeply between cycles).
+    #[arg(long)]
+    no_cpu_latency: bool,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -93,6 +101,17 @@ fn bench_solve(a: &SolveArgs) -> Result<(), CliError> {
     if a.obstacles > rt_core::obstacles::MAX_OBSTACLES {
         return Err(CliError::usage(format!("--obstacles: at most {}", rt_core::obstacles::MAX_OBSTACLES)));
     }
+    let cpu_latency = if a.no_cpu_latency {
+        None
+    } else {
+        match rt_core::rt_setup::hold_cpu_latency(a.cpu_latency_us) {
+            Ok(()) => Some(a.cpu_latency_us),
+            Err(e) => {
+                eprintln!("teleop bench solve: warning: {e}");
+                None
+            }
+        }
+    };
     let model = fr3()?;
     let mut q0 = [0.0; MAX_JOINTS];
     q0[..7].copy_from_slice(&READY_Q);
@@ -153,6 +172,7 @@ fn bench_solve(a: &SolveArgs) -> Result<(), CliError> {
         "min_clearance_m": min_clear,
         "mean_iterations": iterations as f64 / samples.len().max(1) as f64,
         "time_budget_cycles": over_budget,
+        "cpu_latency_us": cpu_latency,
     });
     if a.json {
         println!("{json}");

@@ -128,6 +128,8 @@ pub struct RealtimeSection {
     /// Stack to prefault, KiB.
     #[serde(default)]
     pub prefault_stack_kib: usize,
+    /// PM QoS CPU wake-up latency bound, microseconds (0: idle CPUs poll).
+    pub cpu_latency_us: Option<u32>,
     /// `enforce` or `warn` (default).
     pub policy: Option<String>,
     /// Period, microseconds (default 1000).
@@ -418,6 +420,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     rt.fifo_priority = cfg.realtime.fifo_priority;
     rt.lock_memory = cfg.realtime.lock_memory;
     rt.prefault_stack_kib = cfg.realtime.prefault_stack_kib;
+    rt.cpu_latency_us = cfg.realtime.cpu_latency_us;
     if let Some(c) = &cfg.realtime.cpus {
         let mut v = heapless::Vec::new();
         for x in c {
