@@ -169,7 +169,7 @@ impl Default for SolverConfig {
             cycle_s: 0.001,
             collision_push_max_m: 0.005,
             damping: 1.0e-4,
-            max_iterations: 4,
+            max_iterations: 3,
             time_budget_ns: 200_000,
             qp_sweeps: 60,
             mode: SolverMode::SingleStep,
