@@ -609,4 +609,30 @@ mod tests {
         assert_eq!(e.setting, RtSetting::FifoPriority(80));
         assert_ne!(sched.0, libc::SCHED_FIFO);
     }
+
+    /// The PM QoS request: held (and reported) where the device is writable,
+    /// otherwise an error that names the setting and says how to grant it.
+    /// Either way `apply` under `Warn` goes on with the other settings.
+    #[test]
+    fn cpu_latency_bound_is_held_or_named_with_its_fix() {
+        let writable = std::fs::OpenOptions::new().write(true).open("/dev/cpu_dma_latency").is_ok();
+        let rep = apply(&RtSettings { cpu_latency_us: Some(5), prefault_stack_kib: 16, ..RtSettings::none() }).unwrap();
+        assert_eq!(rep.stack_prefaulted_kib, 16, "the other settings still apply");
+        if writable {
+            assert_eq!(rep.cpu_latency_us, Some(5));
+            assert!(rep.all_applied(), "{:?}", rep.warnings);
+            assert_eq!(held_cpu_latency(), Some(5));
+            // A second request replaces the bound on the same descriptor.
+            hold_cpu_latency(0).unwrap();
+            assert_eq!(held_cpu_latency(), Some(0));
+        } else {
+            assert_eq!(rep.cpu_latency_us, None);
+            assert_eq!(rep.warnings.len(), 1);
+            let w = &rep.warnings[0];
+            assert!(w.starts_with("CPU latency bound of 5 us (/dev/cpu_dma_latency)"), "{w}");
+            assert!(w.contains("udev") || w.contains("PM QoS"), "{w}");
+            let e = hold_cpu_latency(5).unwrap_err();
+            assert_eq!(e.setting, RtSetting::CpuLatency(5));
+        }
+    }
 }
