@@ -91,21 +91,24 @@ fn run(mut cfg: CoreConfig, mut solver: Option<&mut ReseedSolver>, latency: u64,
     }
 }
 
-#[test]
-fn a_suggestion_gets_the_arm_to_a_far_twisted_target_sooner() {
+/// The trap run without and with a CPU worker answering 30 ms after each
+/// request, in the solver mode of `cfg`: the suggestion gets the arm there
+/// sooner (or at all), and it changed the commands.
+fn reseeding_gets_there_sooner(name: &str, cfg: CoreConfig) {
     let m = fr3();
     let mut solver = ReseedSolver::new(&m, ReseedWorkerConfig::new(BackendChoice::Cpu)).expect("cpu solver");
-    let without = run(CoreConfig::default(), None, 0, 6000);
-    let with = run(CoreConfig::default(), Some(&mut solver), 30, 6000);
+    let without = run(cfg, None, 0, 6000);
+    let with = run(cfg, Some(&mut solver), 30, 6000);
     eprintln!(
-        "without re-seeding: reached {:?} s, final error {:.4} m / {:.4} rad, {} requests (unanswered)",
+        "{name} without re-seeding: reached {:?} s, final error {:.4} m / {:.4} rad, {} requests (unanswered)",
         without.reached_s,
         without.final_pos_err_m,
         without.final_rot_err_rad,
         without.requests.len()
     );
     eprintln!(
-        "with re-seeding (cpu, answered 30 ms later): reached {:?} s, final error {:.5} m / {:.5} rad, {} requests, {} accepted",
+        "{name} with re-seeding (cpu, answered 30 ms later): reached {:?} s, final error {:.5} m / {:.5} rad, \
+         {} requests, {} accepted",
         with.reached_s,
         with.final_pos_err_m,
         with.final_rot_err_rad,
@@ -118,42 +121,25 @@ fn a_suggestion_gets_the_arm_to_a_far_twisted_target_sooner() {
     let t_with = with.reached_s.expect("re-seeded run reaches the target");
     // Without the suggestion it takes longer (or never gets there).
     if let Some(t_without) = without.reached_s {
-        assert!(t_with + 0.2 < t_without, "re-seeding {t_with} s is not sooner than {t_without} s");
+        assert!(t_with + 0.2 < t_without, "{name}: re-seeding {t_with} s is not sooner than {t_without} s");
     }
     assert!(with.final_pos_err_m < 0.01 && with.final_rot_err_rad < 0.02);
+    // The suggestion changed the commands (it was not only counted).
+    assert_ne!(with.commands, without.commands);
+}
+
+#[test]
+fn a_suggestion_gets_the_arm_to_a_far_twisted_target_sooner() {
+    reseeding_gets_there_sooner("single-step", CoreConfig::default());
 }
 
 #[test]
 fn a_suggestion_steers_the_horizon_optimizer_too() {
     // The same trap in horizon mode: the suggestion is blended into every
     // knot of the plan and guides its posture term.
-    let m = fr3();
-    let mut solver = ReseedSolver::new(&m, ReseedWorkerConfig::new(BackendChoice::Cpu)).expect("cpu solver");
     let mut cfg = CoreConfig::default();
     cfg.solver.mode = rt_core::solver::SolverMode::Horizon;
-    let without = run(cfg, None, 0, 6000);
-    let with = run(cfg, Some(&mut solver), 30, 6000);
-    eprintln!(
-        "horizon without re-seeding: reached {:?} s, final error {:.4} m / {:.4} rad; with: reached {:?} s, \
-         final error {:.5} m / {:.5} rad, {} requests, {} accepted",
-        without.reached_s,
-        without.final_pos_err_m,
-        without.final_rot_err_rad,
-        with.reached_s,
-        with.final_pos_err_m,
-        with.final_rot_err_rad,
-        with.requests.len(),
-        with.accepted
-    );
-    assert_eq!(without.requests[0].reason, RequestReason::TargetJump);
-    assert!(with.accepted >= 1);
-    let t_with = with.reached_s.expect("re-seeded horizon run reaches the target");
-    if let Some(t_without) = without.reached_s {
-        assert!(t_with + 0.2 < t_without, "re-seeding {t_with} s is not sooner than {t_without} s");
-    }
-    assert!(with.final_pos_err_m < 0.01 && with.final_rot_err_rad < 0.02);
-    // The suggestion changed the commands (it was not only counted).
-    assert_ne!(with.commands, without.commands);
+    reseeding_gets_there_sooner("horizon H=8", cfg);
 }
 
 #[test]
