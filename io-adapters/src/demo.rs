@@ -360,6 +360,12 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
     let mut compute = Vec::with_capacity(inp.cycles.len());
     let mut jitter = Vec::with_capacity(inp.cycles.len());
     let release = script.release_time_s();
+    // The script's clock: the first operator message's stamp (the scripted
+    // operator stamps message 1 at script time 0, whether it writes the slot
+    // directly or goes through the live link, whose publisher starts its
+    // clock only once the session runs); the session start when not recorded.
+    let script_origin_ns =
+        inp.cycles.iter().find_map(|c| c.operator.filter(|o| o.seq == 1).map(|o| o.stamp_ns)).unwrap_or(t_start);
     let mut placement_error = f64::INFINITY;
     let mut series = Vec::with_capacity(inp.cycles.len() / 10 + 1);
     let influence = core.solver.collision_influence_m;
@@ -381,7 +387,8 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
                 n_track += 1;
             }
         }
-        if (t - release).abs() < 0.0006 {
+        let t_script = (r.now_ns as f64 - script_origin_ns as f64) * 1e-9;
+        if (t_script - release).abs() < 0.0006 {
             placement_error = (tip - Vec3::new(PLACE[0], PLACE[1], PLACE[2])).norm();
         }
         if r.cycle % 10 == 0 {
