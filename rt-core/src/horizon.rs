@@ -54,8 +54,9 @@ use crate::model::{JointKind, JointVector, RobotModel, MAX_FRAMES, MAX_JOINTS, M
 use crate::obstacles::{Obstacle, ObstacleBuffer, MAX_OBSTACLES};
 use crate::qp::{self, Duals, MatN, QpStatus, Row, VecN, MAX_ROWS};
 use crate::solver::{
-    cycle_box, fold_frame_wrenches, frame_bounds, frame_sphere_lists, lever_bounds, manipulability_term, pose_tracking,
-    row_slot, Clock, ConfigError, SolveReport, SolveStatus, SolverConfig, StepInput,
+    cycle_box, fold_frame_wrenches, frame_bounds, frame_sphere_lists, lever_bounds, limit_and_posture,
+    manipulability_term, pose_tracking, row_slot, Clock, ConfigError, SolveReport, SolveStatus, SolverConfig,
+    StepInput,
 };
 
 /// Most knots a horizon has.
@@ -904,28 +905,7 @@ impl HorizonSolver {
             }
             // 2. Joint-limit barrier, 4. posture.
             for (i, joint) in model.joints().iter().enumerate() {
-                let qi = q[i];
-                if joint.kind != JointKind::Continuous {
-                    let z = cfg.joint_limit_zone_rad;
-                    let lo = joint.limits.q_min + cfg.joint_limit_margin_rad + z;
-                    let hi = joint.limits.q_max - cfg.joint_limit_margin_rad - z;
-                    let w = cfg.w_joint_limit / (z * z);
-                    if qi < lo {
-                        let r = lo - qi;
-                        cost += w * r * r;
-                        h[(i, i)] += w;
-                        g[i] -= w * r;
-                    } else if qi > hi {
-                        let r = qi - hi;
-                        cost += w * r * r;
-                        h[(i, i)] += w;
-                        g[i] += w * r;
-                    }
-                }
-                let rp = qi - cfg.rest_q[i];
-                cost += cfg.w_posture * rp * rp;
-                h[(i, i)] += cfg.w_posture;
-                g[i] += cfg.w_posture * rp;
+                limit_and_posture(&cfg, joint, i, q[i], cfg.w_joint_limit, cfg.w_posture, &mut h, &mut g, &mut cost);
             }
             // 6. Manipulability.
             if let Some(m) = manipulability_term(&cfg, model, &self.kin, &self.jac, &mut h, &mut g, &mut cost) {

@@ -1086,29 +1086,8 @@ impl Solver {
         };
         for (i, joint) in model.joints().iter().enumerate() {
             let qi = q[i];
-            // 2. Joint-limit barrier.
-            if joint.kind != JointKind::Continuous {
-                let z = cfg.joint_limit_zone_rad;
-                let lo = joint.limits.q_min + cfg.joint_limit_margin_rad + z;
-                let hi = joint.limits.q_max - cfg.joint_limit_margin_rad - z;
-                let w = w_limit / (z * z);
-                if qi < lo {
-                    let r = lo - qi;
-                    cost += w * r * r;
-                    h[(i, i)] += w;
-                    g[i] -= w * r;
-                } else if qi > hi {
-                    let r = qi - hi;
-                    cost += w * r * r;
-                    h[(i, i)] += w;
-                    g[i] += w * r;
-                }
-            }
-            // 4. Posture.
-            let rp = qi - cfg.rest_q[i];
-            cost += w_posture * rp * rp;
-            h[(i, i)] += w_posture;
-            g[i] += w_posture * rp;
+            // 2. Joint-limit barrier, 4. posture.
+            limit_and_posture(cfg, joint, i, qi, w_limit, w_posture, &mut h, &mut g, &mut cost);
             if mode == Mode::Cycle {
                 // 3. Velocity relative to the command.
                 let v_plan = joint.limits.qd_max * cfg.velocity_fraction;
@@ -1314,6 +1293,47 @@ impl Solver {
         ev.h = h;
         ev.g = g;
     }
+}
+
+/// Joint `i` at `qi`: the joint-limit barrier (cost 2; quadratic inside
+/// `joint_limit_zone_rad` of the inset limit, weight `w_limit`; none for a
+/// continuous joint) and the posture term (cost 4, towards `rest_q`, weight
+/// `w_posture`), added to `h`, `g` and `cost`. Shared by both optimizers.
+/// Wait-free, O(1), no allocation.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(crate) fn limit_and_posture(
+    cfg: &SolverConfig,
+    joint: &crate::model::Joint,
+    i: usize,
+    qi: f64,
+    w_limit: f64,
+    w_posture: f64,
+    h: &mut MatN,
+    g: &mut VecN,
+    cost: &mut f64,
+) {
+    if joint.kind != JointKind::Continuous {
+        let z = cfg.joint_limit_zone_rad;
+        let lo = joint.limits.q_min + cfg.joint_limit_margin_rad + z;
+        let hi = joint.limits.q_max - cfg.joint_limit_margin_rad - z;
+        let w = w_limit / (z * z);
+        if qi < lo {
+            let r = lo - qi;
+            *cost += w * r * r;
+            h[(i, i)] += w;
+            g[i] -= w * r;
+        } else if qi > hi {
+            let r = qi - hi;
+            *cost += w * r * r;
+            h[(i, i)] += w;
+            g[i] += w * r;
+        }
+    }
+    let rp = qi - cfg.rest_q[i];
+    *cost += w_posture * rp * rp;
+    h[(i, i)] += w_posture;
+    g[i] += w_posture * rp;
 }
 
 /// Pose tracking (cost 1): the SE(3) log error of the tip against `target`,
