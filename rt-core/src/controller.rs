@@ -113,11 +113,6 @@ impl Controller {
         self.q_des_prev = *q_measured;
     }
 
-    /// The single-step solver (for warm-start blending).
-    pub fn solver_mut(&mut self) -> &mut Solver {
-        &mut self.solver
-    }
-
     /// The horizon solver (its plan, for diagnostics).
     pub fn horizon(&self) -> &HorizonSolver {
         &self.horizon
