@@ -221,7 +221,8 @@ fn stats_and_heartbeat_are_readable_while_running() {
         std::thread::sleep(std::time::Duration::from_millis(10));
         let s = ex.stats();
         assert!(s.cycles >= last);
-        assert_eq!(s.jitter.count, s.compute.count);
+        // The loop records jitter, then compute: a snapshot may fall between the two.
+        assert!(s.jitter.count.abs_diff(s.compute.count) <= 1, "{} vs {}", s.jitter.count, s.compute.count);
         assert!(s.cycles.abs_diff(s.jitter.count) <= 1);
         last = s.cycles;
     }

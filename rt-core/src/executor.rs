@@ -415,6 +415,8 @@ pub struct ExecutorHandle<C: Cycle> {
 impl<C: Cycle> ExecutorHandle<C> {
     /// Counters and timing summaries so far. Lock-free (atomic loads only),
     /// O(BUCKETS), no allocation; meant for a monitoring thread, any rate.
+    /// Not one consistent snapshot: the loop records a cycle's jitter, then
+    /// its compute time, then its heartbeat, so the counts may differ by one.
     pub fn stats(&self) -> ExecutorStats {
         ExecutorStats {
             cycles: self.heartbeat(),
