@@ -50,9 +50,16 @@ fn udp_plant_session_records_every_channel_and_replays_bit_identically() {
     forward_kinematics(&model, &q0, &mut kin);
     let start = kin.world_t_tip;
     let mut core = CoreConfig::default();
-    // This shared VM stalls threads for tens of ms now and then; the real
-    // robot's 3 ms state timeout would turn each stall into a Fault.
-    core.supervisor.state_timeout_ns = 200_000_000;
+    // This shared VM stalls threads for tens of ms now and then (CI once saw
+    // a 173 ms stall of the loop itself); the real robot's 3 ms state timeout
+    // would turn each stall into a Fault. The plant is a separate process, so
+    // a stall of its own leaves its last state answering a command tens of
+    // commands old while the arm evades the sphere at up to ~2 rad/s: the
+    // 0.05 rad consistency check (SUP-06, meant for an interface that answers
+    // every command within its cycle) would fault on that too. This test is
+    // about recording and replay; SUP-06 has its own tests.
+    core.supervisor.state_timeout_ns = 1_000_000_000;
+    core.supervisor.state_tolerance_rad = 0.5;
     let dir = std::env::temp_dir().join(format!("teleop-session-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("session.mcap");
@@ -127,7 +134,8 @@ fn udp_plant_session_records_every_channel_and_replays_bit_identically() {
     assert!(ex.cycles as f64 >= secs * 1000.0 * 0.9, "ran at 1 kHz: {} cycles", ex.cycles);
     assert_eq!(rep.plant_reflex, 0, "the plant saw no limit violation");
     assert!(rep.cycles_per_state[1] > 0 && rep.cycles_per_state[2] > 0, "tracked and held: {:?}", rep.cycles_per_state);
-    assert_eq!(rep.cycles_per_state[4], 0, "no fault");
+    let faults: Vec<_> = rep.transitions.iter().filter(|t| t.2 == 4).collect();
+    assert_eq!(rep.cycles_per_state[4], 0, "no fault: (cycle, from, to, reason) {faults:?}");
 
     // Read back.
     let bytes = read_file(&file).unwrap();
