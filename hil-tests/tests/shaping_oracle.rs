@@ -75,3 +75,72 @@ fn first_sample_is_the_measured_position_and_stop_comes_to_rest() {
     assert!(n < 2000, "came to rest");
     eprintln!("stopped from {:.2} rad/s in {n} cycles", 0.5);
 }
+
+/// Horizon mode's feed: the shaper follows an acceleration feed-forward
+/// (random, some beyond the limits, some non-finite), aimed at its own last
+/// sample and velocity. Every emitted sample stays within the limits, even
+/// when the accelerations drive a joint into its position limit.
+fn run_following(robot: BuiltinRobot, events: &[(u16, Vec<f64>, bool)]) {
+    let m = load_builtin(robot, &LoadOptions::kinematics(&robot.default_tip())).unwrap().model;
+    let mut sh = CommandShaper::new(&m, ShapingConfig::default()).unwrap();
+    let mut q0 = [0.0; MAX_JOINTS];
+    q0[..7].copy_from_slice(&READY_Q);
+    sh.reset(&q0);
+    let mut samples = Vec::new();
+    for (hold, acc, nan) in events {
+        let mut a = [0.0; MAX_JOINTS];
+        for (i, x) in acc.iter().enumerate() {
+            a[i] = x * m.joints()[i].limits.qdd_max * 1.5;
+        }
+        if *nan {
+            a[1] = f64::NAN;
+        }
+        for _ in 0..*hold {
+            let (q, v) = (*sh.position(), *sh.velocity());
+            let out = sh.step_with_acceleration(&q, &v, &a, ShapeMode::Track);
+            samples.push(out[..7].to_vec());
+        }
+    }
+    if let Err(v) = check(&m, &samples, 0.001, Some(&q0[..7])) {
+        panic!("{robot:?}: {v:?}");
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+    #[test]
+    fn followed_accelerations_never_break_a_limit(events in proptest::collection::vec(
+        (1u16..800, proptest::collection::vec(-1.0f64..1.0, 7), proptest::bool::weighted(0.1)), 1..10)) {
+        run_following(BuiltinRobot::Fr3, &events);
+        run_following(BuiltinRobot::Panda, &events);
+    }
+}
+
+#[test]
+fn the_shaper_follows_an_acceleration_feed_forward() {
+    let m = load_builtin(BuiltinRobot::Fr3, &LoadOptions::kinematics("fr3_hand_tcp")).unwrap().model;
+    let mut sh = CommandShaper::new(&m, ShapingConfig::default()).unwrap();
+    let mut q0 = [0.0; MAX_JOINTS];
+    q0[..7].copy_from_slice(&READY_Q);
+    sh.reset(&q0);
+    let mut a = [0.0; MAX_JOINTS];
+    a[0] = 3.0;
+    a[3] = -2.0;
+    let (q, v) = (*sh.position(), *sh.velocity());
+    sh.step_with_acceleration(&q, &v, &a, ShapeMode::Track);
+    for _ in 0..50 {
+        let (q, v) = (*sh.position(), *sh.velocity());
+        sh.step_with_acceleration(&q, &v, &a, ShapeMode::Track);
+    }
+    // Reached at the jerk limit within a few cycles, then held.
+    assert!((sh.acceleration()[0] - 3.0).abs() < 1e-6, "{}", sh.acceleration()[0]);
+    assert!((sh.acceleration()[3] + 2.0).abs() < 1e-6, "{}", sh.acceleration()[3]);
+    assert!(sh.acceleration()[1].abs() < 1e-9);
+    // Beyond the limit: the hard acceleration limit (98 % of 10 rad/s^2).
+    a[0] = 50.0;
+    for _ in 0..20 {
+        let (q, v) = (*sh.position(), *sh.velocity());
+        sh.step_with_acceleration(&q, &v, &a, ShapeMode::Track);
+    }
+    assert!((sh.acceleration()[0] - sh.limits().a_max[0]).abs() < 1e-9, "{}", sh.acceleration()[0]);
+}

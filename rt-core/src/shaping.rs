@@ -214,12 +214,30 @@ impl CommandShaper {
     /// measured position unchanged. A non-finite `q_des` entry is treated as
     /// [`ShapeMode::Stop`] for the whole arm. Wait-free, O(dof), no allocation.
     pub fn step(&mut self, q_des: &JointVector, v_ff: &JointVector, mode: ShapeMode) -> JointVector {
+        self.step_with_acceleration(q_des, v_ff, &[0.0; MAX_JOINTS], mode)
+    }
+
+    /// [`Self::step`] with an acceleration feed-forward `a_ff` (rad/s^2),
+    /// which the acceleration law aims at (clamped to the limit, reached at
+    /// the jerk limit). Given the last sample's own position and velocity as
+    /// `q_des` and `v_ff`, the shaper follows `a_ff` alone: that is how the
+    /// horizon mode's first interval is executed. The limit projections are
+    /// unchanged. A non-finite `a_ff` entry is treated as [`ShapeMode::Stop`].
+    /// Wait-free, O(dof), no allocation.
+    pub fn step_with_acceleration(
+        &mut self,
+        q_des: &JointVector,
+        v_ff: &JointVector,
+        a_ff: &JointVector,
+        mode: ShapeMode,
+    ) -> JointVector {
         if !self.initialised {
             self.initialised = true;
             return self.q;
         }
-        let finite =
-            q_des.iter().take(self.dof).all(|x| x.is_finite()) && v_ff.iter().take(self.dof).all(|x| x.is_finite());
+        let finite = q_des.iter().take(self.dof).all(|x| x.is_finite())
+            && v_ff.iter().take(self.dof).all(|x| x.is_finite())
+            && a_ff.iter().take(self.dof).all(|x| x.is_finite());
         let mode = if finite { mode } else { ShapeMode::Stop };
         let dt = self.cfg.dt_s;
         for i in 0..self.dof {
@@ -255,9 +273,15 @@ impl CommandShaper {
             let v_t = clamp(v_t, down, up);
             // Acceleration target, accounting for the velocity that the
             // current acceleration still adds while it is ramped to zero.
-            let dv = v_t - (v + a * a.abs() / (2.0 * j_b));
+            // (Relative to the acceleration feed-forward, zero when stopping.)
+            let a_f = match mode {
+                ShapeMode::Stop => 0.0,
+                ShapeMode::Track => clamp(a_ff[i], -am, am),
+            };
+            let a_rel = a - a_f;
+            let dv = v_t - (v + a_rel * a_rel.abs() / (2.0 * j_b));
             let k_a = (j_b / (am * 0.25).max(1e-9)).min(0.3 / dt);
-            let a_t = clamp(braking_law(dv, j_b, k_a), -am, am);
+            let a_t = clamp(a_f + braking_law(dv, j_b, k_a), -am, am);
             let mut jerk = clamp((a_t - a) / dt, -jm, jm);
             // Projection: never let the velocity step past its limit, and
             // never move past a position bound when braking can avoid it.
