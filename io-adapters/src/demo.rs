@@ -132,7 +132,21 @@ impl OperatorScript {
         (Transform::new(self.start.rot, Vec3::new(last[0], last[1], last[2])), true, false, false)
     }
 
-    /// When the gripper opens at the place position (the placement instant).
+    /// When the operator opens the gripper (the start of the first segment
+    /// without it after one with it), `None` if it never does.
+    pub fn gripper_open_time_s(&self) -> Option<f64> {
+        let mut t0 = 0.0;
+        for (i, s) in self.segments.iter().enumerate() {
+            if i > 0 && !s.gripper && self.segments[i - 1].gripper {
+                return Some(t0);
+            }
+            t0 += s.duration_s;
+        }
+        None
+    }
+
+    /// When the gripper has opened at the place position (the placement
+    /// instant): 0.3 s after the operator opens it.
     pub fn release_time_s(&self) -> f64 {
         let mut t0 = 0.0;
         for (i, s) in self.segments.iter().enumerate() {
@@ -359,13 +373,20 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
     let mut collisions = 0;
     let mut compute = Vec::with_capacity(inp.cycles.len());
     let mut jitter = Vec::with_capacity(inp.cycles.len());
-    let release = script.release_time_s();
-    // The script's clock: the first operator message's stamp (the scripted
-    // operator stamps message 1 at script time 0, whether it writes the slot
-    // directly or goes through the live link, whose publisher starts its
-    // clock only once the session runs); the session start when not recorded.
-    let script_origin_ns =
-        inp.cycles.iter().find_map(|c| c.operator.filter(|o| o.seq == 1).map(|o| o.stamp_ns)).unwrap_or(t_start);
+    // The placement instant: when the gripper has opened (the script's 0.3
+    // s after its release) from the cycle in which the core first saw the
+    // operator's release, on the recording's own clock. (Through the live
+    // link the messages are renumbered and stamped on arrival, and the first
+    // ones may never arrive, so the script's clock is not recoverable from
+    // them.) Without a recorded release, the script's release time from the
+    // session start.
+    let opening_s = script.release_time_s() - script.gripper_open_time_s().unwrap_or(0.0);
+    let release_ns = inp
+        .cycles
+        .windows(2)
+        .find(|w| w[0].operator.is_some_and(|o| o.gripper) && w[1].operator.is_some_and(|o| !o.gripper))
+        .map(|w| w[1].now_ns + (opening_s * 1e9) as u64)
+        .unwrap_or(t_start + (script.release_time_s() * 1e9) as u64);
     let mut placement_error = f64::INFINITY;
     let mut series = Vec::with_capacity(inp.cycles.len() / 10 + 1);
     let influence = core.solver.collision_influence_m;
@@ -387,8 +408,7 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
                 n_track += 1;
             }
         }
-        let t_script = (r.now_ns as f64 - script_origin_ns as f64) * 1e-9;
-        if (t_script - release).abs() < 0.0006 {
+        if (r.now_ns as f64 - release_ns as f64).abs() < 0.6e6 {
             placement_error = (tip - Vec3::new(PLACE[0], PLACE[1], PLACE[2])).norm();
         }
         if r.cycle % 10 == 0 {
