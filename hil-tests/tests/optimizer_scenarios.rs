@@ -157,10 +157,11 @@ fn keeps_clear_of_a_sweeping_sphere_and_returns() {
     let horizon = SolverConfig { mode: SolverMode::Horizon, ..Default::default() };
     let h = sweeping_sphere(horizon);
     check_sweep(&format!("horizon H={}", horizon.horizon.knots), &horizon, &h);
-    // The horizon sees the sphere coming: it starts the detour earlier and
-    // keeps more clearance. Peak joint acceleration: in both modes the command
-    // shaper's acceleration law saturates (98 % of the limit) during the
-    // evasion, so the horizon's peak is asserted to be no higher, not lower.
+    // The horizon sees the sphere coming: it starts the detour earlier, keeps
+    // more clearance, and, its plan starting at the command's velocity with a
+    // bounded first-interval acceleration that the shaper follows, evades with
+    // lower joint accelerations (single-step mode's shaper saturates its
+    // acceleration law, 98 % of the limit, during the evasion).
     assert!(
         h.detour_start_s < s.detour_start_s - 0.02,
         "earlier detour: {:.3} s vs {:.3} s",
@@ -174,8 +175,8 @@ fn keeps_clear_of_a_sweeping_sphere_and_returns() {
         s.min_clearance_m
     );
     assert!(
-        h.peak_acceleration_rad_s2 <= s.peak_acceleration_rad_s2 + 1e-6,
-        "peak acceleration no higher: {:.3} vs {:.3} rad/s^2",
+        h.peak_acceleration_rad_s2 < 0.8 * s.peak_acceleration_rad_s2,
+        "peak acceleration lower: {:.3} vs {:.3} rad/s^2",
         h.peak_acceleration_rad_s2,
         s.peak_acceleration_rad_s2
     );

@@ -178,9 +178,11 @@ impl Controller {
             }
             UpdateMode::Track => {
                 let q_cmd_now = *self.shaper.position();
+                let v_cmd_now = *self.shaper.velocity();
                 let input = StepInput {
                     target,
                     q_cmd: &q_cmd_now,
+                    v_cmd: &v_cmd_now,
                     obstacles,
                     speed_scale,
                     obstacle_lookahead_s: self.obstacle_lookahead_s,
@@ -209,6 +211,14 @@ impl Controller {
                 // Feed-forward the solution's velocity, capped at the planning speed.
                 let mut v_ff = [0.0; MAX_JOINTS];
                 let scale = if speed_scale.is_finite() { speed_scale.clamp(0.0, 1.0) } else { 0.0 };
+                if self.mode == SolverMode::Horizon && self.horizon.follows_plan() {
+                    // The plan starts at the command and its velocity: the
+                    // shaper follows its first interval's acceleration.
+                    self.q_des_prev = q_des;
+                    let a_ff = self.horizon.first_interval_acceleration(&q_cmd_now, &v_cmd_now);
+                    let q = self.shaper.step_with_acceleration(&q_cmd_now, &v_cmd_now, &a_ff, ShapeMode::Track);
+                    return UpdateOutput { q_cmd: q, report: Some(report) };
+                }
                 for (i, j) in model.joints().iter().enumerate() {
                     let cap = j.limits.qd_max * self.solver.config().velocity_fraction * scale;
                     v_ff[i] = ((q_des[i] - self.q_des_prev[i]) / self.dt_s).clamp(-cap, cap);

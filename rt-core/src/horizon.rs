@@ -76,6 +76,12 @@ const STEP_TOL_RAD: f64 = 2e-5;
 /// An accepted, feasible iteration whose actual decrease matched the
 /// Gauss-Newton model's prediction to this fraction ends the cycle.
 const MODEL_TOL: f64 = 0.02;
+/// When knot 1's collision rows cannot hold inside its acceleration box, the
+/// shares of the acceleration limits tried next (those above the configured
+/// one), then 0: the velocity box alone.
+const RELAX_LEVELS: [f64; 3] = [0.7, 1.0, 0.0];
+/// A hard collision row counts as holding within this (metres).
+const ROW_TOL_M: f64 = 1e-4;
 
 /// Settings of the horizon mode (`[core.solver.horizon]`). Times in seconds.
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -90,10 +96,16 @@ pub struct HorizonConfig {
     pub w_acceleration: f64,
     /// Damping of the knots' velocities, per (rad/s)^2 s.
     pub w_plan_velocity: f64,
-    /// Below a future knot's (grown) hard margin, the collision weight times
-    /// this (default 0: in the sweeping-sphere scenario a stiff barrier on
-    /// future knots slowed the QP and cost clearance at knot 1).
+    /// Below a future knot's (grown) hard margin plus a reserve for an
+    /// approaching obstacle (`collision_barrier_lead_s` times its closing
+    /// speed), an extra collision term of the collision weight times this:
+    /// the plan starts evading a moving obstacle early enough for the hard
+    /// rows at knot 1 to seldom need more than the acceleration box, and
+    /// still reaches a static one's margin (0: none).
     pub collision_barrier_scale: f64,
+    /// The reserve's lead time, seconds: an obstacle approaching a sphere at
+    /// `v` m/s is kept `v` times this farther off at the future knots.
+    pub collision_barrier_lead_s: f64,
     /// Growth of the collision margin with the prediction time (m/s): the
     /// uncertainty of the predicted obstacle positions.
     pub obstacle_margin_growth_m_per_s: f64,
@@ -103,6 +115,12 @@ pub struct HorizonConfig {
     pub target_hold_after_s: f64,
     /// Apparent target speeds above this are jumps (held, not extrapolated), m/s.
     pub target_max_speed_m_per_s: f64,
+    /// The plan's first interval (from the command going out, at its
+    /// velocity, to knot 1) accelerates each joint by at most this share of
+    /// its acceleration limit: a hard box on knot 1 (0: none). The collision
+    /// rows come first: when they cannot hold inside it, knot 1 gets the
+    /// velocity box alone.
+    pub acceleration_fraction: f64,
     /// Iteration budget per cycle.
     pub max_iterations: u32,
     /// Time budget per cycle, nanoseconds (0 = none).
@@ -116,11 +134,13 @@ impl Default for HorizonConfig {
             knot_dt_s: 0.04,
             w_acceleration: 0.05,
             w_plan_velocity: 1.0e-3,
-            collision_barrier_scale: 0.0,
+            collision_barrier_scale: 100.0,
+            collision_barrier_lead_s: 0.6,
             obstacle_margin_growth_m_per_s: 0.05,
             target_extrapolation_s: 0.1,
             target_hold_after_s: 0.05,
             target_max_speed_m_per_s: 1.5,
+            acceleration_fraction: 0.5,
             max_iterations: 3,
             time_budget_ns: 400_000,
         }
@@ -132,12 +152,17 @@ impl HorizonConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;
         let pos = |v: f64| v.is_finite() && v > 0.0;
-        let checks: [(&'static str, bool, &'static str); 11] = [
+        let checks: [(&'static str, bool, &'static str); 13] = [
             ("horizon.knots", self.knots >= 2 && self.knots as usize <= MAX_KNOTS, "in [2, 16]"),
             ("horizon.knot_dt_s", pos(self.knot_dt_s) && self.knot_dt_s <= 0.2, "in (0, 0.2] s"),
             ("horizon.w_acceleration", nonneg(self.w_acceleration), "finite and >= 0"),
             ("horizon.w_plan_velocity", nonneg(self.w_plan_velocity), "finite and >= 0"),
             ("horizon.collision_barrier_scale", nonneg(self.collision_barrier_scale), "finite and >= 0"),
+            (
+                "horizon.collision_barrier_lead_s",
+                nonneg(self.collision_barrier_lead_s) && self.collision_barrier_lead_s <= 2.0,
+                "in [0, 2] s",
+            ),
             (
                 "horizon.obstacle_margin_growth_m_per_s",
                 nonneg(self.obstacle_margin_growth_m_per_s) && self.obstacle_margin_growth_m_per_s <= 1.0,
@@ -154,6 +179,11 @@ impl HorizonConfig {
                 "in (0, 1] s",
             ),
             ("horizon.target_max_speed_m_per_s", pos(self.target_max_speed_m_per_s), "finite and > 0"),
+            (
+                "horizon.acceleration_fraction",
+                nonneg(self.acceleration_fraction) && self.acceleration_fraction <= 1.0,
+                "in [0, 1]",
+            ),
             ("horizon.max_iterations", self.max_iterations >= 1 && self.max_iterations <= 100, "in [1, 100]"),
             ("horizon.time_budget_ns", self.time_budget_ns <= 10_000_000, "at most 10 ms"),
         ];
@@ -483,7 +513,8 @@ impl HorizonSolver {
         let t0 = clock.now_ns();
         let h_n = self.n_knots;
         self.observe_target(input.target);
-        let (lb, ub) = cycle_box(&self.cfg, model, input.q_cmd, input.speed_scale);
+        let (vlb, vub) = cycle_box(&self.cfg, model, input.q_cmd, input.speed_scale);
+        let (lb, ub) = self.acceleration_box(model, input, &vlb, &vub);
         let backup = self.plan;
         self.shift_plan(input.q_cmd);
         for i in 0..model.dof() {
@@ -522,6 +553,9 @@ impl HorizonSolver {
         }
         let mut status = SolveStatus::IterationBudget;
         let mut it = 0;
+        // Knot 1's box this cycle: the acceleration box, or the velocity box
+        // once an iteration's rows needed it.
+        let (mut relaxed_lb, mut relaxed_ub) = (lb, ub);
         while it < self.cfg.horizon.max_iterations {
             it += 1;
             // Assemble the banded normal equations, knots in the order H .. 1.
@@ -561,8 +595,8 @@ impl HorizonSolver {
             let mut dlb = VecN::zeros();
             let mut dub = VecN::zeros();
             for i in 0..MAX_JOINTS {
-                dlb[i] = lb[i] - self.plan[1][i];
-                dub[i] = ub[i] - self.plan[1][i];
+                dlb[i] = relaxed_lb[i] - self.plan[1][i];
+                dub[i] = relaxed_ub[i] - self.plan[1][i];
             }
             let mut duals = Duals::ZERO;
             duals.boxes = self.duals.boxes;
@@ -575,16 +609,36 @@ impl HorizonSolver {
                 }
             }
             let mut dx1 = VecN::zeros();
-            let qs = qp::solve_warm(
-                &s,
-                &(-r),
-                &dlb,
-                &dub,
-                &ev.rows[..ev.n_rows],
-                self.cfg.qp_sweeps as usize,
-                &mut dx1,
-                &mut duals,
-            );
+            let rows = &ev.rows[..ev.n_rows];
+            let warm = duals;
+            let sweeps = self.cfg.qp_sweeps as usize;
+            let mut qs = qp::solve_warm(&s, &(-r), &dlb, &dub, rows, sweeps, &mut dx1, &mut duals);
+            // The rows cannot hold inside the acceleration box: clearance
+            // first. Knot 1 gets a box for a larger acceleration, then the
+            // velocity box alone, the first that lets the rows hold.
+            let mut level = 0;
+            while qs != QpStatus::Failed
+                && level < RELAX_LEVELS.len()
+                && rows.iter().any(|row| row.c.dot(&dx1) < row.d - ROW_TOL_M)
+            {
+                let f = RELAX_LEVELS[level];
+                level += 1;
+                let (rlb, rub) = if f <= 0.0 {
+                    (vlb, vub)
+                } else if f > self.cfg.horizon.acceleration_fraction {
+                    self.acceleration_box_for(model, input, &vlb, &vub, f)
+                } else {
+                    continue;
+                };
+                for i in 0..MAX_JOINTS {
+                    dlb[i] = rlb[i] - self.plan[1][i];
+                    dub[i] = rub[i] - self.plan[1][i];
+                }
+                duals = warm;
+                qs = qp::solve_warm(&s, &(-r), &dlb, &dub, rows, sweeps, &mut dx1, &mut duals);
+                relaxed_lb = rlb;
+                relaxed_ub = rub;
+            }
             if qs == QpStatus::Failed {
                 status = SolveStatus::NonFinite;
                 break;
@@ -604,7 +658,7 @@ impl HorizonSolver {
                 }
             }
             for i in 0..model.dof() {
-                self.plan[1][i] = self.plan[1][i].clamp(lb[i], ub[i]);
+                self.plan[1][i] = self.plan[1][i].clamp(relaxed_lb[i], relaxed_ub[i]);
             }
             self.project(model, input.speed_scale);
             if !self.plan_covered(model) {
@@ -673,6 +727,69 @@ impl HorizonSolver {
         report.candidates_dropped = self.candidates_dropped;
         report.manipulability = ev.manip;
         (self.plan[1], report)
+    }
+
+    /// Whether knot 1 is bounded by the acceleration box, so that the plan
+    /// starts at the command's velocity and the shaper can follow it
+    /// ([`Self::first_interval_acceleration`]). Wait-free, O(1).
+    pub fn follows_plan(&self) -> bool {
+        self.cfg.horizon.acceleration_fraction > 0.0
+    }
+
+    /// The plan's acceleration on its first interval: from `(q_cmd, v_cmd)`
+    /// to knot 1 at constant acceleration, `a = 2 (q_1 - q_cmd - v_cmd t_1) / t_1^2`
+    /// (rad/s^2). Wait-free, O(dof).
+    pub fn first_interval_acceleration(&self, q_cmd: &JointVector, v_cmd: &JointVector) -> JointVector {
+        let t1 = self.t[1];
+        let mut a = [0.0; MAX_JOINTS];
+        for i in 0..MAX_JOINTS {
+            a[i] = 2.0 * (self.plan[1][i] - q_cmd[i] - v_cmd[i] * t1) / (t1 * t1);
+        }
+        a
+    }
+
+    /// Knot 1's box: the velocity box `(vlb, vub)` intersected with where
+    /// knot 1 can be when the first interval starts at the command's
+    /// velocity and accelerates at most `acceleration_fraction` of each
+    /// joint's limit (`q + v t1 +- a t1^2 / 2`). Where the two do not meet
+    /// (the command moves faster than the velocity box allows), the velocity
+    /// box's edge nearest the extrapolation. Wait-free, O(dof).
+    fn acceleration_box(&self, model: &RobotModel, input: &StepInput<'_>, vlb: &VecN, vub: &VecN) -> (VecN, VecN) {
+        self.acceleration_box_for(model, input, vlb, vub, self.cfg.horizon.acceleration_fraction)
+    }
+
+    /// [`Self::acceleration_box`] for the share `frac` of the acceleration limits.
+    fn acceleration_box_for(
+        &self,
+        model: &RobotModel,
+        input: &StepInput<'_>,
+        vlb: &VecN,
+        vub: &VecN,
+        frac: f64,
+    ) -> (VecN, VecN) {
+        let t1 = self.t[1];
+        let (mut lb, mut ub) = (*vlb, *vub);
+        if frac <= 0.0 {
+            return (lb, ub);
+        }
+        for (i, j) in model.joints().iter().enumerate() {
+            let v = input.v_cmd[i];
+            let reach = 0.5 * frac * j.limits.qdd_max * t1 * t1;
+            if !(v.is_finite() && reach.is_finite()) {
+                continue;
+            }
+            let c = input.q_cmd[i] + v * t1;
+            let (l, u) = ((c - reach).max(vlb[i]), (c + reach).min(vub[i]));
+            if l <= u {
+                lb[i] = l;
+                ub[i] = u;
+            } else {
+                let e = c.clamp(vlb[i], vub[i]);
+                lb[i] = e;
+                ub[i] = e;
+            }
+        }
+        (lb, ub)
     }
 
     /// The warm start: the previous plan one cycle later (linear between
@@ -1074,8 +1191,11 @@ impl HorizonSolver {
             let r = infl - d;
             cost += w_c * r * r;
             let (mut wh, mut wg) = (w_c, w_c * r);
-            if k >= 2 && d < d_hard && w_b > 0.0 {
-                let rb = d_hard - d;
+            // The reserve: what the obstacle's approach covers in the lead time.
+            let closing = o.velocity.dot(&sd.gradient).max(0.0);
+            let d_bar = d_hard + cfg.horizon.collision_barrier_lead_s * closing;
+            if k >= 2 && d < d_bar && w_b > 0.0 {
+                let rb = d_bar - d;
                 cost += w_b * rb * rb;
                 wh += w_b;
                 wg += w_b * rb;
@@ -1270,6 +1390,13 @@ mod tests {
         c = HorizonConfig::default();
         c.max_iterations = 0;
         assert_eq!(c.validate().unwrap_err().field, "horizon.max_iterations");
+        c = HorizonConfig::default();
+        c.acceleration_fraction = 1.5;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.acceleration_fraction");
+        c.acceleration_fraction = 0.0;
+        assert_eq!(c.validate(), Ok(()));
+        c.collision_barrier_lead_s = -0.1;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.collision_barrier_lead_s");
         // Through the solver configuration, with the section's prefix.
         let mut s = SolverConfig::default();
         s.horizon.knots = 0;
@@ -1317,7 +1444,7 @@ mod tests {
         assert_eq!(h.prediction(0.01, 0.05, 1), KnotPrediction { tau_s: 0.05, margin_growth_m: 0.0 });
     }
 
-    /// Run a solver closed-loop, the command following the solution with a first-order lag.
+    /// Run the horizon closed-loop, the command following the plan's first interval.
     fn settle_horizon(
         m: &RobotModel,
         cfg: SolverConfig,
@@ -1328,18 +1455,23 @@ mod tests {
         let mut hs = HorizonSolver::new(m, cfg, q0).unwrap();
         let obstacles = ObstacleBuffer::new();
         let mut q_cmd = *q0;
+        let mut v_cmd = [0.0; MAX_JOINTS];
         for _ in 0..cycles {
             let input = StepInput {
                 target,
                 q_cmd: &q_cmd,
+                v_cmd: &v_cmd,
                 obstacles: &obstacles,
                 speed_scale: 1.0,
                 obstacle_lookahead_s: 0.05,
             };
-            let (q, r) = hs.step(m, &input, &NoClock);
+            let (_, r) = hs.step(m, &input, &NoClock);
             assert_ne!(r.status, SolveStatus::NonFinite);
+            // The command follows the plan's first interval, as the shaper does.
+            let a = hs.first_interval_acceleration(&q_cmd, &v_cmd);
             for i in 0..MAX_JOINTS {
-                q_cmd[i] += 0.2 * (q[i] - q_cmd[i]);
+                v_cmd[i] += a[i] * cfg.cycle_s;
+                q_cmd[i] += v_cmd[i] * cfg.cycle_s;
             }
         }
         hs
@@ -1363,6 +1495,7 @@ mod tests {
                 let input = StepInput {
                     target: &target,
                     q_cmd: &q_cmd,
+                    v_cmd: &[0.0; MAX_JOINTS],
                     obstacles: &obstacles,
                     speed_scale: 1.0,
                     obstacle_lookahead_s: 0.05,
@@ -1405,6 +1538,7 @@ mod tests {
             let input = StepInput {
                 target: &tgt,
                 q_cmd: &q0,
+                v_cmd: &[0.0; MAX_JOINTS],
                 obstacles: &obstacles,
                 speed_scale: 1.0,
                 obstacle_lookahead_s: 0.0,
@@ -1423,6 +1557,7 @@ mod tests {
             let input = StepInput {
                 target: &tgt,
                 q_cmd: &q0,
+                v_cmd: &[0.0; MAX_JOINTS],
                 obstacles: &obstacles,
                 speed_scale: 1.0,
                 obstacle_lookahead_s: 0.0,
@@ -1433,10 +1568,56 @@ mod tests {
         assert_eq!(hs.target_at(0.1).pos, tgt.pos);
         // A jump is not extrapolated.
         let jump = Transform::new(base.rot, base.pos + Vec3::new(0.0, 0.5, 0.0));
-        let input =
-            StepInput { target: &jump, q_cmd: &q0, obstacles: &obstacles, speed_scale: 1.0, obstacle_lookahead_s: 0.0 };
+        let input = StepInput {
+            target: &jump,
+            q_cmd: &q0,
+            v_cmd: &[0.0; MAX_JOINTS],
+            obstacles: &obstacles,
+            speed_scale: 1.0,
+            obstacle_lookahead_s: 0.0,
+        };
         hs.step(&m, &input, &NoClock);
         assert_eq!(hs.target_velocity(), Vec3::zeros());
+    }
+
+    #[test]
+    fn the_first_interval_stays_inside_the_acceleration_box() {
+        // From rest towards a far target, no obstacles: every cycle's
+        // first-interval acceleration is within the configured share of the
+        // limit, and the command still gets going.
+        let m = fr3_like();
+        let mut q0 = [0.0; MAX_JOINTS];
+        q0[..7].copy_from_slice(&crate::solver::READY_Q);
+        let cfg = cfg_h(8);
+        let mut kin = Kinematics::new();
+        forward_kinematics(&m, &q0, &mut kin);
+        let target = Transform::new(kin.world_t_tip.rot, kin.world_t_tip.pos + Vec3::new(-0.3, 0.4, 0.2));
+        let mut hs = HorizonSolver::new(&m, cfg, &q0).unwrap();
+        let obstacles = ObstacleBuffer::new();
+        let (mut q_cmd, mut v_cmd) = (q0, [0.0; MAX_JOINTS]);
+        let mut peak = 0.0f64;
+        for _ in 0..400 {
+            let input = StepInput {
+                target: &target,
+                q_cmd: &q_cmd,
+                v_cmd: &v_cmd,
+                obstacles: &obstacles,
+                speed_scale: 1.0,
+                obstacle_lookahead_s: 0.0,
+            };
+            hs.step(&m, &input, &NoClock);
+            let a = hs.first_interval_acceleration(&q_cmd, &v_cmd);
+            for (i, j) in m.joints().iter().enumerate() {
+                let cap = cfg.horizon.acceleration_fraction * j.limits.qdd_max;
+                assert!(a[i].abs() <= cap * (1.0 + 1e-6), "joint {i}: {} > {cap}", a[i]);
+                peak = peak.max(a[i].abs() / cap);
+                v_cmd[i] += a[i] * cfg.cycle_s;
+                q_cmd[i] += v_cmd[i] * cfg.cycle_s;
+            }
+        }
+        assert!(peak > 0.5, "the box was used: {peak}");
+        let moved: f64 = (0..7).map(|i| (q_cmd[i] - q0[i]).abs()).sum();
+        assert!(moved > 0.05, "moved {moved} rad");
     }
 
     #[test]

@@ -328,6 +328,10 @@ pub struct StepInput<'a> {
     pub target: &'a Transform,
     /// The command that is about to go out (the shaper's last sample).
     pub q_cmd: &'a JointVector,
+    /// That command's velocity (the shaper's backward difference), rad/s.
+    /// Horizon mode bounds the plan's first-interval acceleration from it;
+    /// single-step mode does not read it.
+    pub v_cmd: &'a JointVector,
     /// Obstacles, world frame, validated.
     pub obstacles: &'a ObstacleBuffer,
     /// Speed scale from the supervisor in `[0, 1]` (scales the planning velocity).
