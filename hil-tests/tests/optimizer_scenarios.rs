@@ -15,6 +15,14 @@ fn assert_limits(model: &rt_core::model::RobotModel, tr: &hil_tests::closed_loop
     eprintln!("limit use: {peak:?}");
 }
 
+/// Both solver modes with the same weights: single-step (the default) and horizon.
+fn modes() -> [(&'static str, SolverConfig); 2] {
+    [
+        ("single-step", SolverConfig::default()),
+        ("horizon", SolverConfig { mode: SolverMode::Horizon, ..Default::default() }),
+    ]
+}
+
 fn no_obstacles(_: f64) -> ObstacleBuffer {
     ObstacleBuffer::new()
 }
@@ -34,12 +42,17 @@ fn tracks_a_moving_target_without_obstacles() {
         Transform::new(start.rot, start.pos + off)
     };
     let sc = Scenario { q0, duration_s: 6.0, target: &target, obstacles: &no_obstacles };
-    let tr = run(&m, SolverConfig::default(), ShapingConfig::default(), &sc);
-    assert_limits(&m, &tr, &q0);
-    let (pe, re) = (tr.max_pos_err(2.0, 6.0), tr.max_rot_err(2.0, 6.0));
-    eprintln!("steady-state tracking error: {:.3} mm, {:.5} rad", pe * 1e3, re);
-    assert!(pe < 0.5e-3, "position error {pe}");
-    assert!(re < 0.005, "rotation error {re}");
+    for (name, cfg) in modes() {
+        let tr = run(&m, cfg, ShapingConfig::default(), &sc);
+        assert_limits(&m, &tr, &q0);
+        let (pe, re) = (tr.max_pos_err(2.0, 6.0), tr.max_rot_err(2.0, 6.0));
+        eprintln!("{name}: steady-state tracking error: {:.3} mm, {:.5} rad", pe * 1e3, re);
+        // The horizon extrapolates the target along a straight line over its
+        // future knots, which a circle leaves: a looser bound there.
+        let bound = if cfg.mode == SolverMode::Horizon { 1.0e-3 } else { 0.5e-3 };
+        assert!(pe < bound, "{name}: position error {pe}");
+        assert!(re < 0.005, "{name}: rotation error {re}");
+    }
 }
 
 fn buffer(obs: &[(u32, Primitive, Vec3)]) -> ObstacleBuffer {
@@ -53,8 +66,13 @@ fn buffer(obs: &[(u32, Primitive, Vec3)]) -> ObstacleBuffer {
 /// Two targets 0.5 m apart along y, a box standing across the straight path.
 #[test]
 fn detours_around_a_static_box_and_reaches_the_goal() {
+    for (name, cfg) in modes() {
+        detour_around_a_static_box(name, cfg);
+    }
+}
+
+fn detour_around_a_static_box(name: &str, cfg: SolverConfig) {
     let m = fr3();
-    let cfg = SolverConfig::default();
     let q0 = ready();
     let start = tip_pose(&m, &q0);
     let a = Transform::new(start.rot, Vec3::new(0.45, -0.25, 0.30));
@@ -73,10 +91,15 @@ fn detours_around_a_static_box_and_reaches_the_goal() {
     let min_c = tr.min_clearance();
     let peak_z = tr.tip.iter().map(|p| p.z).fold(f64::MIN, f64::max);
     let final_err = *tr.pos_err.last().unwrap();
-    eprintln!("min clearance {:.4} m, peak tip z {:.3} m, final error {:.2} mm", min_c, peak_z, final_err * 1e3);
-    assert!(min_c >= cfg.collision_margin_m - 0.001, "clearance {min_c}");
-    assert!(peak_z > 0.33, "the tip went over the box (peak z {peak_z})");
-    assert!(final_err < 1e-3, "reached the goal: {final_err}");
+    eprintln!(
+        "{name}: min clearance {:.4} m, peak tip z {:.3} m, final error {:.2} mm",
+        min_c,
+        peak_z,
+        final_err * 1e3
+    );
+    assert!(min_c >= cfg.collision_margin_m - 0.001, "{name}: clearance {min_c}");
+    assert!(peak_z > 0.33, "{name}: the tip went over the box (peak z {peak_z})");
+    assert!(final_err < 1e-3, "{name}: reached the goal: {final_err}");
     // Straight through would have collided: the box stands where the arm would pass.
     let mut straight = q0;
     let (q_mid, _) = {
@@ -190,8 +213,14 @@ fn unreachable_target_converges_without_oscillation() {
     let far = Transform::new(start.rot, Vec3::new(1.6, 0.3, 0.5));
     let target = move |_t: f64| far;
     let sc = Scenario { q0, duration_s: 6.0, target: &target, obstacles: &no_obstacles };
-    let tr = run(&m, SolverConfig::default(), ShapingConfig::default(), &sc);
-    assert_limits(&m, &tr, &q0);
+    for (name, cfg) in modes() {
+        let tr = run(&m, cfg, ShapingConfig::default(), &sc);
+        assert_limits(&m, &tr, &q0);
+        settles_near(name, &tr);
+    }
+}
+
+fn settles_near(name: &str, tr: &hil_tests::closed_loop::Trace) {
     // Settled: over the last second the command barely moves.
     let n = tr.q_cmd.len();
     let mut spread = 0.0f64;
@@ -201,12 +230,12 @@ fn unreachable_target_converges_without_oscillation() {
         spread = spread.max(hi - lo);
     }
     let d_final = (tr.tip[n - 1] - Vec3::new(1.6, 0.3, 0.5)).norm();
-    eprintln!("settled spread {spread:.2e} rad, final distance to the target {d_final:.3} m");
-    assert!(spread < 1e-3, "no oscillation: spread {spread}");
+    eprintln!("{name}: settled spread {spread:.2e} rad, final distance to the target {d_final:.3} m");
+    assert!(spread < 1e-3, "{name}: no oscillation: spread {spread}");
     // Closest reachable: stretched out towards the target (reach ~0.85 m from the shoulder).
-    assert!(d_final < 1.6 - 0.85 + 0.1, "moved as close as it can ({d_final})");
+    assert!(d_final < 1.6 - 0.85 + 0.1, "{name}: moved as close as it can ({d_final})");
     let first = (tr.tip[0] - Vec3::new(1.6, 0.3, 0.5)).norm();
-    assert!(d_final < first - 0.3);
+    assert!(d_final < first - 0.3, "{name}");
 }
 
 #[test]
@@ -221,11 +250,13 @@ fn joint_velocities_stay_bounded_near_a_singularity() {
         Transform::new(start.rot, start.pos + off)
     };
     let sc = Scenario { q0, duration_s: 4.0, target: &target, obstacles: &no_obstacles };
-    let cfg = SolverConfig::default();
-    let tr = run(&m, cfg, ShapingConfig::default(), &sc);
-    let peak = check(&m, &tr.q_cmd, 0.001, Some(&q0[..7])).unwrap_or_else(|v| panic!("limit violated: {v:?}"));
-    eprintln!("peak velocity use near the singularity: {:.3}", peak.velocity);
-    assert!(peak.velocity <= cfg.velocity_fraction + 0.05, "velocity {:.3}", peak.velocity);
+    for (name, cfg) in modes() {
+        let tr = run(&m, cfg, ShapingConfig::default(), &sc);
+        let peak =
+            check(&m, &tr.q_cmd, 0.001, Some(&q0[..7])).unwrap_or_else(|v| panic!("{name}: limit violated: {v:?}"));
+        eprintln!("{name}: peak velocity use near the singularity: {:.3}", peak.velocity);
+        assert!(peak.velocity <= cfg.velocity_fraction + 0.05, "{name}: velocity {:.3}", peak.velocity);
+    }
 }
 
 #[test]

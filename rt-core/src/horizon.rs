@@ -96,16 +96,22 @@ pub struct HorizonConfig {
     pub w_acceleration: f64,
     /// Damping of the knots' velocities, per (rad/s)^2 s.
     pub w_plan_velocity: f64,
-    /// Below a future knot's (grown) hard margin plus a reserve for an
-    /// approaching obstacle (`collision_barrier_lead_s` times its closing
-    /// speed), an extra collision term of the collision weight times this:
-    /// the plan starts evading a moving obstacle early enough for the hard
-    /// rows at knot 1 to seldom need more than the acceleration box, and
-    /// still reaches a static one's margin (0: none).
+    /// Below a future knot's (grown) hard margin plus a reserve for the
+    /// approach (`collision_barrier_lead_s` times the obstacle's closing
+    /// speed, plus `collision_barrier_arm_lead_s` times the plan's own),
+    /// an extra collision term of the collision weight times this:
+    /// the plan starts evading a moving obstacle, and braking towards any,
+    /// early enough for the hard rows at knot 1 to seldom need more than the
+    /// acceleration box, and still reaches a static one's margin when it
+    /// comes slowly (0: none).
     pub collision_barrier_scale: f64,
     /// The reserve's lead time, seconds: an obstacle approaching a sphere at
     /// `v` m/s is kept `v` times this farther off at the future knots.
     pub collision_barrier_lead_s: f64,
+    /// The same for the plan's own approach: a sphere that the plan moves
+    /// towards an obstacle at `v` m/s into a knot is kept `v` times this
+    /// farther off there, seconds.
+    pub collision_barrier_arm_lead_s: f64,
     /// Growth of the collision margin with the prediction time (m/s): the
     /// uncertainty of the predicted obstacle positions.
     pub obstacle_margin_growth_m_per_s: f64,
@@ -136,12 +142,13 @@ impl Default for HorizonConfig {
             w_plan_velocity: 1.0e-3,
             collision_barrier_scale: 100.0,
             collision_barrier_lead_s: 0.6,
+            collision_barrier_arm_lead_s: 0.2,
             obstacle_margin_growth_m_per_s: 0.05,
             target_extrapolation_s: 0.1,
             target_hold_after_s: 0.05,
             target_max_speed_m_per_s: 1.5,
             acceleration_fraction: 0.5,
-            max_iterations: 3,
+            max_iterations: 2,
             time_budget_ns: 400_000,
         }
     }
@@ -152,7 +159,7 @@ impl HorizonConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;
         let pos = |v: f64| v.is_finite() && v > 0.0;
-        let checks: [(&'static str, bool, &'static str); 13] = [
+        let checks: [(&'static str, bool, &'static str); 14] = [
             ("horizon.knots", self.knots >= 2 && self.knots as usize <= MAX_KNOTS, "in [2, 16]"),
             ("horizon.knot_dt_s", pos(self.knot_dt_s) && self.knot_dt_s <= 0.2, "in (0, 0.2] s"),
             ("horizon.w_acceleration", nonneg(self.w_acceleration), "finite and >= 0"),
@@ -161,6 +168,11 @@ impl HorizonConfig {
             (
                 "horizon.collision_barrier_lead_s",
                 nonneg(self.collision_barrier_lead_s) && self.collision_barrier_lead_s <= 2.0,
+                "in [0, 2] s",
+            ),
+            (
+                "horizon.collision_barrier_arm_lead_s",
+                nonneg(self.collision_barrier_arm_lead_s) && self.collision_barrier_arm_lead_s <= 2.0,
                 "in [0, 2] s",
             ),
             (
@@ -616,7 +628,7 @@ impl HorizonSolver {
             // The rows cannot hold inside the acceleration box: clearance
             // first. Knot 1 gets a box for a larger acceleration, then the
             // velocity box alone, the first that lets the rows hold.
-            let mut level = 0;
+            let mut level = if self.follows_plan() { 0 } else { RELAX_LEVELS.len() };
             while qs != QpStatus::Failed
                 && level < RELAX_LEVELS.len()
                 && rows.iter().any(|row| row.c.dot(&dx1) < row.d - ROW_TOL_M)
@@ -1191,9 +1203,22 @@ impl HorizonSolver {
             let r = infl - d;
             cost += w_c * r * r;
             let (mut wh, mut wg) = (w_c, w_c * r);
-            // The reserve: what the obstacle's approach covers in the lead time.
-            let closing = o.velocity.dot(&sd.gradient).max(0.0);
-            let d_bar = d_hard + cfg.horizon.collision_barrier_lead_s * closing;
+            // The reserve: what the obstacle's approach covers in its lead
+            // time, plus what the plan's own approach into knot k covers in
+            // the arm's (the plan brakes before it needs the velocity box).
+            let mut d_rate = 0.0;
+            if k >= 2 && w_b > 0.0 {
+                let dt = self.t[k] - self.t[k - 1];
+                for j in 0..fj {
+                    let sj = &twist[j];
+                    let aj = w[0] * sj[0] + w[1] * sj[1] + w[2] * sj[2] + w[3] * sj[3] + w[4] * sj[4] + w[5] * sj[5];
+                    d_rate += aj * (self.plan[k][j] - self.plan[k - 1][j]) / dt;
+                }
+            }
+            let reserve = (cfg.horizon.collision_barrier_lead_s * o.velocity.dot(&sd.gradient)
+                - cfg.horizon.collision_barrier_arm_lead_s * d_rate)
+                .max(0.0);
+            let d_bar = d_hard + reserve;
             if k >= 2 && d < d_bar && w_b > 0.0 {
                 let rb = d_bar - d;
                 cost += w_b * rb * rb;
@@ -1397,6 +1422,9 @@ mod tests {
         assert_eq!(c.validate(), Ok(()));
         c.collision_barrier_lead_s = -0.1;
         assert_eq!(c.validate().unwrap_err().field, "horizon.collision_barrier_lead_s");
+        c = HorizonConfig::default();
+        c.collision_barrier_arm_lead_s = f64::NAN;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.collision_barrier_arm_lead_s");
         // Through the solver configuration, with the section's prefix.
         let mut s = SolverConfig::default();
         s.horizon.knots = 0;
