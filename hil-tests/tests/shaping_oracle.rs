@@ -5,18 +5,31 @@
 use hil_tests::limit_check::check;
 use io_adapters::robot_description::{load_builtin, BuiltinRobot, LoadOptions};
 use proptest::prelude::*;
-use rt_core::model::MAX_JOINTS;
+use rt_core::model::{RobotModel, MAX_JOINTS};
 use rt_core::shaping::{CommandShaper, ShapeMode, ShapingConfig};
 use rt_core::solver::READY_Q;
 
-fn run(robot: BuiltinRobot, events: &[(u16, Vec<f64>, u8)]) {
+/// The robot's shaper, started at the ready pose; `drive` emits samples
+/// through it, and every sample is checked by the independent checker.
+fn check_shaped(robot: BuiltinRobot, drive: impl FnOnce(&RobotModel, &mut CommandShaper, &mut Vec<Vec<f64>>)) {
     let m = load_builtin(robot, &LoadOptions::kinematics(&robot.default_tip())).unwrap().model;
     let mut sh = CommandShaper::new(&m, ShapingConfig::default()).unwrap();
     let mut q0 = [0.0; MAX_JOINTS];
     q0[..7].copy_from_slice(&READY_Q);
     sh.reset(&q0);
     let mut samples = Vec::new();
-    let mut target = q0;
+    drive(&m, &mut sh, &mut samples);
+    if let Err(v) = check(&m, &samples, 0.001, Some(&q0[..7])) {
+        panic!("{robot:?}: {v:?}");
+    }
+}
+
+fn run(robot: BuiltinRobot, events: &[(u16, Vec<f64>, u8)]) {
+    check_shaped(robot, |m, sh, samples| run_events(m, sh, samples, events));
+}
+
+fn run_events(m: &RobotModel, sh: &mut CommandShaper, samples: &mut Vec<Vec<f64>>, events: &[(u16, Vec<f64>, u8)]) {
+    let mut target = *sh.position();
     for (hold, offs, kind) in events {
         for (i, o) in offs.iter().enumerate() {
             let j = &m.joints()[i].limits;
@@ -37,9 +50,6 @@ fn run(robot: BuiltinRobot, events: &[(u16, Vec<f64>, u8)]) {
             let q = sh.step(&t, &ff, mode);
             samples.push(q[..7].to_vec());
         }
-    }
-    if let Err(v) = check(&m, &samples, 0.001, Some(&q0[..7])) {
-        panic!("{robot:?}: {v:?}");
     }
 }
 
@@ -81,29 +91,22 @@ fn first_sample_is_the_measured_position_and_stop_comes_to_rest() {
 /// sample and velocity. Every emitted sample stays within the limits, even
 /// when the accelerations drive a joint into its position limit.
 fn run_following(robot: BuiltinRobot, events: &[(u16, Vec<f64>, bool)]) {
-    let m = load_builtin(robot, &LoadOptions::kinematics(&robot.default_tip())).unwrap().model;
-    let mut sh = CommandShaper::new(&m, ShapingConfig::default()).unwrap();
-    let mut q0 = [0.0; MAX_JOINTS];
-    q0[..7].copy_from_slice(&READY_Q);
-    sh.reset(&q0);
-    let mut samples = Vec::new();
-    for (hold, acc, nan) in events {
-        let mut a = [0.0; MAX_JOINTS];
-        for (i, x) in acc.iter().enumerate() {
-            a[i] = x * m.joints()[i].limits.qdd_max * 1.5;
+    check_shaped(robot, |m, sh, samples| {
+        for (hold, acc, nan) in events {
+            let mut a = [0.0; MAX_JOINTS];
+            for (i, x) in acc.iter().enumerate() {
+                a[i] = x * m.joints()[i].limits.qdd_max * 1.5;
+            }
+            if *nan {
+                a[1] = f64::NAN;
+            }
+            for _ in 0..*hold {
+                let (q, v) = (*sh.position(), *sh.velocity());
+                let out = sh.step_with_acceleration(&q, &v, &a, ShapeMode::Track);
+                samples.push(out[..7].to_vec());
+            }
         }
-        if *nan {
-            a[1] = f64::NAN;
-        }
-        for _ in 0..*hold {
-            let (q, v) = (*sh.position(), *sh.velocity());
-            let out = sh.step_with_acceleration(&q, &v, &a, ShapeMode::Track);
-            samples.push(out[..7].to_vec());
-        }
-    }
-    if let Err(v) = check(&m, &samples, 0.001, Some(&q0[..7])) {
-        panic!("{robot:?}: {v:?}");
-    }
+    });
 }
 
 proptest! {

@@ -1472,14 +1472,17 @@ mod tests {
         assert_eq!(h.prediction(0.01, 0.05, 1), KnotPrediction { tau_s: 0.05, margin_growth_m: 0.0 });
     }
 
-    /// Run the horizon closed-loop, the command following the plan's first interval.
-    fn settle_horizon(
+    /// Run the horizon closed-loop, the command following the plan's first
+    /// interval, as the shaper does; `each` sees every cycle's solver and
+    /// command (position, velocity). Returns the solver and the last command.
+    fn follow_plan(
         m: &RobotModel,
         cfg: SolverConfig,
         q0: &JointVector,
         target: &Transform,
         cycles: usize,
-    ) -> HorizonSolver {
+        mut each: impl FnMut(&HorizonSolver, &JointVector, &JointVector),
+    ) -> (HorizonSolver, JointVector) {
         let mut hs = HorizonSolver::new(m, cfg, q0).unwrap();
         let obstacles = ObstacleBuffer::new();
         let mut q_cmd = *q0;
@@ -1495,14 +1498,36 @@ mod tests {
             };
             let (_, r) = hs.step(m, &input, &NoClock);
             assert_ne!(r.status, SolveStatus::NonFinite);
-            // The command follows the plan's first interval, as the shaper does.
+            each(&hs, &q_cmd, &v_cmd);
             let a = hs.first_interval_acceleration(&q_cmd, &v_cmd);
             for i in 0..MAX_JOINTS {
                 v_cmd[i] += a[i] * cfg.cycle_s;
                 q_cmd[i] += v_cmd[i] * cfg.cycle_s;
             }
         }
-        hs
+        (hs, q_cmd)
+    }
+
+    fn settle_horizon(
+        m: &RobotModel,
+        cfg: SolverConfig,
+        q0: &JointVector,
+        target: &Transform,
+        cycles: usize,
+    ) -> HorizonSolver {
+        follow_plan(m, cfg, q0, target, cycles, |_, _, _| {}).0
+    }
+
+    /// The FR3-like arm at the ready pose, horizon mode (H = 8), and a target
+    /// far enough away that the plan wants to run.
+    fn far_target() -> (RobotModel, JointVector, SolverConfig, Transform) {
+        let m = fr3_like();
+        let mut q0 = [0.0; MAX_JOINTS];
+        q0[..7].copy_from_slice(&crate::solver::READY_Q);
+        let mut kin = Kinematics::new();
+        forward_kinematics(&m, &q0, &mut kin);
+        let target = Transform::new(kin.world_t_tip.rot, kin.world_t_tip.pos + Vec3::new(-0.3, 0.4, 0.2));
+        (m, q0, cfg_h(8), target)
     }
 
     #[test]
@@ -1613,36 +1638,16 @@ mod tests {
         // From rest towards a far target, no obstacles: every cycle's
         // first-interval acceleration is within the configured share of the
         // limit, and the command still gets going.
-        let m = fr3_like();
-        let mut q0 = [0.0; MAX_JOINTS];
-        q0[..7].copy_from_slice(&crate::solver::READY_Q);
-        let cfg = cfg_h(8);
-        let mut kin = Kinematics::new();
-        forward_kinematics(&m, &q0, &mut kin);
-        let target = Transform::new(kin.world_t_tip.rot, kin.world_t_tip.pos + Vec3::new(-0.3, 0.4, 0.2));
-        let mut hs = HorizonSolver::new(&m, cfg, &q0).unwrap();
-        let obstacles = ObstacleBuffer::new();
-        let (mut q_cmd, mut v_cmd) = (q0, [0.0; MAX_JOINTS]);
+        let (m, q0, cfg, target) = far_target();
         let mut peak = 0.0f64;
-        for _ in 0..400 {
-            let input = StepInput {
-                target: &target,
-                q_cmd: &q_cmd,
-                v_cmd: &v_cmd,
-                obstacles: &obstacles,
-                speed_scale: 1.0,
-                obstacle_lookahead_s: 0.0,
-            };
-            hs.step(&m, &input, &NoClock);
-            let a = hs.first_interval_acceleration(&q_cmd, &v_cmd);
+        let (_, q_cmd) = follow_plan(&m, cfg, &q0, &target, 400, |hs, q_cmd, v_cmd| {
+            let a = hs.first_interval_acceleration(q_cmd, v_cmd);
             for (i, j) in m.joints().iter().enumerate() {
                 let cap = cfg.horizon.acceleration_fraction * j.limits.qdd_max;
                 assert!(a[i].abs() <= cap * (1.0 + 1e-6), "joint {i}: {} > {cap}", a[i]);
                 peak = peak.max(a[i].abs() / cap);
-                v_cmd[i] += a[i] * cfg.cycle_s;
-                q_cmd[i] += v_cmd[i] * cfg.cycle_s;
             }
-        }
+        });
         assert!(peak > 0.5, "the box was used: {peak}");
         let moved: f64 = (0..7).map(|i| (q_cmd[i] - q0[i]).abs()).sum();
         assert!(moved > 0.05, "moved {moved} rad");
@@ -1650,14 +1655,7 @@ mod tests {
 
     #[test]
     fn the_plan_respects_joint_and_velocity_limits_between_knots() {
-        let m = fr3_like();
-        let mut q0 = [0.0; MAX_JOINTS];
-        q0[..7].copy_from_slice(&crate::solver::READY_Q);
-        let cfg = cfg_h(8);
-        let mut kin = Kinematics::new();
-        forward_kinematics(&m, &q0, &mut kin);
-        // Far away: the plan wants to run.
-        let target = Transform::new(kin.world_t_tip.rot, kin.world_t_tip.pos + Vec3::new(-0.3, 0.4, 0.2));
+        let (m, q0, cfg, target) = far_target();
         let hs = settle_horizon(&m, cfg, &q0, &target, 50);
         let plan = hs.plan();
         let t = hs.knot_times_s();
