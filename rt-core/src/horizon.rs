@@ -565,8 +565,9 @@ impl HorizonSolver {
         }
         let mut status = SolveStatus::IterationBudget;
         let mut it = 0;
-        // Knot 1's box this cycle: the acceleration box, or the velocity box
-        // once an iteration's rows needed it.
+        // Knot 1's box this cycle: the acceleration box, or the wider box
+        // (70 %, 100 % of the limit, the velocity box) that an iteration's
+        // rows needed.
         let (mut relaxed_lb, mut relaxed_ub) = (lb, ub);
         while it < self.cfg.horizon.max_iterations {
             it += 1;
