@@ -146,18 +146,15 @@ impl OperatorScript {
     }
 
     /// When the gripper has opened at the place position (the placement
-    /// instant): 0.3 s after the operator opens it.
+    /// instant): [`GRIPPER_OPENING_S`] after the operator opens it (the end
+    /// of the script if it never does).
     pub fn release_time_s(&self) -> f64 {
-        let mut t0 = 0.0;
-        for (i, s) in self.segments.iter().enumerate() {
-            if i > 0 && !s.gripper && self.segments[i - 1].gripper {
-                return t0 + 0.3;
-            }
-            t0 += s.duration_s;
-        }
-        t0
+        self.gripper_open_time_s().map_or(self.duration_s(), |t| t + GRIPPER_OPENING_S)
     }
 }
+
+/// How long the gripper takes to open around the block and let it go, seconds.
+pub const GRIPPER_OPENING_S: f64 = 0.3;
 
 /// The true obstacles of a scenario at time `t_s` (the table always).
 pub fn scene_truth(sc: Scenario, t_s: f64) -> ObstacleBuffer {
@@ -373,19 +370,18 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
     let mut collisions = 0;
     let mut compute = Vec::with_capacity(inp.cycles.len());
     let mut jitter = Vec::with_capacity(inp.cycles.len());
-    // The placement instant: when the gripper has opened (the script's 0.3
-    // s after its release) from the cycle in which the core first saw the
+    // The placement instant: when the gripper has opened (GRIPPER_OPENING_S
+    // after its release) from the cycle in which the core first saw the
     // operator's release, on the recording's own clock. (Through the live
     // link the messages are renumbered and stamped on arrival, and the first
     // ones may never arrive, so the script's clock is not recoverable from
     // them.) Without a recorded release, the script's release time from the
     // session start.
-    let opening_s = script.release_time_s() - script.gripper_open_time_s().unwrap_or(0.0);
     let release_ns = inp
         .cycles
         .windows(2)
         .find(|w| w[0].operator.is_some_and(|o| o.gripper) && w[1].operator.is_some_and(|o| !o.gripper))
-        .map(|w| w[1].now_ns + (opening_s * 1e9) as u64)
+        .map(|w| w[1].now_ns + (GRIPPER_OPENING_S * 1e9) as u64)
         .unwrap_or(t_start + (script.release_time_s() * 1e9) as u64);
     let mut placement_error = f64::INFINITY;
     let mut series = Vec::with_capacity(inp.cycles.len() / 10 + 1);

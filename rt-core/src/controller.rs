@@ -208,9 +208,6 @@ impl Controller {
                     let q = self.shaper.step(&self.q_des_prev, &[0.0; MAX_JOINTS], ShapeMode::Stop);
                     return UpdateOutput { q_cmd: q, report: Some(report) };
                 }
-                // Feed-forward the solution's velocity, capped at the planning speed.
-                let mut v_ff = [0.0; MAX_JOINTS];
-                let scale = if speed_scale.is_finite() { speed_scale.clamp(0.0, 1.0) } else { 0.0 };
                 if self.mode == SolverMode::Horizon && self.horizon.follows_plan() {
                     // The plan starts at the command and its velocity: the
                     // shaper follows its first interval's acceleration.
@@ -219,6 +216,9 @@ impl Controller {
                     let q = self.shaper.step_with_acceleration(&q_cmd_now, &v_cmd_now, &a_ff, ShapeMode::Track);
                     return UpdateOutput { q_cmd: q, report: Some(report) };
                 }
+                // Feed-forward the solution's velocity, capped at the planning speed.
+                let mut v_ff = [0.0; MAX_JOINTS];
+                let scale = if speed_scale.is_finite() { speed_scale.clamp(0.0, 1.0) } else { 0.0 };
                 for (i, j) in model.joints().iter().enumerate() {
                     let cap = j.limits.qd_max * self.solver.config().velocity_fraction * scale;
                     v_ff[i] = ((q_des[i] - self.q_des_prev[i]) / self.dt_s).clamp(-cap, cap);
