@@ -3,7 +3,8 @@
 //! margin, tracking within bounds when unobstructed, every placement reached,
 //! and every emitted sample within the limits (the independent checker on
 //! the recorded commands, and the plant's own reflex checks). B and C send
-//! the operator through the live operator link (ZMQ, WebSocket). Then a
+//! the operator through the live operator link (ZMQ, WebSocket). Then A
+//! with a 300 ms input dropout (hold, re-engagement, placement), then a
 //! stress run with the other core loaded.
 
 use hil_tests::limit_check::check;
@@ -12,11 +13,17 @@ use io_adapters::recorder::{read_file, replay_inputs};
 use rt_core::solver::{SolverConfig, READY_Q};
 
 fn run(sc: Scenario, dir: &str) -> io_adapters::demo::ScenarioResult {
-    run_via(sc, dir, None)
+    run_via(sc, dir, None, None)
 }
 
-/// `link`: the operator goes through the live operator link (`zmq`, `websocket`).
-fn run_via(sc: Scenario, dir: &str, link: Option<&str>) -> io_adapters::demo::ScenarioResult {
+/// `link`: the operator goes through the live operator link (`zmq`,
+/// `websocket`); `dropout`: its messages are lost for a while.
+fn run_via(
+    sc: Scenario,
+    dir: &str,
+    link: Option<&str>,
+    dropout: Option<(f64, f64)>,
+) -> io_adapters::demo::ScenarioResult {
     let model = demo_model().unwrap();
     let out = std::env::temp_dir().join(format!("teleop-demo-{dir}-{}", std::process::id()));
     let cfg = DemoConfig {
@@ -27,6 +34,7 @@ fn run_via(sc: Scenario, dir: &str, link: Option<&str>) -> io_adapters::demo::Sc
         operator_link: link.map(str::to_string),
         horizon_knots: None,
         reseed: None,
+        operator_dropout: dropout,
     };
     let r = run_scenario(sc, &model, &cfg).unwrap();
     eprintln!("{}", serde_json::to_string(&r).unwrap());
@@ -56,7 +64,7 @@ fn scenarios_a_b_c_meet_their_criteria_then_a_under_load() {
     for (sc, d, link) in
         [(Scenario::A, "a", None), (Scenario::B, "b", Some("zmq")), (Scenario::C, "c", Some("websocket"))]
     {
-        let r = run_via(sc, d, link);
+        let r = run_via(sc, d, link, None);
         assert_criteria(&r);
         if link.is_some() {
             let c = r.operator_link.expect("link counters");
@@ -65,6 +73,19 @@ fn scenarios_a_b_c_meet_their_criteria_then_a_under_load() {
             assert_eq!(c.jump + c.out_of_order + c.outside_workspace + c.malformed + c.flood, 0, "{}: {c:?}", r.name);
         }
     }
+    // An input dropout of 300 ms during the approach: the supervisor holds
+    // (SUP-02), the simulated operator re-engages at the arm (SUP-07) and
+    // the pick-and-place still succeeds.
+    let r = run_via(Scenario::A, "dropout", None, Some((2.0, 0.3)));
+    assert_criteria(&r);
+    let hold = r.transitions.iter().position(|t| t.contains("Tracking->Hold (SUP-02)"));
+    let hold = hold.unwrap_or_else(|| panic!("no SUP-02 hold: {:?}", r.transitions));
+    let at = |t: &str| t.split('s').next().and_then(|v| v.parse::<f64>().ok()).unwrap();
+    assert!((2.0..2.6).contains(&at(&r.transitions[hold])), "{:?}", r.transitions);
+    let back = &r.transitions[hold + 1];
+    assert!(back.contains("Hold->Tracking (SUP-07)"), "{:?}", r.transitions);
+    assert!(at(back) - at(&r.transitions[hold]) < 1.5, "re-engaged late: {:?}", r.transitions);
+    assert!(r.operator_recoveries >= 1, "{}", r.operator_recoveries);
     // Stress: load the other core with a busy thread for the run.
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let s = stop.clone();

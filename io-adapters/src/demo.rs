@@ -156,6 +156,158 @@ impl OperatorScript {
 /// How long the gripper takes to open around the block and let it go, seconds.
 pub const GRIPPER_OPENING_S: f64 = 0.3;
 
+/// How long the simulated operator keeps the deadman released when it
+/// re-engages after a hold it did not ask for, seconds (SUP-07 wants the
+/// release seen; 150 ms is about 13 messages at 90 Hz).
+pub const RECOVERY_RELEASE_S: f64 = 0.15;
+/// How long it waits, deadman held at the arm, for Tracking before it tries
+/// the release and press again, seconds.
+pub const RECOVERY_RETRY_S: f64 = 1.0;
+/// How long its hand takes to go from the arm's pose back onto the script once
+/// the arm tracks again, seconds (minimum jerk).
+pub const RECOVERY_BLEND_S: f64 = 0.5;
+
+/// Where the simulated operator is in a recovery.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Recovery {
+    /// Playing the script.
+    Off,
+    /// Deadman released, hand at `anchor`, until the wall time.
+    Release { until_s: f64 },
+    /// Deadman held at `anchor`, waiting for Tracking since the wall time.
+    Wait { since_s: f64 },
+    /// Tracking again: the hand goes from `anchor` back onto the script, from the wall time.
+    Blend { since_s: f64 },
+}
+
+/// The demo's simulated operator: the pick-and-place script played on the
+/// operator's own clock, and what a person does when the arm holds without
+/// being asked to (an input dropout, SUP-02; stale perception, SUP-04b).
+///
+/// A person sees the arm stop, puts the hand where the arm is, releases and
+/// presses the deadman again (SUP-07 re-engages only from a seen release and
+/// a pose within 2 cm / 0.1 rad of the arm), and once the arm follows again
+/// moves back onto the task where it stopped. So here: on a Hold seen while
+/// its deadman is held and the arm had been tracking since the press, the
+/// script's clock stops; the hand goes to the measured tip; the deadman is
+/// released for [`RECOVERY_RELEASE_S`] and pressed again (again every
+/// [`RECOVERY_RETRY_S`] while the arm does not track); once it tracks, the
+/// hand returns onto the script in [`RECOVERY_BLEND_S`] and the clock runs
+/// on. Holds the operator asked for (its own deadman release), SafePosture
+/// and Fault get no recovery. Not real-time.
+pub struct ScriptedOperator {
+    script: OperatorScript,
+    clock_s: f64,
+    last_wall_s: Option<f64>,
+    engaged: bool,
+    recovery: Recovery,
+    anchor: Transform,
+    recoveries: u32,
+}
+
+/// `SupervisorState::Tracking as u8`.
+const TRACKING: u8 = 1;
+/// `SupervisorState::Hold as u8`.
+const HOLD: u8 = 2;
+
+impl ScriptedOperator {
+    /// The operator playing `script` from its start.
+    pub fn new(script: OperatorScript) -> Self {
+        let anchor = script.start;
+        Self { script, clock_s: 0.0, last_wall_s: None, engaged: false, recovery: Recovery::Off, anchor, recoveries: 0 }
+    }
+
+    /// Where the operator is in its script, seconds (stops during a recovery).
+    pub fn script_time_s(&self) -> f64 {
+        self.clock_s
+    }
+
+    /// Recoveries started (holds it did not ask for).
+    pub fn recoveries(&self) -> u32 {
+        self.recoveries
+    }
+
+    /// Whether the script has been played to its end.
+    pub fn finished(&self) -> bool {
+        self.clock_s >= self.script.duration_s()
+    }
+
+    /// Target, deadman, clutch, gripper at wall time `wall_s` (seconds,
+    /// non-decreasing), given what the operator sees of the arm: the
+    /// supervisor state and the measured tip pose (`None`: nothing yet).
+    pub fn next(&mut self, wall_s: f64, seen: Option<(u8, Transform)>) -> (Transform, bool, bool, bool) {
+        let dt = self.last_wall_s.map_or(0.0, |w| (wall_s - w).max(0.0));
+        self.last_wall_s = Some(wall_s);
+        let (state, tip) = match seen {
+            Some((s, t)) => (Some(s), Some(t)),
+            None => (None, None),
+        };
+        match self.recovery {
+            Recovery::Off => {
+                self.clock_s += dt;
+                let (pose, deadman, clutch, gripper) = self.script.at(self.clock_s);
+                if !deadman {
+                    self.engaged = false;
+                } else if state == Some(TRACKING) {
+                    self.engaged = true;
+                } else if let (true, Some(HOLD), Some(t)) = (self.engaged, state, tip) {
+                    // A hold the operator did not ask for.
+                    self.recoveries += 1;
+                    self.engaged = false;
+                    self.anchor = Transform::new(t.rot, t.pos);
+                    self.recovery = Recovery::Release { until_s: wall_s + RECOVERY_RELEASE_S };
+                    return (self.anchor, false, false, gripper);
+                }
+                (pose, deadman, clutch, gripper)
+            }
+            Recovery::Release { until_s } => {
+                if let Some(t) = tip {
+                    // The arm may still be settling: the hand follows it.
+                    self.anchor = t;
+                }
+                if wall_s >= until_s {
+                    self.recovery = Recovery::Wait { since_s: wall_s };
+                }
+                (self.anchor, false, false, self.script.at(self.clock_s).3)
+            }
+            Recovery::Wait { since_s } => {
+                if state == Some(TRACKING) {
+                    self.engaged = true;
+                    self.recovery = Recovery::Blend { since_s: wall_s };
+                } else if wall_s - since_s >= RECOVERY_RETRY_S {
+                    self.recovery = Recovery::Release { until_s: wall_s + RECOVERY_RELEASE_S };
+                    return (self.anchor, false, false, self.script.at(self.clock_s).3);
+                }
+                (self.anchor, true, false, self.script.at(self.clock_s).3)
+            }
+            Recovery::Blend { since_s } => {
+                let (goal, deadman, clutch, gripper) = self.script.at(self.clock_s);
+                let u = (wall_s - since_s) / RECOVERY_BLEND_S;
+                if u >= 1.0 {
+                    self.recovery = Recovery::Off;
+                    return (goal, deadman, clutch, gripper);
+                }
+                if state.is_some_and(|s| s != TRACKING) {
+                    // Held again during the blend: start over from the arm.
+                    self.recovery = Recovery::Off;
+                    self.engaged = true;
+                    return self.next(wall_s, seen);
+                }
+                let a = min_jerk(u);
+                let pos = self.anchor.pos + a * (goal.pos - self.anchor.pos);
+                let w = rt_core::math::so3_log(&(self.anchor.rot.transpose() * goal.rot));
+                let angle = w.norm();
+                let rot = if angle < 1e-12 {
+                    self.anchor.rot
+                } else {
+                    self.anchor.rot * rt_core::math::rot_from_axis_angle(&(w / angle), a * angle)
+                };
+                (Transform::new(rot, pos), true, clutch, gripper)
+            }
+        }
+    }
+}
+
 /// The true obstacles of a scenario at time `t_s` (the table always).
 pub fn scene_truth(sc: Scenario, t_s: f64) -> ObstacleBuffer {
     let mut b = ObstacleBuffer::new();
@@ -226,6 +378,9 @@ pub struct ScenarioResult {
     /// The operator link's counters, when the operator went through it
     /// (`teleop demo --operator-link zmq|websocket`).
     pub operator_link: Option<crate::operator::link::LinkCounters>,
+    /// Holds the simulated operator did not ask for and recovered from
+    /// (released and pressed the deadman at the arm, [`ScriptedOperator`]).
+    pub operator_recoveries: u32,
     /// Re-seeding (`teleop demo --reseed`): requests, suggestions, accepted
     /// blends by source, ignored; `None` when off.
     pub reseed: Option<crate::runtime::ReseedCounts>,
@@ -253,6 +408,49 @@ pub struct DemoConfig {
     pub horizon_knots: Option<u32>,
     /// Start the re-seeding worker on this backend (`None`: off, the demo as before).
     pub reseed: Option<crate::gpu_ik::BackendChoice>,
+    /// Lose the operator's messages for a while: `(start_s, length_s)`,
+    /// seconds after the operator starts (`teleop demo --operator-dropout`).
+    /// The supervisor holds (SUP-02) and the simulated operator recovers
+    /// ([`ScriptedOperator`]); `None`: no dropout.
+    pub operator_dropout: Option<(f64, f64)>,
+}
+
+/// The most the simulated operator's recoveries may add to a scenario,
+/// seconds (the default duration is the script's, plus 0.5 s, plus this
+/// allowance; the scenario ends when the operator has played its script).
+pub const RECOVERY_ALLOWANCE_S: f64 = 10.0;
+
+/// How long a scenario goes on past the end of the operator's script, seconds.
+const SCRIPT_TAIL_S: f64 = 0.5;
+
+/// The operator a scenario runs: the [`ScriptedOperator`] seeing the arm
+/// through `live`; it sets `stop` (when given) once it has played its
+/// script and [`SCRIPT_TAIL_S`], counts its recoveries into `recoveries`,
+/// and sends nothing during the dropout. Called with the seconds since the
+/// operator started. Not real-time.
+pub(crate) fn demo_operator(
+    script: OperatorScript,
+    live: std::sync::Arc<crate::operator::live::LiveView>,
+    stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
+    recoveries: std::sync::Arc<std::sync::atomic::AtomicU32>,
+    dropout: Option<(f64, f64)>,
+) -> impl FnMut(f64) -> Option<(Transform, bool, bool, bool)> + Send {
+    let end_s = script.duration_s() + SCRIPT_TAIL_S;
+    let mut op = ScriptedOperator::new(script);
+    move |t_s: f64| {
+        let seen = live.supervisor().zip(live.world_t_tip());
+        let out = op.next(t_s, seen);
+        recoveries.store(op.recoveries(), std::sync::atomic::Ordering::Relaxed);
+        if op.script_time_s() >= end_s {
+            if let Some(s) = &stop {
+                s.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+        }
+        match dropout {
+            Some((from, len)) if t_s >= from && t_s < from + len => None,
+            _ => Some(out),
+        }
+    }
 }
 
 /// The FR3 model the demo runs.
@@ -298,7 +496,12 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
     forward_kinematics(model, &q0, &mut kin);
     let start = kin.world_t_tip;
     let script = OperatorScript::pick_and_place(start);
-    let duration = cfg.duration_s.unwrap_or(script.duration_s() + 0.5);
+    // The default: until the operator has played its script (its
+    // recoveries may take up to RECOVERY_ALLOWANCE_S more); a given
+    // duration is wall-clock.
+    let stop = cfg.duration_s.is_none().then(|| std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false)));
+    let duration = cfg.duration_s.unwrap_or(script.duration_s() + SCRIPT_TAIL_S + RECOVERY_ALLOWANCE_S);
+    let recoveries = std::sync::Arc::new(std::sync::atomic::AtomicU32::new(0));
     std::fs::create_dir_all(&cfg.out).map_err(|e| format!("{}: {e}", cfg.out.display()))?;
     let file = cfg.out.join(format!("scenario_{}.mcap", sc.name().to_lowercase()));
     let mut core = CoreConfig::default();
@@ -325,7 +528,7 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
         watchdog_stall_periods: 1000,
         operator_hz: 90.0,
         perception_hz: 30.0,
-        stop: None,
+        stop: stop.clone(),
         operator_link: None,
         live: None,
         reseed: cfg.reseed.map(crate::reseed::ReseedWorkerConfig::new),
@@ -333,15 +536,36 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
     let mut session = session;
     let link = match cfg.operator_link.as_deref() {
         Some(transport) => {
-            let l = DemoLink::start(transport, model, OperatorScript::pick_and_place(start), duration)?;
+            let live = std::sync::Arc::new(crate::operator::live::LiveView::new(model.clone()));
+            let op = demo_operator(
+                OperatorScript::pick_and_place(start),
+                live.clone(),
+                stop.clone(),
+                recoveries.clone(),
+                cfg.operator_dropout,
+            );
+            let l = DemoLink::start(transport, live, Box::new(op), duration, stop.clone())?;
             session.operator_link = Some(l.endpoints.link.clone());
             session.live = Some(l.live.clone());
             Some(l)
         }
         None => None,
     };
-    let op_script = OperatorScript::pick_and_place(start);
-    let operator = Box::new(move |t: f64| Some(op_script.at(t)));
+    // In-process: the operator sees the arm through its own live view.
+    let operator: crate::runtime::OperatorScript = match &session.live {
+        Some(_) => Box::new(|_: f64| None), // the link's sender drives the operator
+        None => {
+            let live = std::sync::Arc::new(crate::operator::live::LiveView::new(model.clone()));
+            session.live = Some(live.clone());
+            Box::new(demo_operator(
+                OperatorScript::pick_and_place(start),
+                live,
+                stop.clone(),
+                recoveries.clone(),
+                cfg.operator_dropout,
+            ))
+        }
+    };
     let obstacles: ObstacleScript = match &cfg.perception {
         Some(make) => make(sc, model),
         None => Box::new(move |t: f64, _: &RobotState| Some(scene_truth(sc, t))),
@@ -445,6 +669,7 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
         recording: file.display().to_string(),
         plots: plots.iter().map(|p| p.display().to_string()).collect(),
         operator_link,
+        operator_recoveries: recoveries.load(std::sync::atomic::Ordering::Relaxed),
         reseed: cfg.reseed.map(|_| rep.reseed),
         reseed_worker: rep.reseed_worker.clone(),
     })
@@ -460,11 +685,16 @@ struct DemoLink {
 }
 
 impl DemoLink {
-    fn start(transport: &str, model: &RobotModel, script: OperatorScript, duration_s: f64) -> Result<Self, String> {
+    fn start(
+        transport: &str,
+        live: std::sync::Arc<crate::operator::live::LiveView>,
+        mut operator: crate::runtime::OperatorScript,
+        duration_s: f64,
+        stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
+    ) -> Result<Self, String> {
         use crate::operator::link::LinkConfig;
         use crate::operator::mapping::{MappingConfig, MappingMode};
         use crate::operator::message::{to_json, Buttons};
-        let live = std::sync::Arc::new(crate::operator::live::LiveView::new(model.clone()));
         let ep = crate::operator::EndpointConfig {
             zmq: (transport == "zmq").then(|| "tcp://127.0.0.1:*".to_string()),
             http: (transport == "websocket").then(|| "127.0.0.1:0".parse().expect("an address")),
@@ -505,8 +735,13 @@ impl DemoLink {
             }
             let t0 = std::time::Instant::now();
             let (mut seq, mut gripper) = (0u64, false);
-            while t0.elapsed().as_secs_f64() < duration_s {
-                let (target, deadman, clutch, closed) = script.at(t0.elapsed().as_secs_f64());
+            let stopped = || stop.as_ref().is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed));
+            while t0.elapsed().as_secs_f64() < duration_s && !stopped() {
+                let Some((target, deadman, clutch, closed)) = operator(t0.elapsed().as_secs_f64()) else {
+                    // Dropped: nothing is sent this time.
+                    std::thread::sleep(std::time::Duration::from_micros(11_111));
+                    continue;
+                };
                 seq += 1;
                 // The button is a press: one message with it down toggles the gripper.
                 let press = closed != gripper;
@@ -570,4 +805,135 @@ pub fn table(results: &[ScenarioResult]) -> String {
 /// Where the demo writes by default.
 pub fn default_out() -> PathBuf {
     Path::new("out").join("demo")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DT: f64 = 1.0 / 90.0;
+
+    fn operator() -> (ScriptedOperator, OperatorScript) {
+        let mut q0 = [0.0; MAX_JOINTS];
+        q0[..7].copy_from_slice(&READY_Q);
+        let model = demo_model().unwrap();
+        let mut kin = Kinematics::new();
+        forward_kinematics(&model, &q0, &mut kin);
+        let start = kin.world_t_tip;
+        (ScriptedOperator::new(OperatorScript::pick_and_place(start)), OperatorScript::pick_and_place(start))
+    }
+
+    fn same(a: &(Transform, bool, bool, bool), b: &(Transform, bool, bool, bool)) -> bool {
+        (a.0.pos - b.0.pos).norm() < 1e-12 && (a.0.rot - b.0.rot).norm() < 1e-12 && (a.1, a.2, a.3) == (b.1, b.2, b.3)
+    }
+
+    #[test]
+    fn an_operator_that_is_followed_plays_its_script_and_its_own_pause_is_no_recovery() {
+        let (mut op, script) = operator();
+        let mut t = 0.0;
+        while t < script.duration_s() + 0.2 {
+            let expect = script.at(t);
+            // The arm follows whenever the deadman is held, holds when it is not (the 1 s pause).
+            let state = if expect.1 { 1 } else { 2 };
+            let got = op.next(t, Some((state, expect.0)));
+            assert!(same(&got, &expect), "t {t}: {got:?} vs {expect:?}");
+            t += DT;
+        }
+        assert_eq!(op.recoveries(), 0);
+        assert!(op.finished());
+    }
+
+    #[test]
+    fn an_unasked_hold_is_recovered_at_the_arm_and_the_script_goes_on_from_where_it_stopped() {
+        let (mut op, script) = operator();
+        let mut t = 0.0;
+        // Tracking into the approach.
+        while t < 2.0 {
+            let e = script.at(t);
+            op.next(t, Some((1, e.0)));
+            t += DT;
+        }
+        // The arm holds (SUP-02) a little off the script's pose.
+        let mut arm = script.at(op.script_time_s()).0;
+        arm.pos += Vec3::new(0.004, -0.003, 0.002);
+        let first = op.next(t, Some((2, arm)));
+        let frozen = op.script_time_s();
+        assert_eq!(op.recoveries(), 1);
+        assert!(!first.1, "the deadman is released at once");
+        assert!((first.0.pos - arm.pos).norm() < 1e-12, "the hand goes to the arm");
+        // Released for RECOVERY_RELEASE_S, then pressed, at the arm, with the clock stopped.
+        let t_hold = t;
+        let mut pressed_at = None;
+        while pressed_at.is_none() {
+            t += DT;
+            let o = op.next(t, Some((2, arm)));
+            assert!((o.0.pos - arm.pos).norm() < 1e-12);
+            if o.1 {
+                pressed_at = Some(t);
+            }
+            assert!(t - t_hold < RECOVERY_RELEASE_S + 2.0 * DT, "pressed again in time");
+        }
+        assert!(pressed_at.unwrap() - t_hold >= RECOVERY_RELEASE_S - 1e-9);
+        assert!((op.script_time_s() - frozen).abs() < 1e-12, "the script waits");
+        // Not tracking for RECOVERY_RETRY_S: the operator tries the release again.
+        let t_press = pressed_at.unwrap();
+        let mut released_again = false;
+        while t < t_press + RECOVERY_RETRY_S + 2.0 * DT {
+            t += DT;
+            released_again |= !op.next(t, Some((2, arm))).1;
+        }
+        assert!(released_again, "a retry after RECOVERY_RETRY_S");
+        assert_eq!(op.recoveries(), 1, "a retry is the same recovery");
+        // Pressed again, then the arm tracks: the hand blends back onto the script.
+        let mut o = op.next(t, Some((2, arm)));
+        while !o.1 {
+            t += DT;
+            o = op.next(t, Some((2, arm)));
+        }
+        let t_track = t + DT;
+        let goal = script.at(frozen);
+        let mut prev = arm.pos;
+        let mut t2 = t_track;
+        while t2 < t_track + RECOVERY_BLEND_S - DT {
+            let o = op.next(t2, Some((1, arm)));
+            assert!(o.1, "deadman held in the blend");
+            let d_goal = (o.0.pos - goal.0.pos).norm();
+            assert!(d_goal <= (prev - goal.0.pos).norm() + 1e-12, "moves toward the script");
+            prev = o.0.pos;
+            t2 += DT;
+        }
+        assert!((op.script_time_s() - frozen).abs() < 1e-12, "the clock waits through the blend");
+        // Back on the script where it stopped, and the clock runs on.
+        t2 += 2.0 * DT;
+        let o = op.next(t2, Some((1, arm)));
+        assert!(same(&o, &script.at(frozen)), "{o:?}");
+        let o = op.next(t2 + DT, Some((1, arm)));
+        assert!(same(&o, &script.at(frozen + DT)), "{o:?}");
+        // It finishes as much later as the recovery took.
+        let lost = t2 - t_hold;
+        assert!(!op.finished());
+        let mut t3 = t2 + DT;
+        while !op.finished() {
+            t3 += DT;
+            let e = script.at(op.script_time_s() + DT);
+            op.next(t3, Some((1, e.0)));
+        }
+        assert!((t3 - script.duration_s() - lost).abs() < 3.0 * DT, "{t3} vs {} + {lost}", script.duration_s());
+    }
+
+    #[test]
+    fn no_recovery_from_safe_posture_or_without_a_view_of_the_arm() {
+        let (mut op, script) = operator();
+        let mut t = 0.0;
+        while t < 2.0 {
+            op.next(t, Some((1, script.at(t).0)));
+            t += DT;
+        }
+        for seen in [Some((3, script.at(t).0)), None] {
+            let o = op.next(t, seen);
+            assert!(same(&o, &script.at(op.script_time_s())));
+            t += DT;
+        }
+        assert_eq!(op.recoveries(), 0);
+    }
 }

@@ -4,7 +4,9 @@
 //! `{"scenarios": [{"name", "latency_us": {"min", "avg", "p99", "p999", "max"},
 //! "tracking_rmse_m", "min_clearance_m", "collisions", "deadline_misses", ...,
 //! "reseed": {"requests", "suggestions", "accepted_gpu", "accepted_cpu", "rejected"} | null,
-//! "reseed_worker": {"backend", "adapter", "solved", "published", ...} | null}]}`.
+//! "reseed_worker": {"backend", "adapter", "solved", "published", ...} | null,
+//! "operator_recoveries"}]}` (`operator_recoveries`: holds the simulated
+//! operator did not ask for and re-engaged from, `crate::demo::ScriptedOperator`).
 //! Writes an MCAP per scenario and SVG plots into `--out DIR`.
 
 use super::CliError;
@@ -41,6 +43,27 @@ pub struct DemoArgs {
     /// `gpu`, `cpu` or `off` (default; the demo as without it).
     #[arg(long, default_value = "off")]
     reseed: String,
+    /// Lose the operator's messages for LENGTH_S seconds from START_S
+    /// seconds after it starts (`START_S:LENGTH_S`, e.g. `5:0.3`): the
+    /// supervisor holds (SUP-02) and the simulated operator re-engages at the
+    /// arm and carries on.
+    #[arg(long, value_name = "START_S:LENGTH_S")]
+    operator_dropout: Option<String>,
+}
+
+/// Parses `--operator-dropout START_S:LENGTH_S`.
+fn parse_dropout(v: &str) -> Result<(f64, f64), String> {
+    let bad = |why: &str| format!("--operator-dropout: '{v}' {why} (expected START_S:LENGTH_S, e.g. 5:0.3)");
+    let (a, b) = v.split_once(':').ok_or_else(|| bad("has no ':'"))?;
+    let start: f64 = a.trim().parse().map_err(|_| bad("has a start that is not a number"))?;
+    let len: f64 = b.trim().parse().map_err(|_| bad("has a length that is not a number"))?;
+    if !(start.is_finite() && (0.0..=3600.0).contains(&start)) {
+        return Err(bad("has a start outside [0, 3600] s"));
+    }
+    if !(len.is_finite() && len > 0.0 && len <= 60.0) {
+        return Err(bad("has a length outside (0, 60] s"));
+    }
+    Ok((start, len))
 }
 
 /// Run `teleop demo`.
@@ -72,6 +95,7 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
         "cpu" => Some(BackendChoice::Cpu),
         other => return Err(CliError::usage(format!("--reseed: '{other}' (expected auto, gpu, cpu or off)"))),
     };
+    let operator_dropout = args.operator_dropout.as_deref().map(parse_dropout).transpose().map_err(CliError::usage)?;
     let model = demo_model().map_err(CliError::runtime)?;
     let perception = if args.ground_truth { None } else { crate::demo_perception::factory() };
     let cfg = DemoConfig {
@@ -82,6 +106,7 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
         operator_link: args.operator_link.clone(),
         horizon_knots: args.horizon,
         reseed,
+        operator_dropout,
     };
     if let Some(t) = &args.operator_link {
         if t != "zmq" && t != "websocket" {
@@ -103,4 +128,19 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_dropout;
+
+    #[test]
+    fn dropout_values_parse_and_bad_ones_name_the_flag() {
+        assert_eq!(parse_dropout("5:0.3"), Ok((5.0, 0.3)));
+        assert_eq!(parse_dropout(" 0 : 1 "), Ok((0.0, 1.0)));
+        for bad in ["5", "x:1", "5:y", "5:0", "5:-1", "-1:1", "nan:1", "5:inf", "5:61"] {
+            let e = parse_dropout(bad).unwrap_err();
+            assert!(e.starts_with("--operator-dropout: '") && e.contains(bad), "{bad}: {e}");
+        }
+    }
 }

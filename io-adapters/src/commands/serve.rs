@@ -463,12 +463,19 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     let mut kin = Kinematics::new();
     forward_kinematics(&model, &q0, &mut kin);
     let start = kin.world_t_tip;
-    let operator: OpScript = match cfg.operator.source.as_deref() {
-        Some("scripted") => {
-            let s = OperatorScript::pick_and_place(start);
-            Box::new(move |t: f64| Some(s.at(t)))
-        }
-        _ => Box::new(|_| None),
+    // The scripted operator sees the arm (it re-engages after a hold it did
+    // not ask for, like a person: crate::demo::ScriptedOperator).
+    let scripted_live =
+        (cfg.operator.source.as_deref() == Some("scripted")).then(|| Arc::new(LiveView::new(model.clone())));
+    let operator: OpScript = match &scripted_live {
+        Some(live) => Box::new(crate::demo::demo_operator(
+            OperatorScript::pick_and_place(start),
+            live.clone(),
+            None,
+            Arc::new(std::sync::atomic::AtomicU32::new(0)),
+            None,
+        )),
+        None => Box::new(|_| None),
     };
     let scenario = match cfg.perception.scenario.as_deref() {
         Some("b") => Scenario::B,
@@ -521,7 +528,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         perception_hz: 30.0,
         stop: Some(stop),
         operator_link: live_endpoints.as_ref().map(|(e, _)| e.link.clone()),
-        live: live_endpoints.as_ref().map(|(_, l)| l.clone()),
+        live: live_endpoints.as_ref().map(|(_, l)| l.clone()).or(scripted_live),
         reseed: cfg.reseed.worker().map_err(CliError::usage)?,
     };
     eprintln!("teleop serve: running ({}; SIGINT/SIGTERM stops)", loaded.robot_name);
