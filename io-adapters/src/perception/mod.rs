@@ -21,7 +21,10 @@
 //! 4. **fits** one conservative primitive per cluster (the smallest of an
 //!    oriented box, a sphere and a capsule covering the cluster's voxel cubes),
 //!    splitting a cluster whose cover would touch the robot, and **tracks**
-//!    clusters across calls for a stable id and a velocity (`fit` time).
+//!    clusters across calls for a stable id and a velocity (`fit` time);
+//! 5. **steadies** the box of a still track (its faces move in slowly, out at
+//!    once; it always contains the newest fit), so the arm does not shake
+//!    with the fit's flicker (`hold`).
 //!
 //! See `docs/perception.md` for the parameters, the file formats and the
 //! covering guarantee.
@@ -30,6 +33,7 @@ pub mod camera;
 mod cluster;
 mod fit;
 pub mod frames_dir;
+mod hold;
 pub mod mcap_input;
 mod self_filter;
 pub mod sim;
@@ -44,6 +48,7 @@ pub use track::TrackerConfig;
 use camera::CameraCache;
 use cluster::{GridDbscan, NOISE};
 use fit::Fitter;
+use hold::StaticHold;
 use rt_core::geometry::Primitive;
 use rt_core::math::Vec3;
 use rt_core::model::RobotModel;
@@ -114,6 +119,15 @@ pub struct PerceptionConfig {
     pub max_split_depth: u32,
     /// Track matching and velocity filtering.
     pub tracker: TrackerConfig,
+    /// A track slower than this whose cluster is one box gets a steadied
+    /// box (`hold`: the faces move in at most `static_hold_shrink_mps`,
+    /// out at once), m/s (default 0.05; 0: off).
+    pub static_hold_speed_mps: f64,
+    /// How fast a steadied box's faces may move in, m/s (default 0.02).
+    pub static_hold_shrink_mps: f64,
+    /// A steadied box starts again from the newest fit when it would exceed
+    /// this many times the fit's volume (default 2).
+    pub static_hold_max_growth: f64,
 }
 
 impl Default for PerceptionConfig {
@@ -145,6 +159,9 @@ impl PerceptionConfig {
             max_obstacles: MAX_OBSTACLES - 1,
             max_split_depth: 6,
             tracker: TrackerConfig::default(),
+            static_hold_speed_mps: 0.05,
+            static_hold_shrink_mps: 0.02,
+            static_hold_max_growth: 2.0,
         }
     }
 
@@ -188,6 +205,9 @@ impl PerceptionConfig {
             ("forget_after_s", self.forget_after_s, 0.0),
             ("min_depth_m", self.min_depth_m, 0.0),
             ("robot_clearance_m", self.robot_clearance_m, 0.0),
+            ("static_hold_speed_mps", self.static_hold_speed_mps, 0.0),
+            ("static_hold_shrink_mps", self.static_hold_shrink_mps, 1e-6),
+            ("static_hold_max_growth", self.static_hold_max_growth, 1.0),
         ];
         for (what, v, lo) in checks {
             if !(v.is_finite() && v >= lo) {
@@ -342,6 +362,7 @@ pub struct PerceptionPipeline {
     dbscan: GridDbscan,
     fitter: Fitter,
     tracker: Tracker,
+    hold: StaticHold,
     spheres: WorldSpheres,
     depth: Vec<f32>,
     occupied: Vec<u32>,
@@ -385,6 +406,7 @@ impl PerceptionPipeline {
         let max_pixels = config.cameras.iter().map(|c| c.pixels()).max().unwrap_or(0);
         Ok(Self {
             tracker: Tracker::new(config.tracker),
+            hold: StaticHold::default(),
             model: model.clone(),
             caches,
             tsdf,
@@ -418,6 +440,7 @@ impl PerceptionPipeline {
     pub fn reset(&mut self) {
         self.tsdf.reset();
         self.tracker.reset();
+        self.hold.reset();
         self.decay_mark_ns = None;
     }
 
@@ -558,6 +581,7 @@ impl PerceptionPipeline {
         self.tracker.update(stamp, &self.centroids, &mut self.ids, &mut self.velocities);
         let inflate = cfg.voxel_half_diagonal();
         self.found.clear();
+        self.hold.begin();
         for c in 0..n_clusters {
             let (a, b) = (self.cluster_start[c], self.cluster_start[c + 1]);
             self.pieces.clear();
@@ -572,11 +596,26 @@ impl PerceptionPipeline {
             );
             stats.unclear_pieces += unclear;
             stats.split_primitives += self.pieces.len().saturating_sub(1);
+            // A still object's box, steadied (it still contains the newest fit).
+            if let ([Primitive::Box(b)], true) =
+                (&mut self.pieces[..], self.velocities[c].norm() < cfg.static_hold_speed_mps)
+            {
+                let (spheres, clearance) = (&self.spheres, cfg.robot_clearance_m);
+                *b = self.hold.apply(
+                    self.ids[c],
+                    stamp,
+                    b,
+                    cfg.static_hold_shrink_mps,
+                    cfg.static_hold_max_growth,
+                    |h| spheres.min_distance(&Primitive::Box(*h)) > clearance,
+                );
+            }
             for p in &self.pieces {
                 let o = Obstacle { id: self.ids[c], primitive: *p, velocity: self.velocities[c] };
                 self.found.push((self.spheres.min_distance(p), o));
             }
         }
+        self.hold.end();
         if self.found.len() > cfg.max_obstacles {
             self.found.sort_by(|a, b| a.0.total_cmp(&b.0));
             stats.over_capacity = self.found.len() - cfg.max_obstacles;
