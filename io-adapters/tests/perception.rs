@@ -21,7 +21,7 @@ use io_adapters::perception::{
 };
 use io_adapters::robot_description::{load_builtin, BuiltinRobot, CollisionSource, LoadOptions};
 use rt_core::geometry::{Box3, Primitive, Sphere};
-use rt_core::math::{rot_from_axis_angle, Vec3};
+use rt_core::math::{rot_from_axis_angle, Mat3, Vec3};
 use rt_core::model::{JointVector, RobotModel};
 use std::f64::consts::PI;
 
@@ -280,6 +280,73 @@ fn noisy_depth_with_dropouts_still_covers_the_measured_points() {
     let noise = NoiseModel { sigma_m: 0.001, sigma_per_m2: 0.002, dropout: 0.02, seed: 3 };
     let (cfg, out, views) = run_static(&cams, &scene, &q, 0.01, 5, Some(noise));
     check_static(&cfg, &out, &views, &scene, &q, "noisy, 4 cameras, 0.01 m");
+}
+
+/// The largest displacement of a box corner between two boxes (corners in order).
+fn corner_shift(a: &Box3, b: &Box3) -> f64 {
+    let corner = |x: &Box3, k: usize| {
+        let s = Vec3::new(
+            if k & 1 == 0 { -1.0 } else { 1.0 },
+            if k & 2 == 0 { -1.0 } else { 1.0 },
+            if k & 4 == 0 { -1.0 } else { 1.0 },
+        );
+        x.center + x.rot * s.component_mul(&x.half_extents)
+    };
+    // The boxes' axes may be labelled differently: compare each corner of `a`
+    // with the nearest corner of `b`.
+    (0..8)
+        .map(|i| (0..8).map(|j| (corner(a, i) - corner(b, j)).norm()).fold(f64::INFINITY, f64::min))
+        .fold(0.0, f64::max)
+}
+
+/// Scenario B's wall, seen like the demo sees it (4 cameras, 320 x 240, 2 cm
+/// voxels, depth noise), the arm at rest beside it: `hold` on or off; the
+/// largest per-update corner shift of its box after the first 10 updates.
+fn wall_steadiness(hold: bool) -> f64 {
+    let model = fr3();
+    let wall =
+        Box3 { center: Vec3::new(0.5, 0.0, 0.09), half_extents: Vec3::new(0.1, 0.03, 0.09), rot: Mat3::identity() };
+    let scene = SimScene { table_height: Some(0.0), objects: vec![SimObject::fixed(Shape::Box(wall))] };
+    let q = qv(READY);
+    let cams = cameras(4, 320, 240);
+    let mut cfg = PerceptionConfig::new(cams.clone(), 0.02);
+    if !hold {
+        cfg.static_hold_speed_mps = 0.0;
+    }
+    let mut p = PerceptionPipeline::new(cfg.clone(), &model).unwrap();
+    let hist = RobotStateHistory::at_rest(&q);
+    let (mut prev, mut worst) = (None::<Box3>, 0.0f64);
+    for k in 0..60u64 {
+        let noise = NoiseModel { seed: k, ..NoiseModel::default() };
+        let views = render_all(&cams, &scene, k as f64 / 30.0, &q, &model, Some(noise));
+        let out = p.process(&frames(&views, k * FRAME_NS), &hist).unwrap();
+        let boxes: Vec<Box3> = out
+            .obstacles
+            .as_slice()
+            .iter()
+            .filter_map(|o| if let Primitive::Box(b) = o.primitive { Some(b) } else { None })
+            .collect();
+        assert_eq!(out.obstacles.len(), 1, "update {k}: {:#?}", out.obstacles.as_slice());
+        let Some(b) = boxes.first().copied() else { panic!("update {k}: the wall is not a box: {:?}", out.obstacles) };
+        // Always covering (the measured points inside the reported box).
+        let (checked, missed) =
+            check_cover(&out, &cfg.cameras, &views, &cfg, &model, &q, &[out.obstacles.as_slice()[0].id]);
+        assert!(checked > 100 && missed == 0, "update {k}: {missed} of {checked} points outside");
+        if let (Some(a), true) = (prev, k >= 10) {
+            worst = worst.max(corner_shift(&a, &b));
+        }
+        prev = Some(b);
+    }
+    worst
+}
+
+#[test]
+fn a_still_box_is_steady_under_depth_noise_and_still_covered() {
+    let held = wall_steadiness(true);
+    let raw = wall_steadiness(false);
+    println!("scenario B's wall, largest per-update corner shift: held {:.1} mm, raw {:.1} mm", held * 1e3, raw * 1e3);
+    assert!(held <= 0.005, "held {held}");
+    assert!(held <= raw, "held {held} raw {raw}");
 }
 
 /// Configurations with the arm among the objects; the objects sit close to

@@ -78,7 +78,7 @@ pub(crate) struct Fitter {
 
 impl Fitter {
     /// The box over `points` with axes `rot` (columns), and its volume.
-    fn box_with_axes(points: &[Vec3], rot: &Mat3, inflate: f64) -> (Box3, f64) {
+    pub(crate) fn box_with_axes(points: &[Vec3], rot: &Mat3, inflate: f64) -> (Box3, f64) {
         let (a0, a1, a2) = (rot.column(0).into_owned(), rot.column(1).into_owned(), rot.column(2).into_owned());
         let mut lo = [f64::INFINITY; 3];
         let mut hi = [f64::NEG_INFINITY; 3];

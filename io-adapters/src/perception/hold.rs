@@ -8,10 +8,11 @@
 //! Here each still track (speed below `static_hold_speed_mps`) whose
 //! cluster is one box keeps a held box in the frame of its first fit: every
 //! update the held faces may move in by at most `static_hold_shrink_mps`
-//! times the elapsed time, and out as far as the new fit reaches (the new
-//! box's corners in the held frame). So the output always contains the
-//! newest fit (the covering guarantee holds), it follows growth at once,
-//! and it lets go of flicker slowly. The hold starts again from the new fit
+//! times the elapsed time, and out as far as the cluster now reaches (the
+//! box of its voxel cubes in the held frame, so a new fit at another yaw
+//! step does not move the frame). So the output covers every voxel cube of
+//! the cluster, as the fit does (the covering guarantee holds), it follows
+//! growth at once, and it lets go of flicker slowly. The hold starts again from the new fit
 //! when the union would exceed `static_hold_max_growth` times the new box's
 //! volume (the object turned or changed), when it would come within the
 //! robot clearance of the arm, and when the track moves, splits or is lost.
@@ -72,13 +73,16 @@ impl StaticHold {
     }
 
     /// The box to report for track `id`, whose newest fit is `new` at
-    /// `stamp_ns`; `clear(b)` says whether `b` keeps the robot clearance.
-    /// The result contains `new`.
+    /// `stamp_ns`; `in_frame(rot)` is the box with axes `rot` over what
+    /// `new` covers (the cluster's voxel cubes); `clear(b)` says whether `b`
+    /// keeps the robot clearance. The result contains `in_frame` of its axes.
+    #[allow(clippy::too_many_arguments)]
     pub fn apply(
         &mut self,
         id: u32,
         stamp_ns: u64,
         new: &Box3,
+        in_frame: impl Fn(&Mat3) -> Box3,
         shrink_mps: f64,
         max_growth: f64,
         clear: impl Fn(&Box3) -> bool,
@@ -101,7 +105,7 @@ impl StaticHold {
         h.seen = true;
         let dt = stamp_ns.saturating_sub(h.stamp_ns) as f64 * 1e-9;
         let s = Vec3::repeat(shrink_mps * dt);
-        let (lo_new, hi_new) = extent_in(&h.rot, new);
+        let (lo_new, hi_new) = extent_in(&h.rot, &in_frame(&h.rot));
         let lo = lo_new.inf(&(h.lo + s));
         let hi = hi_new.sup(&(h.hi - s));
         let b = to_box(&h.rot, &lo, &hi);
@@ -145,6 +149,12 @@ mod tests {
         }
     }
 
+    /// The box with axes `rot` over the corners of `b`.
+    fn corners_in(rot: &Mat3, b: &Box3) -> Box3 {
+        let (lo, hi) = extent_in(rot, b);
+        to_box(rot, &lo, &hi)
+    }
+
     /// Whether every corner of `inner` lies in `outer` (to 1e-9 m).
     fn contains(outer: &Box3, inner: &Box3) -> bool {
         let (lo, hi) = extent_in(&outer.rot, inner);
@@ -161,7 +171,7 @@ mod tests {
             // The fit flickers: a voxel on the near face, the yaw in 5° steps.
             let new = wall(if k % 3 == 0 { 5f64.to_radians() } else { 0.0 }, if k % 2 == 0 { 0.047 } else { 0.067 });
             h.begin();
-            let out = h.apply(1, k * 33_333_333, &new, 0.02, 2.0, |_| true);
+            let out = h.apply(1, k * 33_333_333, &new, |r| corners_in(r, &new), 0.02, 2.0, |_| true);
             h.end();
             assert!(contains(&out, &new), "k {k}: {out:?} does not contain {new:?}");
             if let Some(p) = prev {
@@ -181,34 +191,34 @@ mod tests {
     #[test]
     fn growth_is_followed_at_once_and_shrinking_is_rate_limited() {
         let mut h = StaticHold::default();
-        h.apply(1, 0, &wall(0.0, 0.05), 0.02, 2.0, |_| true);
+        h.apply(1, 0, &wall(0.0, 0.05), |r| corners_in(r, &wall(0.0, 0.05)), 0.02, 2.0, |_| true);
         let grown = wall(0.0, 0.07);
-        let out = h.apply(1, 33_000_000, &grown, 0.02, 2.0, |_| true);
+        let out = h.apply(1, 33_000_000, &grown, |r| corners_in(r, &grown), 0.02, 2.0, |_| true);
         assert!((out.half_extents.y - 0.07).abs() < 1e-12);
         // Back to 5 cm: each face moves in by at most 0.02 m/s * 0.1 s.
-        let out = h.apply(1, 133_000_000, &wall(0.0, 0.05), 0.02, 2.0, |_| true);
+        let out = h.apply(1, 133_000_000, &wall(0.0, 0.05), |r| corners_in(r, &wall(0.0, 0.05)), 0.02, 2.0, |_| true);
         assert!((out.half_extents.y - (0.07 - 0.002)).abs() < 1e-9, "{out:?}");
         // After long enough it is the fit again.
-        let out = h.apply(1, 5_000_000_000, &wall(0.0, 0.05), 0.02, 2.0, |_| true);
+        let out = h.apply(1, 5_000_000_000, &wall(0.0, 0.05), |r| corners_in(r, &wall(0.0, 0.05)), 0.02, 2.0, |_| true);
         assert!((out.half_extents - Vec3::new(0.12, 0.05, 0.1)).norm() < 1e-9, "{out:?}");
     }
 
     #[test]
     fn the_hold_restarts_when_too_big_or_not_clear_and_lost_tracks_go() {
         let mut h = StaticHold::default();
-        h.apply(1, 0, &wall(0.0, 0.05), 0.02, 2.0, |_| true);
+        h.apply(1, 0, &wall(0.0, 0.05), |r| corners_in(r, &wall(0.0, 0.05)), 0.02, 2.0, |_| true);
         // Turned by 45°: the union in the old frame would be far bigger than the box.
         let turned = wall(45f64.to_radians(), 0.05);
-        let out = h.apply(1, 33_000_000, &turned, 0.02, 2.0, |_| true);
+        let out = h.apply(1, 33_000_000, &turned, |r| corners_in(r, &turned), 0.02, 2.0, |_| true);
         assert_eq!(out, turned);
         // The union would touch the arm: the new fit is reported.
         let smaller = wall(45f64.to_radians(), 0.03);
-        let out = h.apply(1, 66_000_000, &smaller, 0.02, 2.0, |b| b.half_extents.y < 0.04);
+        let out = h.apply(1, 66_000_000, &smaller, |r| corners_in(r, &smaller), 0.02, 2.0, |b| b.half_extents.y < 0.04);
         assert_eq!(out, smaller);
         // Not held in a round: forgotten, the next fit starts a new hold.
         h.begin();
         h.end();
-        let out = h.apply(1, 99_000_000, &wall(0.0, 0.02), 0.02, 2.0, |_| true);
+        let out = h.apply(1, 99_000_000, &wall(0.0, 0.02), |r| corners_in(r, &wall(0.0, 0.02)), 0.02, 2.0, |_| true);
         assert_eq!(out, wall(0.0, 0.02));
     }
 }

@@ -583,11 +583,11 @@ impl PerceptionPipeline {
         self.found.clear();
         self.hold.begin();
         for c in 0..n_clusters {
-            let (a, b) = (self.cluster_start[c], self.cluster_start[c + 1]);
+            let (a, b_end) = (self.cluster_start[c], self.cluster_start[c + 1]);
             self.pieces.clear();
             let unclear = fit_clear(
                 &mut self.fitter,
-                &mut self.cluster_pts[a..b],
+                &mut self.cluster_pts[a..b_end],
                 inflate,
                 &self.spheres,
                 cfg.robot_clearance_m,
@@ -601,10 +601,12 @@ impl PerceptionPipeline {
                 (&mut self.pieces[..], self.velocities[c].norm() < cfg.static_hold_speed_mps)
             {
                 let (spheres, clearance) = (&self.spheres, cfg.robot_clearance_m);
+                let pts = &self.cluster_pts[a..b_end];
                 *b = self.hold.apply(
                     self.ids[c],
                     stamp,
                     b,
+                    |rot| Fitter::box_with_axes(pts, rot, inflate).0,
                     cfg.static_hold_shrink_mps,
                     cfg.static_hold_max_growth,
                     |h| spheres.min_distance(&Primitive::Box(*h)) > clearance,
