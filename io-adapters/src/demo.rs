@@ -205,10 +205,8 @@ pub struct ScriptedOperator {
     recoveries: u32,
 }
 
-/// `SupervisorState::Tracking as u8`.
-const TRACKING: u8 = 1;
-/// `SupervisorState::Hold as u8`.
-const HOLD: u8 = 2;
+const TRACKING: u8 = rt_core::supervisor::SupervisorState::Tracking as u8;
+const HOLD: u8 = rt_core::supervisor::SupervisorState::Hold as u8;
 
 impl ScriptedOperator {
     /// The operator playing `script` from its start.
@@ -254,7 +252,7 @@ impl ScriptedOperator {
                     // A hold the operator did not ask for.
                     self.recoveries += 1;
                     self.engaged = false;
-                    self.anchor = Transform::new(t.rot, t.pos);
+                    self.anchor = t;
                     self.recovery = Recovery::Release { until_s: wall_s + RECOVERY_RELEASE_S };
                     return (self.anchor, false, false, gripper);
                 }
