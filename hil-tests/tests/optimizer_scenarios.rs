@@ -55,6 +55,36 @@ fn tracks_a_moving_target_without_obstacles() {
     }
 }
 
+/// Down to a place pose 9 cm above the table (the demo's), the table a
+/// half-space: the hand's spheres end within the collision influence
+/// distance but clear of the margin, so nothing is in the way and the pose
+/// must be tracked as exactly as in free space.
+#[test]
+fn tracks_a_place_pose_near_the_table_exactly() {
+    let m = fr3();
+    let q0 = ready();
+    let start = tip_pose(&m, &q0);
+    let place = Vec3::new(0.50, 0.25, 0.09);
+    let target = move |t: f64| {
+        let s = (t / 2.5).clamp(0.0, 1.0);
+        let a = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s);
+        Transform::new(start.rot, start.pos + (place - start.pos) * a)
+    };
+    let table = Primitive::HalfSpace(rt_core::geometry::HalfSpace { normal: Vec3::z(), offset: 0.0 });
+    let obstacles = move |_t: f64| buffer(&[(0, table, Vec3::zeros())]);
+    let sc = Scenario { q0, duration_s: 5.0, target: &target, obstacles: &obstacles };
+    for (name, cfg) in modes() {
+        let tr = run(&m, cfg, ShapingConfig::default(), &sc);
+        assert_limits(&m, &tr, &q0);
+        let pe = tr.max_pos_err(4.0, 5.0);
+        let min_c = tr.min_clearance();
+        eprintln!("{name}: at the place pose: error {:.4} mm, min clearance {:.1} mm", pe * 1e3, min_c * 1e3);
+        assert!(min_c < cfg.collision_influence_m, "{name}: the table is not within the influence ({min_c})");
+        assert!(min_c >= cfg.collision_margin_m - 0.001, "{name}: clearance {min_c}");
+        assert!(pe < 0.5e-3, "{name}: error {pe} at a pose clear of the table");
+    }
+}
+
 fn buffer(obs: &[(u32, Primitive, Vec3)]) -> ObstacleBuffer {
     let mut b = ObstacleBuffer::new();
     for (id, p, v) in obs {

@@ -1201,9 +1201,13 @@ impl HorizonSolver {
             let w = [u.x, u.y, u.z, pu.x, pu.y, pu.z];
             let fj = fr.min(n);
             top = top.max(fj);
-            let r = infl - d;
-            cost += w_c * r * r;
-            let (mut wh, mut wg) = (w_c, w_c * r);
+            let pen = crate::solver::penalty_band(cfg, d_hard, o.velocity.dot(&sd.gradient));
+            let (mut wh, mut wg) = (0.0, 0.0);
+            if d < pen {
+                let r = pen - d;
+                cost += w_c * r * r;
+                (wh, wg) = (w_c, w_c * r);
+            }
             // The reserve: what the obstacle's approach covers in its lead
             // time, plus what the plan's own approach into knot k covers in
             // the arm's (the plan brakes before it needs the velocity box).

@@ -17,7 +17,7 @@
 //! | posture | `sqrt(w_post) (q - q_rest)` | always (small weight) |
 //! | smoothness | `sqrt(w_s) (q - 2 q_prev + q_prev2)` | always (per-cycle acceleration of `q_sol`) |
 //! | manipulability | `sqrt(w_m) (1/m - 1/m_th)`, `m = sqrt(det(J J^T))` | below `m_th` |
-//! | collision | `sqrt(w_c) (influence - d)` | sphere-obstacle distance `d` below `influence` |
+//! | collision | `sqrt(w_c) (d_pen - d)` | `d` below `d_pen = d_hard + band + lead * closing speed`, at most `influence` |
 //!
 //! Hard constraints: joint position limits (inset by a margin) and the
 //! per-cycle velocity bound `|q - q_cmd| <= V * lookahead` as a box; and, for
@@ -26,7 +26,11 @@
 //! (or a bounded push-out when already inside `d_hard`). Collision is thus a
 //! constraint, not only a penalty: the penalty shapes the approach, the rows
 //! keep the clearance, and neither acts when nothing is near, so tracking is
-//! exact when unobstructed.
+//! exact when unobstructed. The penalty's band is narrow for a still
+//! obstacle (`collision_penalty_band_m` above the hard margin) and grows
+//! with an obstacle's closing speed (`collision_penalty_lead_s`), so a
+//! pose near a table is tracked exactly and a moving obstacle is still
+//! avoided early.
 //!
 //! # Real-time contract
 //! [`Solver::step`] is wait-free and allocation-free; its work is bounded by
@@ -93,8 +97,17 @@ pub struct SolverConfig {
     pub collision_margin_m: f64,
     /// Extra clearance the hard rows aim for (absorbs the shaper's lag).
     pub collision_buffer_m: f64,
-    /// Distance within which a pair is costed and constrained.
+    /// Distance within which a pair is constrained (the hard rows) and may
+    /// be costed.
     pub collision_influence_m: f64,
+    /// The penalty acts below `margin + buffer + band + lead * closing
+    /// speed` (at most `collision_influence_m`): this band above the hard
+    /// margin for a still obstacle, so a pose near a table or a wall, but
+    /// clear of it, is tracked exactly.
+    pub collision_penalty_band_m: f64,
+    /// ... plus this many seconds of the obstacle's closing speed, so a
+    /// moving obstacle is avoided early (seconds).
+    pub collision_penalty_lead_s: f64,
     /// Velocity damper: the gap to the hard margin may shrink at most at this
     /// rate (1/s), i.e. `d' >= -rate * (d - d_hard)`.
     pub collision_damper_rate_per_s: f64,
@@ -165,6 +178,8 @@ impl Default for SolverConfig {
             collision_margin_m: 0.03,
             collision_buffer_m: 0.01,
             collision_influence_m: 0.15,
+            collision_penalty_band_m: 0.02,
+            collision_penalty_lead_s: 0.5,
             collision_damper_rate_per_s: 5.0,
             cycle_s: 0.001,
             collision_push_max_m: 0.005,
@@ -198,7 +213,7 @@ impl SolverConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;
         let pos = |v: f64| v.is_finite() && v > 0.0;
-        let checks: [(&'static str, bool, &'static str); 25] = [
+        let checks: [(&'static str, bool, &'static str); 27] = [
             ("w_position", pos(self.w_position), "finite and > 0"),
             ("w_orientation", nonneg(self.w_orientation), "finite and >= 0"),
             ("w_joint_limit", nonneg(self.w_joint_limit), "finite and >= 0"),
@@ -232,6 +247,8 @@ impl SolverConfig {
                     && self.collision_influence_m < 1.0,
                 "greater than collision_margin_m + collision_buffer_m and < 1 m",
             ),
+            ("collision_penalty_band_m", nonneg(self.collision_penalty_band_m), "finite and >= 0"),
+            ("collision_penalty_lead_s", nonneg(self.collision_penalty_lead_s), "finite and >= 0"),
             (
                 "collision_damper_rate_per_s",
                 pos(self.collision_damper_rate_per_s) && self.collision_damper_rate_per_s * self.cycle_s <= 1.0,
@@ -254,6 +271,16 @@ impl SolverConfig {
         }
         self.horizon.validate()
     }
+}
+
+/// Where the collision penalty of a pair starts: `d_hard` plus
+/// `collision_penalty_band_m` plus `collision_penalty_lead_s` times the
+/// obstacle's closing speed (`closing_mps`, positive when it comes nearer),
+/// at most `collision_influence_m`. Wait-free, O(1).
+#[inline]
+pub(crate) fn penalty_band(cfg: &SolverConfig, d_hard: f64, closing_mps: f64) -> f64 {
+    (d_hard + cfg.collision_penalty_band_m + cfg.collision_penalty_lead_s * closing_mps.max(0.0))
+        .min(cfg.collision_influence_m)
 }
 
 /// A monotonic clock for the time budget.
@@ -1224,18 +1251,21 @@ impl Solver {
                 let u = sd.gradient;
                 let pu = p.cross(&u);
                 let w = [u.x, u.y, u.z, pu.x, pu.y, pu.z];
-                let r = infl - d;
-                cost += cfg.w_collision * r * r;
                 let fj = fr.min(n);
                 top = top.max(fj);
-                let mut ww = [0.0f64; 6];
-                for a in 0..6 {
-                    ww[a] = cfg.w_collision * w[a];
-                    g_frame[fj][a] += ww[a] * r;
-                }
-                let mf = &mut m_frame[fj];
-                for t in 0..21 {
-                    mf[t] += ww[TRI_A[t]] * w[TRI_B[t]];
+                let pen = penalty_band(cfg, d_hard, o.velocity.dot(&u));
+                if d < pen {
+                    let r = pen - d;
+                    cost += cfg.w_collision * r * r;
+                    let mut ww = [0.0f64; 6];
+                    for a in 0..6 {
+                        ww[a] = cfg.w_collision * w[a];
+                        g_frame[fj][a] += ww[a] * r;
+                    }
+                    let mf = &mut m_frame[fj];
+                    for t in 0..21 {
+                        mf[t] += ww[TRI_A[t]] * w[TRI_B[t]];
+                    }
                 }
                 if d < d_hard {
                     ev.violation += d_hard - d;
@@ -1685,4 +1715,34 @@ pub fn pose_error(world_t_tip: &Transform, target: &Transform) -> (f64, f64) {
     let e_p = world_t_tip.pos - target.pos;
     let e_r = so3_log(&(world_t_tip.rot * target.rot.transpose()));
     (sqrt(e_p.norm_squared()), sqrt(e_r.norm_squared()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_penalty_band_is_narrow_for_a_still_obstacle_and_grows_with_closing_speed() {
+        let cfg = SolverConfig::default();
+        let d_hard = cfg.collision_margin_m + cfg.collision_buffer_m;
+        assert!((penalty_band(&cfg, d_hard, 0.0) - 0.06).abs() < 1e-12);
+        // Receding counts as still.
+        assert!((penalty_band(&cfg, d_hard, -0.5) - 0.06).abs() < 1e-12);
+        assert!((penalty_band(&cfg, d_hard, 0.1) - 0.11).abs() < 1e-12);
+        // At most the influence distance.
+        assert_eq!(penalty_band(&cfg, d_hard, 0.3), cfg.collision_influence_m);
+    }
+
+    #[test]
+    fn bad_penalty_settings_are_refused_by_name() {
+        for v in [-0.01, f64::NAN, f64::INFINITY] {
+            let c = SolverConfig { collision_penalty_band_m: v, ..Default::default() };
+            assert_eq!(c.validate().unwrap_err().field, "collision_penalty_band_m");
+            let c = SolverConfig { collision_penalty_lead_s: v, ..Default::default() };
+            assert_eq!(c.validate().unwrap_err().field, "collision_penalty_lead_s");
+        }
+        assert!(SolverConfig { collision_penalty_band_m: 0.0, collision_penalty_lead_s: 0.0, ..Default::default() }
+            .validate()
+            .is_ok());
+    }
 }
