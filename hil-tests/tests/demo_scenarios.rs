@@ -4,8 +4,9 @@
 //! and every emitted sample within the limits (the independent checker on
 //! the recorded commands, and the plant's own reflex checks). B and C send
 //! the operator through the live operator link (ZMQ, WebSocket). Then A
-//! with a 300 ms input dropout (hold, re-engagement, placement), then a
-//! stress run with the other core loaded.
+//! with a 300 ms input dropout on the WebSocket link (hold, re-engagement
+//! without a pose jump, placement), then a stress run with the other core
+//! loaded.
 
 use hil_tests::limit_check::check;
 use io_adapters::demo::{demo_model, run_scenario, DemoConfig, Scenario};
@@ -73,11 +74,14 @@ fn scenarios_a_b_c_meet_their_criteria_then_a_under_load() {
             assert_eq!(c.jump + c.out_of_order + c.outside_workspace + c.malformed + c.flood, 0, "{}: {c:?}", r.name);
         }
     }
-    // An input dropout of 300 ms during the approach: the supervisor holds
-    // (SUP-02), the simulated operator re-engages at the arm (SUP-07) and
-    // the pick-and-place still succeeds.
-    let r = run_via(Scenario::A, "dropout", None, Some((2.0, 0.3)));
+    // An input dropout of 300 ms during the approach, through the live link
+    // (as a stalled sender is): the supervisor holds (SUP-02), the simulated
+    // operator's hand reaches the arm without a jump, it re-engages there
+    // (SUP-07) and the pick-and-place still succeeds.
+    let r = run_via(Scenario::A, "dropout", Some("websocket"), Some((2.0, 0.3)));
     assert_criteria(&r);
+    let c = r.operator_link.expect("link counters");
+    assert_eq!(c.jump + c.out_of_order + c.outside_workspace + c.malformed + c.flood, 0, "dropout: {c:?}");
     let hold = r.transitions.iter().position(|t| t.contains("Tracking->Hold (SUP-02)"));
     let hold = hold.unwrap_or_else(|| panic!("no SUP-02 hold: {:?}", r.transitions));
     let at = |t: &str| t.split('s').next().and_then(|v| v.parse::<f64>().ok()).unwrap();

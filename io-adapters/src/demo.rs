@@ -156,15 +156,19 @@ impl OperatorScript {
 /// How long the gripper takes to open around the block and let it go, seconds.
 pub const GRIPPER_OPENING_S: f64 = 0.3;
 
-/// How long the simulated operator keeps the deadman released when it
-/// re-engages after a hold it did not ask for, seconds (SUP-07 wants the
+/// The shortest time the simulated operator keeps the deadman released when
+/// it re-engages after a hold it did not ask for, seconds (SUP-07 wants the
 /// release seen; 150 ms is about 13 messages at 90 Hz).
 pub const RECOVERY_RELEASE_S: f64 = 0.15;
+/// The peak speed of its hand when it reaches for the arm's pose, m/s (a
+/// calm hand; the operator link calls 3 m/s a jump).
+pub const RECOVERY_REACH_SPEED_M_S: f64 = 0.5;
 /// How long it waits, deadman held at the arm, for Tracking before it tries
 /// the release and press again, seconds.
 pub const RECOVERY_RETRY_S: f64 = 1.0;
-/// How long its hand takes to go from the arm's pose back onto the script once
-/// the arm tracks again, seconds (minimum jerk).
+/// The shortest time its hand takes to go from the arm's pose back onto the
+/// script once the arm tracks again, seconds (minimum jerk, also at most
+/// [`RECOVERY_REACH_SPEED_M_S`]).
 pub const RECOVERY_BLEND_S: f64 = 0.5;
 
 /// Where the simulated operator is in a recovery.
@@ -172,12 +176,14 @@ pub const RECOVERY_BLEND_S: f64 = 0.5;
 enum Recovery {
     /// Playing the script.
     Off,
-    /// Deadman released, hand at `anchor`, until the wall time.
-    Release { until_s: f64 },
+    /// Deadman released: the hand reaches from `from` to the arm (`anchor`)
+    /// from wall time `since_s` for `reach_s` (at least [`RECOVERY_RELEASE_S`]).
+    Release { since_s: f64, reach_s: f64, from: Transform },
     /// Deadman held at `anchor`, waiting for Tracking since the wall time.
     Wait { since_s: f64 },
-    /// Tracking again: the hand goes from `anchor` back onto the script, from the wall time.
-    Blend { since_s: f64 },
+    /// Tracking again: the hand goes from `anchor` back onto the script,
+    /// from wall time `since_s` for `blend_s`.
+    Blend { since_s: f64, blend_s: f64 },
 }
 
 /// The demo's simulated operator: the pick-and-place script played on the
@@ -189,10 +195,12 @@ enum Recovery {
 /// a pose within 2 cm / 0.1 rad of the arm), and once the arm follows again
 /// moves back onto the task where it stopped. So here: on a Hold seen while
 /// its deadman is held and the arm had been tracking since the press, the
-/// script's clock stops; the hand goes to the measured tip; the deadman is
-/// released for [`RECOVERY_RELEASE_S`] and pressed again (again every
+/// script's clock stops; the deadman is released while the hand reaches the
+/// measured tip (minimum jerk, at most [`RECOVERY_REACH_SPEED_M_S`], at least
+/// [`RECOVERY_RELEASE_S`]) and is pressed again there (again every
 /// [`RECOVERY_RETRY_S`] while the arm does not track); once it tracks, the
-/// hand returns onto the script in [`RECOVERY_BLEND_S`] and the clock runs
+/// hand returns onto the script in [`RECOVERY_BLEND_S`] (longer if far, at
+/// most [`RECOVERY_REACH_SPEED_M_S`]) and the clock runs
 /// on. Holds the operator asked for (its own deadman release), SafePosture
 /// and Fault get no recovery. Not real-time.
 pub struct ScriptedOperator {
@@ -202,17 +210,38 @@ pub struct ScriptedOperator {
     engaged: bool,
     recovery: Recovery,
     anchor: Transform,
+    hand: Transform,
     recoveries: u32,
 }
 
 const TRACKING: u8 = rt_core::supervisor::SupervisorState::Tracking as u8;
 const HOLD: u8 = rt_core::supervisor::SupervisorState::Hold as u8;
 
+/// The pose a fraction `a` of the way from `from` to `to` (straight line,
+/// rotation about the fixed axis of `from^T to`).
+fn interpolate(from: &Transform, to: &Transform, a: f64) -> Transform {
+    let pos = from.pos + a * (to.pos - from.pos);
+    let w = rt_core::math::so3_log(&(from.rot.transpose() * to.rot));
+    let angle = w.norm();
+    let rot =
+        if angle < 1e-12 { from.rot } else { from.rot * rt_core::math::rot_from_axis_angle(&(w / angle), a * angle) };
+    Transform::new(rot, pos)
+}
+
 impl ScriptedOperator {
     /// The operator playing `script` from its start.
     pub fn new(script: OperatorScript) -> Self {
         let anchor = script.start;
-        Self { script, clock_s: 0.0, last_wall_s: None, engaged: false, recovery: Recovery::Off, anchor, recoveries: 0 }
+        Self {
+            script,
+            clock_s: 0.0,
+            last_wall_s: None,
+            engaged: false,
+            recovery: Recovery::Off,
+            anchor,
+            hand: anchor,
+            recoveries: 0,
+        }
     }
 
     /// Where the operator is in its script, seconds (stops during a recovery).
@@ -234,6 +263,20 @@ impl ScriptedOperator {
     /// non-decreasing), given what the operator sees of the arm: the
     /// supervisor state and the measured tip pose (`None`: nothing yet).
     pub fn next(&mut self, wall_s: f64, seen: Option<(u8, Transform)>) -> (Transform, bool, bool, bool) {
+        let out = self.decide(wall_s, seen);
+        self.hand = out.0;
+        out
+    }
+
+    /// Release the deadman and reach for the arm (`anchor`) from the hand's pose.
+    fn reach(&mut self, wall_s: f64) {
+        let dist = (self.anchor.pos - self.hand.pos).norm();
+        // Minimum jerk peaks at 1.875 times the mean speed.
+        let reach_s = (1.875 * dist / RECOVERY_REACH_SPEED_M_S).max(RECOVERY_RELEASE_S);
+        self.recovery = Recovery::Release { since_s: wall_s, reach_s, from: self.hand };
+    }
+
+    fn decide(&mut self, wall_s: f64, seen: Option<(u8, Transform)>) -> (Transform, bool, bool, bool) {
         let dt = self.last_wall_s.map_or(0.0, |w| (wall_s - w).max(0.0));
         self.last_wall_s = Some(wall_s);
         let (state, tip) = match seen {
@@ -253,34 +296,40 @@ impl ScriptedOperator {
                     self.recoveries += 1;
                     self.engaged = false;
                     self.anchor = t;
-                    self.recovery = Recovery::Release { until_s: wall_s + RECOVERY_RELEASE_S };
-                    return (self.anchor, false, false, gripper);
+                    self.reach(wall_s);
+                    return (self.hand, false, false, gripper);
                 }
                 (pose, deadman, clutch, gripper)
             }
-            Recovery::Release { until_s } => {
+            Recovery::Release { since_s, reach_s, from } => {
                 if let Some(t) = tip {
-                    // The arm may still be settling: the hand follows it.
+                    // The arm may still be settling: the hand goes where it is now.
                     self.anchor = t;
                 }
-                if wall_s >= until_s {
+                let u = (wall_s - since_s) / reach_s;
+                if u >= 1.0 {
                     self.recovery = Recovery::Wait { since_s: wall_s };
                 }
-                (self.anchor, false, false, self.script.at(self.clock_s).3)
+                (interpolate(&from, &self.anchor, min_jerk(u)), false, false, self.script.at(self.clock_s).3)
             }
             Recovery::Wait { since_s } => {
                 if state == Some(TRACKING) {
                     self.engaged = true;
-                    self.recovery = Recovery::Blend { since_s: wall_s };
+                    let dist = (self.script.at(self.clock_s).0.pos - self.anchor.pos).norm();
+                    let blend_s = (1.875 * dist / RECOVERY_REACH_SPEED_M_S).max(RECOVERY_BLEND_S);
+                    self.recovery = Recovery::Blend { since_s: wall_s, blend_s };
                 } else if wall_s - since_s >= RECOVERY_RETRY_S {
-                    self.recovery = Recovery::Release { until_s: wall_s + RECOVERY_RELEASE_S };
-                    return (self.anchor, false, false, self.script.at(self.clock_s).3);
+                    if let Some(t) = tip {
+                        self.anchor = t;
+                    }
+                    self.reach(wall_s);
+                    return (self.hand, false, false, self.script.at(self.clock_s).3);
                 }
                 (self.anchor, true, false, self.script.at(self.clock_s).3)
             }
-            Recovery::Blend { since_s } => {
+            Recovery::Blend { since_s, blend_s } => {
                 let (goal, deadman, clutch, gripper) = self.script.at(self.clock_s);
-                let u = (wall_s - since_s) / RECOVERY_BLEND_S;
+                let u = (wall_s - since_s) / blend_s;
                 if u >= 1.0 {
                     self.recovery = Recovery::Off;
                     return (goal, deadman, clutch, gripper);
@@ -289,18 +338,9 @@ impl ScriptedOperator {
                     // Held again during the blend: start over from the arm.
                     self.recovery = Recovery::Off;
                     self.engaged = true;
-                    return self.next(wall_s, seen);
+                    return self.decide(wall_s, seen);
                 }
-                let a = min_jerk(u);
-                let pos = self.anchor.pos + a * (goal.pos - self.anchor.pos);
-                let w = rt_core::math::so3_log(&(self.anchor.rot.transpose() * goal.rot));
-                let angle = w.norm();
-                let rot = if angle < 1e-12 {
-                    self.anchor.rot
-                } else {
-                    self.anchor.rot * rt_core::math::rot_from_axis_angle(&(w / angle), a * angle)
-                };
-                (Transform::new(rot, pos), true, clutch, gripper)
+                (interpolate(&self.anchor, &goal, min_jerk(u)), true, clutch, gripper)
             }
         }
     }
@@ -852,21 +892,26 @@ mod tests {
             t += DT;
         }
         // The arm holds (SUP-02) a little off the script's pose.
-        let mut arm = script.at(op.script_time_s()).0;
+        let hand = script.at(op.script_time_s()).0;
+        let mut arm = hand;
         arm.pos += Vec3::new(0.004, -0.003, 0.002);
         let first = op.next(t, Some((2, arm)));
         let frozen = op.script_time_s();
         assert_eq!(op.recoveries(), 1);
         assert!(!first.1, "the deadman is released at once");
-        assert!((first.0.pos - arm.pos).norm() < 1e-12, "the hand goes to the arm");
-        // Released for RECOVERY_RELEASE_S, then pressed, at the arm, with the clock stopped.
+        assert!((first.0.pos - hand.pos).norm() < 1e-12, "the hand starts where it was");
+        // Released while the hand reaches the arm (at least RECOVERY_RELEASE_S),
+        // then pressed there, with the clock stopped.
         let t_hold = t;
         let mut pressed_at = None;
+        let mut prev = first.0.pos;
         while pressed_at.is_none() {
             t += DT;
             let o = op.next(t, Some((2, arm)));
-            assert!((o.0.pos - arm.pos).norm() < 1e-12);
+            assert!((o.0.pos - prev).norm() / DT <= RECOVERY_REACH_SPEED_M_S + 1e-9, "a calm hand");
+            prev = o.0.pos;
             if o.1 {
+                assert!((o.0.pos - arm.pos).norm() < 1e-12, "pressed at the arm");
                 pressed_at = Some(t);
             }
             assert!(t - t_hold < RECOVERY_RELEASE_S + 2.0 * DT, "pressed again in time");
@@ -917,6 +962,38 @@ mod tests {
             op.next(t3, Some((1, e.0)));
         }
         assert!((t3 - script.duration_s() - lost).abs() < 3.0 * DT, "{t3} vs {} + {lost}", script.duration_s());
+    }
+
+    #[test]
+    fn the_hand_reaches_a_far_arm_calmly_so_the_link_sees_no_jump() {
+        let (mut op, script) = operator();
+        let mut t = 0.0;
+        while t < 2.0 {
+            op.next(t, Some((1, script.at(t).0)));
+            t += DT;
+        }
+        // The arm stopped 20 cm back along the path (the operator went on
+        // during a stall).
+        let mut arm = script.at(op.script_time_s()).0;
+        arm.pos += Vec3::new(0.0, 0.0, 0.2);
+        let mut prev = op.next(t, Some((2, arm))).0;
+        let t_hold = t;
+        let mut peak: f64 = 0.0;
+        loop {
+            t += DT;
+            let o = op.next(t, Some((2, arm)));
+            peak = peak.max((o.0.pos - prev.pos).norm() / DT);
+            prev = o.0;
+            if o.1 {
+                break;
+            }
+            assert!(t - t_hold < 2.0, "never pressed");
+        }
+        // Minimum jerk over 1.875 d / v: the peak speed is v (sampled a little below).
+        let expect_s = 1.875 * 0.2 / RECOVERY_REACH_SPEED_M_S;
+        assert!((t - t_hold - expect_s).abs() < 2.0 * DT, "{} vs {expect_s}", t - t_hold);
+        assert!(peak <= RECOVERY_REACH_SPEED_M_S + 1e-9 && peak > 0.9 * RECOVERY_REACH_SPEED_M_S, "{peak}");
+        assert!((prev.pos - arm.pos).norm() < 1e-12);
     }
 
     #[test]

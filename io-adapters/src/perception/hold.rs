@@ -33,6 +33,14 @@ struct Held {
     seen: bool,
 }
 
+impl Held {
+    /// A hold starting from the fit `b`, in its own frame.
+    fn start(id: u32, stamp_ns: u64, b: &Box3) -> Self {
+        let c = b.rot.transpose() * b.center;
+        Held { id, rot: b.rot, lo: c - b.half_extents, hi: c + b.half_extents, stamp_ns, seen: true }
+    }
+}
+
 /// The held boxes, by track id.
 #[derive(Debug, Default)]
 pub(crate) struct StaticHold {
@@ -90,14 +98,7 @@ impl StaticHold {
         let i = match self.held.iter().position(|h| h.id == id) {
             Some(i) => i,
             None => {
-                self.held.push(Held {
-                    id,
-                    rot: new.rot,
-                    lo: -new.half_extents + new.rot.transpose() * new.center,
-                    hi: new.half_extents + new.rot.transpose() * new.center,
-                    stamp_ns,
-                    seen: true,
-                });
+                self.held.push(Held::start(id, stamp_ns, new));
                 return *new;
             }
         };
@@ -113,14 +114,7 @@ impl StaticHold {
             (h.lo, h.hi, h.stamp_ns) = (lo, hi, stamp_ns);
             b
         } else {
-            *h = Held {
-                id,
-                rot: new.rot,
-                lo: -new.half_extents + new.rot.transpose() * new.center,
-                hi: new.half_extents + new.rot.transpose() * new.center,
-                stamp_ns,
-                seen: true,
-            };
+            *h = Held::start(id, stamp_ns, new);
             *new
         }
     }
