@@ -217,6 +217,13 @@ pub struct ScriptedOperator {
 const TRACKING: u8 = rt_core::supervisor::SupervisorState::Tracking as u8;
 const HOLD: u8 = rt_core::supervisor::SupervisorState::Hold as u8;
 
+/// How long a minimum-jerk move of `dist_m` takes at a peak speed of
+/// [`RECOVERY_REACH_SPEED_M_S`] (it peaks at 1.875 times the mean speed),
+/// and at least `min_s`, seconds.
+fn calm_move_s(dist_m: f64, min_s: f64) -> f64 {
+    (1.875 * dist_m / RECOVERY_REACH_SPEED_M_S).max(min_s)
+}
+
 /// The pose a fraction `a` of the way from `from` to `to` (straight line,
 /// rotation about the fixed axis of `from^T to`).
 fn interpolate(from: &Transform, to: &Transform, a: f64) -> Transform {
@@ -270,9 +277,7 @@ impl ScriptedOperator {
 
     /// Release the deadman and reach for the arm (`anchor`) from the hand's pose.
     fn reach(&mut self, wall_s: f64) {
-        let dist = (self.anchor.pos - self.hand.pos).norm();
-        // Minimum jerk peaks at 1.875 times the mean speed.
-        let reach_s = (1.875 * dist / RECOVERY_REACH_SPEED_M_S).max(RECOVERY_RELEASE_S);
+        let reach_s = calm_move_s((self.anchor.pos - self.hand.pos).norm(), RECOVERY_RELEASE_S);
         self.recovery = Recovery::Release { since_s: wall_s, reach_s, from: self.hand };
     }
 
@@ -316,7 +321,7 @@ impl ScriptedOperator {
                 if state == Some(TRACKING) {
                     self.engaged = true;
                     let dist = (self.script.at(self.clock_s).0.pos - self.anchor.pos).norm();
-                    let blend_s = (1.875 * dist / RECOVERY_REACH_SPEED_M_S).max(RECOVERY_BLEND_S);
+                    let blend_s = calm_move_s(dist, RECOVERY_BLEND_S);
                     self.recovery = Recovery::Blend { since_s: wall_s, blend_s };
                 } else if wall_s - since_s >= RECOVERY_RETRY_S {
                     if let Some(t) = tip {
@@ -861,6 +866,18 @@ mod tests {
         (ScriptedOperator::new(OperatorScript::pick_and_place(start)), OperatorScript::pick_and_place(start))
     }
 
+    /// The operator, followed by the arm (Tracking at the script's pose)
+    /// for 2 s of its script; and the wall time reached.
+    fn tracked_for_2_s() -> (ScriptedOperator, OperatorScript, f64) {
+        let (mut op, script) = operator();
+        let mut t = 0.0;
+        while t < 2.0 {
+            op.next(t, Some((1, script.at(t).0)));
+            t += DT;
+        }
+        (op, script, t)
+    }
+
     fn same(a: &(Transform, bool, bool, bool), b: &(Transform, bool, bool, bool)) -> bool {
         (a.0.pos - b.0.pos).norm() < 1e-12 && (a.0.rot - b.0.rot).norm() < 1e-12 && (a.1, a.2, a.3) == (b.1, b.2, b.3)
     }
@@ -883,14 +900,8 @@ mod tests {
 
     #[test]
     fn an_unasked_hold_is_recovered_at_the_arm_and_the_script_goes_on_from_where_it_stopped() {
-        let (mut op, script) = operator();
-        let mut t = 0.0;
         // Tracking into the approach.
-        while t < 2.0 {
-            let e = script.at(t);
-            op.next(t, Some((1, e.0)));
-            t += DT;
-        }
+        let (mut op, script, mut t) = tracked_for_2_s();
         // The arm holds (SUP-02) a little off the script's pose.
         let hand = script.at(op.script_time_s()).0;
         let mut arm = hand;
@@ -966,12 +977,7 @@ mod tests {
 
     #[test]
     fn the_hand_reaches_a_far_arm_calmly_so_the_link_sees_no_jump() {
-        let (mut op, script) = operator();
-        let mut t = 0.0;
-        while t < 2.0 {
-            op.next(t, Some((1, script.at(t).0)));
-            t += DT;
-        }
+        let (mut op, script, mut t) = tracked_for_2_s();
         // The arm stopped 20 cm back along the path (the operator went on
         // during a stall).
         let mut arm = script.at(op.script_time_s()).0;
@@ -998,12 +1004,7 @@ mod tests {
 
     #[test]
     fn no_recovery_from_safe_posture_or_without_a_view_of_the_arm() {
-        let (mut op, script) = operator();
-        let mut t = 0.0;
-        while t < 2.0 {
-            op.next(t, Some((1, script.at(t).0)));
-            t += DT;
-        }
+        let (mut op, script, mut t) = tracked_for_2_s();
         for seen in [Some((3, script.at(t).0)), None] {
             let o = op.next(t, seen);
             assert!(same(&o, &script.at(op.script_time_s())));
