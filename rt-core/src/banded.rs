@@ -234,7 +234,7 @@ pub const BLOCK: usize = MAX_JOINTS;
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::solver::SeedRng;
+    use crate::optimizer::SeedRng;
     use std::vec;
     use std::vec::Vec;
 

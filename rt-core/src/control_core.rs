@@ -8,14 +8,16 @@
 //!
 //! Wait-free, bounded, no allocation.
 
+use crate::clock::Clock;
 use crate::controller::{Controller, ControllerError, UpdateMode};
 use crate::kinematics::{forward_kinematics, Kinematics};
 use crate::math::Transform;
+use crate::model::READY_Q;
 use crate::model::{JointVector, RobotModel, MAX_JOINTS};
 use crate::obstacles::{FrameId, ObstacleBuffer};
+use crate::optimizer::{SolveReport, SolveStatus, SolverConfig};
 use crate::reseed::{IkRequest, IkSuggestion, ReseedConfig, ReseedInput, ReseedStats, Reseeder, SuggestionVerdict};
 use crate::shaping::ShapingConfig;
-use crate::solver::{Clock, SolveReport, SolveStatus, SolverConfig, READY_Q};
 use crate::supervisor::{Decision, Facts, Supervisor, SupervisorConfig, SupervisorState, Transition};
 use crate::target::validate_pose;
 

@@ -6,12 +6,14 @@
 //!
 //! Wait-free, bounded, no allocation.
 
-use crate::horizon::HorizonSolver;
+use crate::clock::Clock;
 use crate::math::Transform;
 use crate::model::{JointVector, RobotModel, MAX_JOINTS};
 use crate::obstacles::ObstacleBuffer;
+use crate::optimizer::{
+    ConfigError, HorizonSolver, SolveReport, SolveStatus, Solver, SolverConfig, SolverMode, StepInput,
+};
 use crate::shaping::{CommandShaper, ShapeMode, ShapingConfig};
-use crate::solver::{Clock, ConfigError, SolveReport, SolveStatus, Solver, SolverConfig, SolverMode, StepInput};
 
 /// Why a controller could not be made.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -12,14 +12,18 @@
 extern crate std;
 
 pub mod banded;
+pub mod clock;
 pub mod control_core;
 pub mod controller;
+#[cfg(test)]
+mod fixtures;
 pub mod geometry;
 pub mod horizon;
 pub mod kinematics;
 pub mod math;
 pub mod model;
 pub mod obstacles;
+pub mod optimizer;
 pub mod qp;
 pub mod reseed;
 pub mod shaping;

@@ -269,6 +269,15 @@ pub fn so3_left_jacobian_inverse(e: &Vec3) -> Mat3 {
     Mat3::identity() - k * 0.5 + (k * k) * coef
 }
 
+/// The position error (metres) and rotation error (radians, the angle of
+/// `R_tip R_target^T`) of a tip pose against a target, for reports and the
+/// supervisor's re-engage test. Wait-free, O(1), no allocation.
+pub fn pose_error(world_t_tip: &Transform, target: &Transform) -> (f64, f64) {
+    let e_p = world_t_tip.pos - target.pos;
+    let e_r = so3_log(&(world_t_tip.rot * target.rot.transpose()));
+    (sqrt(e_p.norm_squared()), sqrt(e_r.norm_squared()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -33,6 +33,18 @@ pub type Name = heapless::String<NAME_LEN>;
 /// A joint-space vector of fixed capacity; entries past the chain's DoF are 0.
 pub type JointVector = [f64; MAX_JOINTS];
 
+/// The Franka "ready" pose (chain order of the FR3's seven joints), used as
+/// the default rest posture and safe posture. A constant.
+pub const READY_Q: [f64; 7] = [
+    0.0,
+    -core::f64::consts::FRAC_PI_4,
+    0.0,
+    -3.0 * core::f64::consts::FRAC_PI_4,
+    0.0,
+    core::f64::consts::FRAC_PI_2,
+    core::f64::consts::FRAC_PI_4,
+];
+
 /// How an actuated joint moves.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum JointKind {

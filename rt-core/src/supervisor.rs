@@ -17,8 +17,8 @@
 //! The supervisor is pure: [`Supervisor::step`] maps the cycle's facts to a
 //! decision. Wait-free, O(1), no allocation.
 
+use crate::math::pose_error;
 use crate::math::Transform;
-use crate::solver::pose_error;
 
 /// The supervisor's states.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

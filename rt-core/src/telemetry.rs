@@ -5,10 +5,11 @@
 //! It carries every input the cycle used (so a recording can be replayed
 //! through a fresh core bit for bit) and everything it produced.
 
+use crate::clock::Clock;
 use crate::control_core::{CycleOutput, OperatorSample, RobotState};
 use crate::model::{JointVector, MAX_JOINTS};
+use crate::optimizer::SolveStatus;
 use crate::reseed::{IkRequest, IkSuggestion, SuggestionVerdict};
-use crate::solver::{Clock, SolveStatus};
 use core::cell::Cell;
 
 /// Capacity of the telemetry queue (about 4 s at 1 kHz).

@@ -1,0 +1,1330 @@
+//! Receding-horizon mode of the optimizer: `H` knot configurations
+//! optimized together every cycle, with obstacles predicted along their
+//! velocity at each knot.
+//!
+//! # Formulation
+//! Knot 0 is the command that is about to go out (`q_cmd`, fixed). The variables are knots `x_1 .. x_H` at times
+//! `t_1 = lookahead_s` (the single-step solution's horizon: knot 1 plays
+//! the role of `q_sol`) and `t_k = t_1 + (k - 1) knot_dt_s`. Every knot
+//! carries the single-step costs with the same weights ([`SolverConfig`]):
+//! pose tracking on the target extrapolated to `t_k` from the operator's
+//! recent motion (held when it pauses), the joint-limit barrier, posture,
+//! manipulability, and collision against the obstacles predicted to
+//! `tau_k = obstacle_lookahead_s + (t_k - t_1)` along their velocity, with
+//! a margin grown by `obstacle_margin_growth_m_per_s * (t_k - t_1)`. Between
+//! knots: the velocity-limit cost on `v_k = (x_k - x_{k-1}) / dt_k`, a small
+//! velocity damping, and smoothness as the finite-difference accelerations
+//! `a_k = (v_{k+1} - v_k) / dt_bar_k` at knots `1 .. H-1`, weighted by their
+//! duration. (The shaper's own velocity is deliberately not in the cost: the
+//! shaper follows knot 1, so tying the plan to it would close a positive
+//! feedback loop.)
+//!
+//! Hard constraints are those of single-step mode, on knot 1: the box (inset
+//! limits and `|x_1 - q_cmd| <= V lookahead_s`) and the collision
+//! velocity-damper rows. Knots 2.. are kept inside the inset limits and
+//! within `V dt_k` of the previous knot by projection; below their grown
+//! margin a barrier (`collision_barrier_scale` times the collision weight)
+//! pushes them out.
+//!
+//! # Solver
+//! Levenberg-Marquardt iterations on the stacked knots. The Gauss-Newton
+//! normal equations are block-pentadiagonal over knots (the accelerations
+//! couple three consecutive knots; every other term is per knot), so they
+//! are factored with [`crate::banded`] in the order `x_H, .., x_2`: what is
+//! left is knot 1's Schur complement, on which the same QP as single-step
+//! mode ([`crate::qp`]) enforces the box and the collision rows; the other
+//! knots follow by back substitution. One iteration costs
+//! `O(H (MAX_JOINTS^3 + spheres + candidates))`: linear in `H`. The warm
+//! start is the previous plan shifted by one cycle. Knot 1 goes to the
+//! command shaper exactly as single-step mode's solution does, so the
+//! emitted samples keep every limit guarantee.
+//!
+//! # Real-time contract
+//! [`HorizonSolver::step`] is wait-free and allocation-free; its work is
+//! bounded by `max_iterations * H * (MAX_JOINTS^3 + spheres + candidates)`
+//! plus one bounded QP per iteration and, when obstacles change or the plan
+//! leaves the broad phase's reach, a broad phase of `H * frames * obstacles`
+//! tests. It checks its time budget between iterations.
+
+use super::collision::{
+    damper_target, exact_clearance, first_distance, hard_violation, joint_twists, obstacle_bounds, penalty_band,
+    wrench, wrench_rate, Candidate, DamperRows, FrameWrenches, ObstacleInput, SphereLayout, BROAD_PHASE_SLACK_M,
+};
+use super::config::{ConfigError, KnotPrediction, SolverConfig, MAX_KNOTS};
+use super::costs::{limit_and_posture, manipulability_term, pose_tracking};
+use super::cycle::{cycle_box, SolveReport, SolveStatus, StepInput};
+use super::damping::{
+    budget_spent, cycle_converged, cycle_schedule, diagonal_damping, merit, model_change, model_exact, RowDuals,
+};
+use crate::banded::{BandedCholesky, MAX_BLOCKS};
+use crate::clock::Clock;
+use crate::geometry::Primitive;
+use crate::kinematics::{forward_kinematics, sphere_centers, tip_jacobian, Jacobian, Kinematics};
+use crate::math::{rot_from_axis_angle, so3_log, sqrt, Transform, Vec3};
+use crate::model::{JointVector, RobotModel, MAX_FRAMES, MAX_JOINTS, MAX_SPHERES};
+use crate::obstacles::{Obstacle, MAX_OBSTACLES};
+use crate::qp::{self, MatN, QpStatus, VecN};
+
+/// Most (sphere, obstacle) candidate pairs of the horizon's broad phase.
+pub const MAX_HORIZON_CANDIDATES: usize = 512;
+
+/// When knot 1's collision rows cannot hold inside its acceleration box, the
+/// shares of the acceleration limits tried next (those above the configured
+/// one), then 0: the velocity box alone.
+const RELAX_LEVELS: [f64; 3] = [0.7, 1.0, 0.0];
+/// A hard collision row counts as holding within this (metres).
+const ROW_TOL_M: f64 = 1e-4;
+
+/// The obstacle as knot `p` sees it: moved by `velocity * tau_s`, grown by
+/// `margin_growth_m` (sphere and capsule radii exactly; a box's half extents,
+/// which is at least as conservative). Wait-free, O(1).
+pub fn predict_obstacle(o: &Obstacle, p: &KnotPrediction) -> Primitive {
+    o.primitive.translated(&(o.velocity * p.tau_s)).inflated(p.margin_growth_m)
+}
+
+#[derive(Clone, Copy)]
+struct Eval {
+    cost: f64,
+    violation: f64,
+    /// Per knot (index 1..=H): diagonal block and gradient (halved).
+    h: [MatN; MAX_KNOTS + 1],
+    g: [VecN; MAX_KNOTS + 1],
+    /// `couple[k][m][i]`: Hessian entry between joint `i` of knots `k` and `k + 1 + m`.
+    couple: [[[f64; MAX_JOINTS]; 2]; MAX_KNOTS + 1],
+    /// Knot 1's hard rows.
+    rows: DamperRows,
+    pos_err: f64,
+    rot_err: f64,
+    min_dist: f64,
+    manip: f64,
+}
+
+impl Eval {
+    fn empty() -> Self {
+        Self {
+            cost: f64::INFINITY,
+            violation: 0.0,
+            h: [MatN::zeros(); MAX_KNOTS + 1],
+            g: [VecN::zeros(); MAX_KNOTS + 1],
+            couple: [[[0.0; MAX_JOINTS]; 2]; MAX_KNOTS + 1],
+            rows: DamperRows::empty(),
+            pos_err: f64::INFINITY,
+            rot_err: f64::INFINITY,
+            min_dist: f64::INFINITY,
+            manip: 0.0,
+        }
+    }
+    fn merit(&self) -> f64 {
+        merit(self.cost, self.violation)
+    }
+}
+
+/// A linear residual over up to three knots of one joint.
+struct Residual {
+    knots: [usize; 3],
+    coeff: [f64; 3],
+    len: usize,
+    r: f64,
+    w: f64,
+}
+
+/// The horizon optimizer's state: the plan and its warm start, the target
+/// estimate, the broad phase and the factor workspace. A plain fixed-size
+/// value; construct once, then call [`HorizonSolver::step`] every cycle.
+#[derive(Clone)]
+pub struct HorizonSolver {
+    cfg: SolverConfig,
+    n_knots: usize,
+    t: [f64; MAX_KNOTS + 1],
+    pred: [KnotPrediction; MAX_KNOTS + 1],
+    /// `plan[0]`: the command the plan was made from; `plan[1..=H]` the knots.
+    plan: [JointVector; MAX_KNOTS + 1],
+    kin: Kinematics,
+    jac: Jacobian,
+    centres: [Vec3; MAX_SPHERES],
+    centres_first: [Vec3; MAX_SPHERES],
+    layout: SphereLayout,
+    candidates: [Candidate; MAX_HORIZON_CANDIDATES],
+    n_candidates: usize,
+    candidates_dropped: u32,
+    /// `pair_index[sphere * MAX_OBSTACLES + obstacle]`: candidate index + 1 (0: none).
+    pair_index: [u16; MAX_SPHERES * MAX_OBSTACLES],
+    bp_ref: [JointVector; MAX_KNOTS + 1],
+    bp_valid: bool,
+    /// `lb[k - 1][c]`: a lower bound on candidate `c`'s (grown) distance at
+    /// knot `k` when that knot was at `lb_ref[k]`; refreshed at each
+    /// cycle's first evaluation (exactly where it comes within reach).
+    lb: [[i16; MAX_HORIZON_CANDIDATES]; MAX_KNOTS],
+    /// Each candidate's sphere frame (clamped to `MAX_FRAMES - 1`).
+    cand_frame: [u8; MAX_HORIZON_CANDIDATES],
+    lb_ref: [JointVector; MAX_KNOTS + 1],
+    /// The obstacles as given (each knot predicts its own) and their lookahead.
+    obs: ObstacleInput,
+    /// The last QP's multipliers: the next QP's warm start.
+    duals: RowDuals,
+    lambda: f64,
+    target: Transform,
+    target_known: bool,
+    target_since_s: f64,
+    target_v: Vec3,
+    target_w: Vec3,
+}
+
+impl HorizonSolver {
+    /// A horizon solver for `model` with `cfg` (its `horizon` section sets
+    /// the horizon), the plan at rest at `q_start`. Validates `cfg`. Not
+    /// real-time (called once).
+    pub fn new(model: &RobotModel, cfg: SolverConfig, q_start: &JointVector) -> Result<Self, ConfigError> {
+        cfg.validate()?;
+        let n_knots = cfg.horizon.knots as usize;
+        let mut t = [0.0; MAX_KNOTS + 1];
+        let mut pred = [KnotPrediction { tau_s: 0.0, margin_growth_m: 0.0 }; MAX_KNOTS + 1];
+        for k in 0..=MAX_KNOTS {
+            t[k] = cfg.horizon.knot_time_s(cfg.lookahead_s, k);
+            pred[k] = cfg.horizon.prediction(cfg.lookahead_s, 0.0, k);
+        }
+        Ok(Self {
+            cfg,
+            n_knots,
+            t,
+            pred,
+            plan: [*q_start; MAX_KNOTS + 1],
+            kin: Kinematics::new(),
+            jac: Jacobian::zeros(),
+            centres: [Vec3::zeros(); MAX_SPHERES],
+            centres_first: [Vec3::zeros(); MAX_SPHERES],
+            layout: SphereLayout::new(model),
+            candidates: [Candidate::default(); MAX_HORIZON_CANDIDATES],
+            n_candidates: 0,
+            candidates_dropped: 0,
+            pair_index: [0; MAX_SPHERES * MAX_OBSTACLES],
+            bp_ref: [*q_start; MAX_KNOTS + 1],
+            bp_valid: false,
+            lb: [[0; MAX_HORIZON_CANDIDATES]; MAX_KNOTS],
+            cand_frame: [0; MAX_HORIZON_CANDIDATES],
+            lb_ref: [*q_start; MAX_KNOTS + 1],
+            obs: ObstacleInput::new(),
+            duals: RowDuals::ZERO,
+            lambda: cfg.damping,
+            target: Transform::IDENTITY,
+            target_known: false,
+            target_since_s: 0.0,
+            target_v: Vec3::zeros(),
+            target_w: Vec3::zeros(),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SolverConfig {
+        &self.cfg
+    }
+
+    /// Knots in the horizon (`H`).
+    pub fn knots(&self) -> usize {
+        self.n_knots
+    }
+
+    /// The plan: index 0 is the command it was made from, `1..=H` the knots.
+    /// Wait-free, O(1).
+    pub fn plan(&self) -> &[JointVector] {
+        self.plan.get(..=self.n_knots).unwrap_or(&[])
+    }
+
+    /// (Sphere, obstacle) pairs the broad phase keeps. Wait-free, O(1).
+    pub fn candidate_count(&self) -> usize {
+        self.n_candidates
+    }
+
+    /// Knot times (index 0 = now), seconds. Wait-free, O(1).
+    pub fn knot_times_s(&self) -> &[f64] {
+        self.t.get(..=self.n_knots).unwrap_or(&[])
+    }
+
+    /// Restart the plan at rest at `q`. Wait-free, O(H).
+    pub fn reset(&mut self, q: &JointVector) {
+        self.plan = [*q; MAX_KNOTS + 1];
+        self.lambda = self.cfg.damping;
+        self.bp_valid = false;
+        self.target_known = false;
+        self.target_v = Vec3::zeros();
+        self.target_w = Vec3::zeros();
+    }
+
+    /// Move every knot of the plan `alpha` of the way to `q` (a re-seeding
+    /// suggestion; knot 0 stays the command). Ignored unless `alpha` is in
+    /// `[0, 1]` and `q` is finite. The next cycle's clamps, projection and
+    /// broad-phase check apply as to any plan. Wait-free, O(H dof).
+    pub fn blend_warm_start(&mut self, q: &JointVector, alpha: f64) {
+        if !(0.0..=1.0).contains(&alpha) || !q.iter().all(|v| v.is_finite()) {
+            return;
+        }
+        for k in 1..=self.n_knots {
+            for i in 0..MAX_JOINTS {
+                self.plan[k][i] += alpha * (q[i] - self.plan[k][i]);
+            }
+        }
+    }
+
+    /// Change the posture term's rest configuration and weight. Non-finite
+    /// or negative values are ignored. Wait-free, O(dof).
+    pub fn set_posture(&mut self, rest_q: &JointVector, w_posture: f64) {
+        if rest_q.iter().all(|v| v.is_finite()) && w_posture.is_finite() && w_posture >= 0.0 {
+            self.cfg.rest_q = *rest_q;
+            self.cfg.w_posture = w_posture;
+        }
+    }
+
+    /// The target extrapolated `tau_s` ahead from the operator's recent
+    /// motion (held when it paused or jumped). Wait-free, O(1).
+    pub fn target_at(&self, tau_s: f64) -> Transform {
+        let s = tau_s.clamp(0.0, self.cfg.horizon.target_extrapolation_s);
+        let pos = self.target.pos + self.target_v * s;
+        let wn = sqrt(self.target_w.norm_squared());
+        let rot = if wn * s > 1e-12 {
+            rot_from_axis_angle(&(self.target_w / wn), wn * s) * self.target.rot
+        } else {
+            self.target.rot
+        };
+        Transform::new(rot, pos)
+    }
+
+    /// The target's estimated linear velocity, m/s (zero while held).
+    pub fn target_velocity(&self) -> Vec3 {
+        self.target_v
+    }
+
+    /// Update the target's motion estimate with this cycle's target.
+    fn observe_target(&mut self, target: &Transform) {
+        let h = &self.cfg.horizon;
+        if !self.target_known {
+            self.target = *target;
+            self.target_known = true;
+            self.target_since_s = 0.0;
+            self.target_v = Vec3::zeros();
+            self.target_w = Vec3::zeros();
+            return;
+        }
+        self.target_since_s += self.cfg.cycle_s;
+        if target.pos != self.target.pos || target.rot != self.target.rot {
+            let dt = self.target_since_s.max(self.cfg.cycle_s);
+            let v = (target.pos - self.target.pos) / dt;
+            let w = so3_log(&(target.rot * self.target.rot.transpose())) / dt;
+            let ok = v.iter().chain(w.iter()).all(|x| x.is_finite());
+            if ok && v.norm_squared() <= h.target_max_speed_m_per_s * h.target_max_speed_m_per_s {
+                // A light filter: half the new estimate.
+                self.target_v = (self.target_v + v) * 0.5;
+                self.target_w = (self.target_w + w) * 0.5;
+            } else {
+                // A jump (a new goal, a re-grip): hold rather than extrapolate.
+                self.target_v = Vec3::zeros();
+                self.target_w = Vec3::zeros();
+            }
+            self.target = *target;
+            self.target_since_s = 0.0;
+        } else if self.target_since_s > h.target_hold_after_s {
+            self.target_v = Vec3::zeros();
+            self.target_w = Vec3::zeros();
+        }
+    }
+
+    /// One control cycle: shift the plan, iterate, return knot 1 (the
+    /// configuration for the command shaper) and the report (knot 1's
+    /// errors and clearance). Wait-free,
+    /// bounded (see the module docs), no allocation, no panic. On
+    /// [`SolveStatus::NonFinite`] the previous plan is kept.
+    pub fn step(&mut self, model: &RobotModel, input: &StepInput<'_>, clock: &dyn Clock) -> (JointVector, SolveReport) {
+        let t0 = clock.now_ns();
+        let h_n = self.n_knots;
+        self.observe_target(input.target);
+        let (vlb, vub) = cycle_box(&self.cfg, model, input.q_cmd, input.speed_scale);
+        let (lb, ub) = self.acceleration_box(model, input, &vlb, &vub);
+        let backup = self.plan;
+        self.shift_plan(input.q_cmd);
+        for i in 0..model.dof() {
+            self.plan[1][i] = self.plan[1][i].clamp(lb[i], ub[i]);
+        }
+        self.project(model, input.speed_scale);
+        let changed = self.update_obstacles(input);
+        if changed || !self.bp_valid || !self.plan_covered(model) {
+            self.broad_phase(model);
+        } else {
+            for c in self.candidates[..self.n_candidates].iter_mut() {
+                c.d0 = f64::NAN;
+            }
+        }
+        let mut report = SolveReport { candidates_dropped: self.candidates_dropped, ..SolveReport::EMPTY };
+        let mut cur = 0;
+        // The accepted iterate's and the trial's evaluations, and the factor:
+        // per cycle, so they live on this call's stack, not in the state.
+        let mut evs = [Eval::empty(), Eval::empty()];
+        let mut chol = BandedCholesky::new();
+        self.evaluate(model, input.q_cmd, true, &mut evs[cur]);
+        if !evs[cur].cost.is_finite() {
+            self.plan = backup;
+            report.iterations = 1;
+            return (self.plan[1], report);
+        }
+        let mut status = SolveStatus::IterationBudget;
+        let mut it = 0;
+        // Knot 1's box this cycle: the acceleration box, or the wider box
+        // (70 %, 100 % of the limit, the velocity box) that an iteration's
+        // rows needed.
+        let (mut relaxed_lb, mut relaxed_ub) = (lb, ub);
+        while it < self.cfg.horizon.max_iterations {
+            it += 1;
+            // Assemble the banded normal equations, knots in the order H .. 1.
+            let ev = &evs[cur];
+            let mut diag_max = 0.0f64;
+            for k in 1..=h_n {
+                diag_max = diag_max.max(ev.h[k].diagonal().amax());
+            }
+            let damp = diagonal_damping(self.lambda, diag_max);
+            let mut rhs = [VecN::zeros(); MAX_BLOCKS];
+            for k in 1..=h_n {
+                rhs[h_n - k] = -ev.g[k];
+            }
+            // Block b is knot H - b; A[b][b - 1 - m] couples knots k and k + 1 + m (diagonal).
+            let diag = |b: usize| {
+                let mut d = ev.h[h_n - b];
+                for i in 0..MAX_JOINTS {
+                    d[(i, i)] += damp;
+                }
+                d
+            };
+            let sub = |b: usize, m: usize| {
+                let mut s = MatN::zeros();
+                for i in 0..MAX_JOINTS {
+                    s[(i, i)] = ev.couple[h_n - b][m][i];
+                }
+                s
+            };
+            if chol.factor_with(h_n, h_n - 1, diag, sub).is_err() {
+                status = SolveStatus::NonFinite;
+                break;
+            }
+            let r = chol.forward(&mut rhs);
+            let s = chol.schur();
+            let s = (s + s.transpose()) * 0.5;
+            // Knot 1's QP: the same box and rows as single-step mode.
+            let mut dlb = VecN::zeros();
+            let mut dub = VecN::zeros();
+            for i in 0..MAX_JOINTS {
+                dlb[i] = relaxed_lb[i] - self.plan[1][i];
+                dub[i] = relaxed_ub[i] - self.plan[1][i];
+            }
+            let mut duals = self.duals.warm_start(&ev.rows.key, ev.rows.n);
+            let mut dx1 = VecN::zeros();
+            let rows = ev.rows.as_slice();
+            let warm = duals;
+            let sweeps = self.cfg.qp_sweeps as usize;
+            let mut qs = qp::solve_warm(&s, &(-r), &dlb, &dub, rows, sweeps, &mut dx1, &mut duals);
+            // The rows cannot hold inside the acceleration box: clearance
+            // first. Knot 1 gets a box for a larger acceleration, then the
+            // velocity box alone, the first that lets the rows hold.
+            let mut level = if self.follows_plan() { 0 } else { RELAX_LEVELS.len() };
+            while qs != QpStatus::Failed
+                && level < RELAX_LEVELS.len()
+                && rows.iter().any(|row| row.c.dot(&dx1) < row.d - ROW_TOL_M)
+            {
+                let f = RELAX_LEVELS[level];
+                level += 1;
+                let (rlb, rub) = if f <= 0.0 {
+                    (vlb, vub)
+                } else if f > self.cfg.horizon.acceleration_fraction {
+                    self.acceleration_box_for(model, input, &vlb, &vub, f)
+                } else {
+                    continue;
+                };
+                for i in 0..MAX_JOINTS {
+                    dlb[i] = rlb[i] - self.plan[1][i];
+                    dub[i] = rub[i] - self.plan[1][i];
+                }
+                duals = warm;
+                qs = qp::solve_warm(&s, &(-r), &dlb, &dub, rows, sweeps, &mut dx1, &mut duals);
+                relaxed_lb = rlb;
+                relaxed_ub = rub;
+            }
+            if qs == QpStatus::Failed {
+                status = SolveStatus::NonFinite;
+                break;
+            }
+            self.duals.keep(&duals, &ev.rows.key, ev.rows.n);
+            chol.backward(&mut rhs, &dx1);
+            let merit_old = ev.merit();
+            let accepted_plan = self.plan;
+            let mut step = 0.0f64;
+            for k in 1..=h_n {
+                let dx = rhs[h_n - k];
+                for i in 0..model.dof() {
+                    step = step.max(dx[i].abs());
+                    self.plan[k][i] += dx[i];
+                }
+            }
+            for i in 0..model.dof() {
+                self.plan[1][i] = self.plan[1][i].clamp(relaxed_lb[i], relaxed_ub[i]);
+            }
+            self.project(model, input.speed_scale);
+            if !self.plan_covered(model) {
+                // The trial left the candidates' reach: collect them around it.
+                self.broad_phase(model);
+            }
+            // The Gauss-Newton model's decrease for the step actually taken
+            // (after the clamp and the projection; cost = sum of w r^2, g and H halved).
+            let mut predicted = 0.0;
+            for k in 1..=h_n {
+                let d = VecN::from_fn(|i, _| self.plan[k][i] - accepted_plan[k][i]);
+                predicted -= model_change(&ev.g[k], &ev.h[k], &d);
+                for m in 0..2 {
+                    let k2 = k + 1 + m;
+                    if k2 <= h_n {
+                        for i in 0..MAX_JOINTS {
+                            predicted -= 2.0 * ev.couple[k][m][i] * d[i] * (self.plan[k2][i] - accepted_plan[k2][i]);
+                        }
+                    }
+                }
+            }
+            self.evaluate(model, input.q_cmd, false, &mut evs[1 - cur]);
+            if !evs[1 - cur].cost.is_finite() {
+                self.plan = accepted_plan;
+                status = SolveStatus::NonFinite;
+                break;
+            }
+            let merit_new = evs[1 - cur].merit();
+            let accepted = merit_new <= merit_old;
+            // As in single-step mode: a feasible step whose decrease the model
+            // predicted ends the cycle.
+            let exact = model_exact(accepted, evs[1 - cur].violation, merit_old - merit_new, predicted);
+            if accepted {
+                cur = 1 - cur;
+            } else {
+                self.plan = accepted_plan;
+            }
+            self.lambda = cycle_schedule(self.lambda, accepted);
+            if cycle_converged(step, accepted, exact) {
+                status = SolveStatus::Converged;
+                break;
+            }
+            if budget_spent(clock, t0, self.cfg.horizon.time_budget_ns) {
+                status = SolveStatus::TimeBudget;
+                break;
+            }
+        }
+        if status == SolveStatus::NonFinite {
+            self.plan = backup;
+            report.iterations = it.max(1);
+            return (self.plan[1], report);
+        }
+        let ev = &evs[cur];
+        report.status = status;
+        report.iterations = it;
+        report.cost = ev.cost;
+        report.position_error_m = ev.pos_err;
+        report.rotation_error_rad = ev.rot_err;
+        report.min_clearance_m = ev.min_dist;
+        report.active_rows = ev.rows.n as u32;
+        report.candidates_dropped = self.candidates_dropped;
+        report.manipulability = ev.manip;
+        (self.plan[1], report)
+    }
+
+    /// Whether knot 1 is bounded by the acceleration box, so that the plan
+    /// starts at the command's velocity and the shaper can follow it
+    /// ([`Self::first_interval_acceleration`]). Wait-free, O(1).
+    pub fn follows_plan(&self) -> bool {
+        self.cfg.horizon.acceleration_fraction > 0.0
+    }
+
+    /// The plan's acceleration on its first interval: from `(q_cmd, v_cmd)`
+    /// to knot 1 at constant acceleration, `a = 2 (q_1 - q_cmd - v_cmd t_1) / t_1^2`
+    /// (rad/s^2). Wait-free, O(dof).
+    pub fn first_interval_acceleration(&self, q_cmd: &JointVector, v_cmd: &JointVector) -> JointVector {
+        let t1 = self.t[1];
+        let mut a = [0.0; MAX_JOINTS];
+        for i in 0..MAX_JOINTS {
+            a[i] = 2.0 * (self.plan[1][i] - q_cmd[i] - v_cmd[i] * t1) / (t1 * t1);
+        }
+        a
+    }
+
+    /// Knot 1's box: the velocity box `(vlb, vub)` intersected with where
+    /// knot 1 can be when the first interval starts at the command's
+    /// velocity and accelerates at most `acceleration_fraction` of each
+    /// joint's limit (`q + v t1 +- a t1^2 / 2`). Where the two do not meet
+    /// (the command moves faster than the velocity box allows), the velocity
+    /// box's edge nearest the extrapolation. Wait-free, O(dof).
+    fn acceleration_box(&self, model: &RobotModel, input: &StepInput<'_>, vlb: &VecN, vub: &VecN) -> (VecN, VecN) {
+        self.acceleration_box_for(model, input, vlb, vub, self.cfg.horizon.acceleration_fraction)
+    }
+
+    /// [`Self::acceleration_box`] for the share `frac` of the acceleration limits.
+    fn acceleration_box_for(
+        &self,
+        model: &RobotModel,
+        input: &StepInput<'_>,
+        vlb: &VecN,
+        vub: &VecN,
+        frac: f64,
+    ) -> (VecN, VecN) {
+        let t1 = self.t[1];
+        let (mut lb, mut ub) = (*vlb, *vub);
+        if frac <= 0.0 {
+            return (lb, ub);
+        }
+        for (i, j) in model.joints().iter().enumerate() {
+            let v = input.v_cmd[i];
+            let reach = 0.5 * frac * j.limits.qdd_max * t1 * t1;
+            if !(v.is_finite() && reach.is_finite()) {
+                continue;
+            }
+            let c = input.q_cmd[i] + v * t1;
+            let (l, u) = ((c - reach).max(vlb[i]), (c + reach).min(vub[i]));
+            if l <= u {
+                lb[i] = l;
+                ub[i] = u;
+            } else {
+                let e = c.clamp(vlb[i], vub[i]);
+                lb[i] = e;
+                ub[i] = e;
+            }
+        }
+        (lb, ub)
+    }
+
+    /// The warm start: the previous plan one cycle later (linear between
+    /// knots, the last knot held), anchored at the new command.
+    fn shift_plan(&mut self, q_cmd: &JointVector) {
+        let h_n = self.n_knots;
+        let old = self.plan;
+        let dt = self.cfg.cycle_s;
+        for k in 1..=h_n {
+            let tau = self.t[k] + dt;
+            let mut j = 0;
+            while j < h_n && self.t[j + 1] < tau {
+                j += 1;
+            }
+            if j >= h_n {
+                self.plan[k] = old[h_n];
+            } else {
+                let (ta, tb) = (self.t[j], self.t[j + 1]);
+                let a = if tb > ta { ((tau - ta) / (tb - ta)).clamp(0.0, 1.0) } else { 1.0 };
+                for i in 0..MAX_JOINTS {
+                    self.plan[k][i] = old[j][i] + a * (old[j + 1][i] - old[j][i]);
+                }
+            }
+        }
+        self.plan[0] = *q_cmd;
+    }
+
+    /// Knots 2..: inside the inset limits and within the planning velocity of the previous knot.
+    fn project(&mut self, model: &RobotModel, speed_scale: f64) {
+        let scale = if speed_scale.is_finite() { speed_scale.clamp(0.0, 1.0) } else { 0.0 };
+        let m = self.cfg.joint_limit_margin_rad;
+        for k in 2..=self.n_knots {
+            let dt = self.t[k] - self.t[k - 1];
+            for (i, j) in model.joints().iter().enumerate() {
+                let reach = j.limits.qd_max * self.cfg.velocity_fraction * scale * dt;
+                let prev = self.plan[k - 1][i];
+                let mut x = self.plan[k][i].clamp(prev - reach, prev + reach);
+                let lo = j.limits.q_min + m;
+                let hi = j.limits.q_max - m;
+                if lo <= hi {
+                    x = x.clamp(lo, hi);
+                }
+                self.plan[k][i] = x;
+            }
+        }
+    }
+
+    /// Take this cycle's obstacles; returns whether they (or their lookahead) changed.
+    fn update_obstacles(&mut self, input: &StepInput<'_>) -> bool {
+        let dt = if input.obstacle_lookahead_s.is_finite() { input.obstacle_lookahead_s.max(0.0) } else { 0.0 };
+        if !self.obs.update(input.obstacles, dt) {
+            return false;
+        }
+        for k in 0..=MAX_KNOTS {
+            self.pred[k] = self.cfg.horizon.prediction(self.cfg.lookahead_s, dt, k);
+        }
+        true
+    }
+
+    /// Whether every knot stays within the broad phase's slack of where it was.
+    fn plan_covered(&self, model: &RobotModel) -> bool {
+        if !self.bp_valid {
+            return false;
+        }
+        for k in 1..=self.n_knots {
+            let mv = self.layout.motion(model.dof(), &self.bp_ref[k], &self.plan[k]);
+            if mv.iter().any(|m| *m > BROAD_PHASE_SLACK_M) {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// Collect (sphere, obstacle) pairs within the influence distance plus
+    /// the slack at some knot of the current plan, obstacles as each knot
+    /// predicts them.
+    fn broad_phase(&mut self, model: &RobotModel) {
+        for c in self.candidates[..self.n_candidates].iter() {
+            let idx = c.sphere as usize * MAX_OBSTACLES + c.obstacle as usize;
+            if let Some(p) = self.pair_index.get_mut(idx) {
+                *p = 0;
+            }
+        }
+        self.n_candidates = 0;
+        self.candidates_dropped = 0;
+        self.bp_ref = self.plan;
+        self.lb_ref = self.plan;
+        self.bp_valid = true;
+        let obstacles = self.obs.buffer.as_slice();
+        if obstacles.is_empty() || model.spheres().is_empty() {
+            return;
+        }
+        let reach = self.cfg.collision_influence_m + BROAD_PHASE_SLACK_M;
+        let bounds = obstacle_bounds(obstacles);
+        for k in 1..=self.n_knots {
+            let q = self.plan[k];
+            forward_kinematics(model, &q, &mut self.kin);
+            sphere_centers(model, &self.kin, &mut self.centres);
+            let pred = self.pred[k];
+            for f in 1..=model.dof() {
+                let (tau, growth) = (pred.tau_s, pred.margin_growth_m);
+                self.layout.frame_pairs(
+                    model,
+                    &self.kin,
+                    &self.centres,
+                    f,
+                    obstacles,
+                    &bounds,
+                    reach,
+                    tau,
+                    growth,
+                    |si, oi, lb| {
+                        let idx = si * MAX_OBSTACLES + oi;
+                        let Some(slot) = self.pair_index.get(idx).copied() else { return };
+                        if slot > 0 {
+                            let b = &mut self.lb[k - 1][slot as usize - 1];
+                            *b = (*b).min(lower_q(lb));
+                        } else if self.n_candidates < MAX_HORIZON_CANDIDATES {
+                            self.candidates[self.n_candidates] =
+                                Candidate { sphere: si as u8, obstacle: oi as u8, d0: f64::NAN };
+                            // Not within reach at the other knots (so far): at least `reach` away there.
+                            for kk in 0..MAX_KNOTS {
+                                self.lb[kk][self.n_candidates] = lower_q(reach);
+                            }
+                            self.lb[k - 1][self.n_candidates] = lower_q(lb);
+                            self.cand_frame[self.n_candidates] = (f as u8).min(MAX_FRAMES as u8 - 1);
+                            self.n_candidates += 1;
+                            self.pair_index[idx] = self.n_candidates as u16;
+                        } else {
+                            self.candidates_dropped += 1;
+                        }
+                    },
+                );
+            }
+        }
+        // Too many pairs: the reach is not guaranteed; rebuild next cycle.
+        self.bp_valid = self.candidates_dropped == 0;
+    }
+
+    /// Costs, gradients, the banded Gauss-Newton Hessian and knot 1's rows
+    /// at the current plan.
+    fn evaluate(&mut self, model: &RobotModel, q_cmd: &JointVector, first: bool, ev: &mut Eval) {
+        let n = model.dof();
+        let h_n = self.n_knots;
+        let cfg = self.cfg;
+        // Reset what this evaluation accumulates into (the per-knot blocks
+        // and gradients are assigned below; the rows past `n_rows` are unused).
+        ev.cost = 0.0;
+        ev.violation = 0.0;
+        ev.rows.n = 0;
+        ev.pos_err = f64::INFINITY;
+        ev.rot_err = f64::INFINITY;
+        ev.min_dist = f64::INFINITY;
+        ev.manip = 0.0;
+        for c in ev.couple.iter_mut().take(h_n + 1) {
+            *c = [[0.0; MAX_JOINTS]; 2];
+        }
+        let mut cost = 0.0;
+        for k in 1..=h_n {
+            let q = self.plan[k];
+            let cost_before = cost;
+            forward_kinematics(model, &q, &mut self.kin);
+            tip_jacobian(model, &self.kin, &mut self.jac);
+            let mut h = MatN::zeros();
+            let mut g = VecN::zeros();
+            for i in n..MAX_JOINTS {
+                h[(i, i)] = 1.0;
+            }
+            // 1. Pose tracking on the extrapolated target.
+            let target = self.target_at(self.t[k]);
+            let (pos_err, rot_err) = pose_tracking(&cfg, &self.kin, &self.jac, &target, &mut h, &mut g, &mut cost);
+            if k == 1 {
+                ev.pos_err = pos_err;
+                ev.rot_err = rot_err;
+            }
+            // 2. Joint-limit barrier, 4. posture.
+            for (i, joint) in model.joints().iter().enumerate() {
+                limit_and_posture(&cfg, joint, i, q[i], cfg.w_joint_limit, cfg.w_posture, &mut h, &mut g, &mut cost);
+            }
+            // 6. Manipulability.
+            if let Some(m) = manipulability_term(&cfg, model, &self.kin, &self.jac, &mut h, &mut g, &mut cost) {
+                if k == 1 {
+                    ev.manip = m;
+                }
+            }
+            // 7. Collision against the obstacles predicted for this knot.
+            if self.n_candidates > 0 {
+                let c = self.collision(model, k, &q, first, ev, &mut h, &mut g);
+                if !c.is_finite() {
+                    ev.cost = f64::NAN;
+                    return;
+                }
+                cost += c;
+            }
+            // The running costs as a quadrature over time: each knot weighs
+            // its interval (knot 1, `lookahead_s` after the command, less).
+            let wk = (self.t[k] - self.t[k - 1]) / cfg.horizon.knot_dt_s;
+            cost = cost_before + wk * (cost - cost_before);
+            h *= wk;
+            g *= wk;
+            for i in n..MAX_JOINTS {
+                h[(i, i)] = 1.0;
+            }
+            ev.h[k] = h;
+            ev.g[k] = g;
+        }
+        // Terms between knots, per joint: 3. velocity limits (and damping), 5. smoothness.
+        for (i, joint) in model.joints().iter().enumerate() {
+            let v_plan = joint.limits.qd_max * cfg.velocity_fraction;
+            let x = |k: usize| if k == 0 { q_cmd[i] } else { self.plan[k][i] };
+            for k in 1..=h_n {
+                let dt = self.t[k] - self.t[k - 1];
+                let v = (x(k) - x(k - 1)) / dt;
+                let over = v.abs() - cfg.velocity_soft_fraction * v_plan;
+                if over > 0.0 {
+                    let s = if v < 0.0 { -1.0 } else { 1.0 };
+                    let res = Residual {
+                        knots: [k - 1, k, 0],
+                        coeff: [-s / dt, s / dt, 0.0],
+                        len: 2,
+                        r: over,
+                        w: cfg.w_velocity,
+                    };
+                    cost += add_residual(ev, i, &res);
+                }
+                let w_v = cfg.horizon.w_plan_velocity * dt;
+                if w_v > 0.0 {
+                    let res =
+                        Residual { knots: [k - 1, k, 0], coeff: [-1.0 / dt, 1.0 / dt, 0.0], len: 2, r: v, w: w_v };
+                    cost += add_residual(ev, i, &res);
+                }
+            }
+            let w_a = cfg.horizon.w_acceleration;
+            if w_a > 0.0 {
+                for k in 1..h_n {
+                    let da = self.t[k] - self.t[k - 1];
+                    let db = self.t[k + 1] - self.t[k];
+                    let bar = 0.5 * (da + db);
+                    let a = ((x(k + 1) - x(k)) / db - (x(k) - x(k - 1)) / da) / bar;
+                    let res = Residual {
+                        knots: [k - 1, k, k + 1],
+                        coeff: [1.0 / (da * bar), -(1.0 / da + 1.0 / db) / bar, 1.0 / (db * bar)],
+                        len: 3,
+                        r: a,
+                        w: w_a * bar,
+                    };
+                    cost += add_residual(ev, i, &res);
+                }
+            }
+        }
+        let finite = cost.is_finite() && (1..=h_n).all(|k| ev.g[k].iter().all(|v| v.is_finite()));
+        ev.cost = if finite { cost } else { f64::NAN };
+    }
+
+    /// Knot `k`'s collision terms into `h`, `g` (and, for knot 1, the hard
+    /// rows, the violation and the clearance into `ev`); returns their cost
+    /// (NaN on a non-finite distance).
+    #[allow(clippy::too_many_arguments)]
+    fn collision(
+        &mut self,
+        model: &RobotModel,
+        k: usize,
+        q: &JointVector,
+        first: bool,
+        ev: &mut Eval,
+        h: &mut MatN,
+        g: &mut VecN,
+    ) -> f64 {
+        let cfg = &self.cfg;
+        let n = model.dof();
+        sphere_centers(model, &self.kin, &mut self.centres);
+        if k == 1 && first {
+            self.centres_first = self.centres;
+        }
+        let mv = self.layout.motion(n, &self.lb_ref[k], q);
+        let infl = cfg.collision_influence_m;
+        let d_hard = cfg.collision_margin_m + cfg.collision_buffer_m;
+        let rate = cfg.collision_damper_rate_per_s * cfg.cycle_s;
+        let w_c = cfg.w_collision;
+        let w_b = w_c * cfg.horizon.collision_barrier_scale;
+        let pred = self.pred[k];
+        let spheres = model.spheres();
+        let obstacles = self.obs.buffer.as_slice();
+        // Obstacle `o` as knot `k` sees it, at sphere centre `p` of radius `r`.
+        let distance = |o: &Obstacle, p: &Vec3, r: f64| {
+            let sd = o.primitive.distance_to_sphere(&(p - o.velocity * pred.tau_s), r);
+            (sd.distance - pred.margin_growth_m, sd.gradient)
+        };
+        let mut cost = 0.0;
+        let mut skipped_min = f64::INFINITY;
+        // The twists are needed only once a pair is within the influence distance.
+        let mut twist = None;
+        let mut wrenches = FrameWrenches::new();
+        for ci in 0..self.n_candidates {
+            let fr = self.cand_frame[ci] as usize;
+            let bound = lb_m(self.lb[k - 1][ci]) - mv[fr];
+            if bound >= infl {
+                if first {
+                    // Still a lower bound at the new reference (this iterate).
+                    self.lb[k - 1][ci] = lower_q(bound);
+                }
+                skipped_min = skipped_min.min(bound);
+                continue;
+            }
+            let c = self.candidates[ci];
+            let s = &spheres[c.sphere as usize];
+            let Some(o) = obstacles.get(c.obstacle as usize) else { continue };
+            let p = self.centres[c.sphere as usize];
+            let (d, u) = distance(o, &p, s.radius);
+            if !d.is_finite() {
+                return f64::NAN;
+            }
+            if first {
+                self.lb[k - 1][ci] = lower_q(d);
+            }
+            if k == 1 {
+                ev.min_dist = ev.min_dist.min(d);
+            }
+            if d >= infl {
+                continue;
+            }
+            let twist = twist.get_or_insert_with(|| joint_twists(model, &self.kin));
+            let w = wrench(&p, &u);
+            let fj = fr.min(n);
+            wrenches.touch(fj);
+            let pen = penalty_band(cfg, d_hard, o.velocity.dot(&u));
+            let (mut wh, mut wg) = (0.0, 0.0);
+            if d < pen {
+                let r = pen - d;
+                cost += w_c * r * r;
+                (wh, wg) = (w_c, w_c * r);
+            }
+            // The reserve: what the obstacle's approach covers in its lead
+            // time, plus what the plan's own approach into knot k covers in
+            // the arm's (the plan brakes before it needs the velocity box).
+            let mut d_rate = 0.0;
+            if k >= 2 && w_b > 0.0 {
+                let dt = self.t[k] - self.t[k - 1];
+                for j in 0..fj {
+                    d_rate += wrench_rate(&w, &twist[j]) * (self.plan[k][j] - self.plan[k - 1][j]) / dt;
+                }
+            }
+            let reserve = (cfg.horizon.collision_barrier_lead_s * o.velocity.dot(&u)
+                - cfg.horizon.collision_barrier_arm_lead_s * d_rate)
+                .max(0.0);
+            let d_bar = d_hard + reserve;
+            if k >= 2 && d < d_bar && w_b > 0.0 {
+                let rb = d_bar - d;
+                cost += w_b * rb * rb;
+                wh += w_b;
+                wg += w_b * rb;
+            }
+            wrenches.add_summed(fj, &w, wh, wg);
+            if k == 1 {
+                let at_first = &self.centres_first[c.sphere as usize];
+                let d0 = first_distance(&mut self.candidates[ci], first, d, || distance(o, at_first, s.radius).0);
+                ev.violation += hard_violation(d, d_hard);
+                let d_req = damper_target(d0, d_hard, rate, cfg.collision_push_max_m);
+                ev.rows.offer(DamperRows::key_of(s.frame, c.obstacle), d, d_req - d, &w, fj);
+            }
+        }
+        if let Some(twist) = &twist {
+            wrenches.fold(twist, h, g);
+            if k == 1 {
+                ev.rows.fill_coefficients(twist);
+            }
+        }
+        if first {
+            self.lb_ref[k] = *q;
+        }
+        // Knot 1's reported clearance stays exact among the candidates.
+        if k == 1 && skipped_min < ev.min_dist {
+            let (lb, cand_frame, candidates, centres) = (&self.lb, &self.cand_frame, &self.candidates, &self.centres);
+            // After the refresh on a first evaluation the bound is relative to `q` itself.
+            let bound = |ci: usize| lb_m(lb[k - 1][ci]) - if first { 0.0 } else { mv[cand_frame[ci] as usize] };
+            let measure = |ci: usize| {
+                let c = &candidates[ci];
+                match obstacles.get(c.obstacle as usize) {
+                    Some(o) => distance(o, &centres[c.sphere as usize], spheres[c.sphere as usize].radius).0,
+                    None => f64::INFINITY,
+                }
+            };
+            ev.min_dist = exact_clearance(self.n_candidates, infl, ev.min_dist, bound, measure);
+        }
+        cost
+    }
+}
+
+/// A distance lower bound in units of 0.1 mm, rounded down (lower bounds
+/// stay lower bounds; beyond 3.2 m it saturates, which only lowers it).
+fn lower_q(v: f64) -> i16 {
+    let u = libm::floor(v * 1e4);
+    if u >= i16::MAX as f64 {
+        i16::MAX
+    } else if u <= i16::MIN as f64 {
+        i16::MIN
+    } else {
+        u as i16
+    }
+}
+
+/// The metres of a [`lower_q`] value.
+fn lb_m(q: i16) -> f64 {
+    q as f64 * 1e-4
+}
+
+/// Add `w r^2` of a residual linear in up to three knots of joint `i`
+/// (knot 0 is fixed) to the gradient, the diagonal blocks and the
+/// couplings; returns its cost.
+fn add_residual(ev: &mut Eval, i: usize, res: &Residual) -> f64 {
+    let wr = res.w * res.r;
+    for p in 0..res.len {
+        let kp = res.knots[p];
+        if kp == 0 {
+            continue;
+        }
+        ev.g[kp][i] += wr * res.coeff[p];
+        for q in 0..=p {
+            let kq = res.knots[q];
+            if kq == 0 {
+                continue;
+            }
+            let v = res.w * res.coeff[p] * res.coeff[q];
+            if kp == kq {
+                ev.h[kp][(i, i)] += if p == q { v } else { 2.0 * v };
+            } else {
+                let (lo, hi) = if kp < kq { (kp, kq) } else { (kq, kp) };
+                let m = hi - lo - 1;
+                if m < 2 {
+                    ev.couple[lo][m][i] += v;
+                }
+            }
+        }
+    }
+    res.w * res.r * res.r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::config::{HorizonConfig, SolverMode};
+    use super::super::single_step::Solver;
+    use super::*;
+    use crate::clock::NoClock;
+    use crate::fixtures::fr3_chain;
+    use crate::geometry::{Capsule, Sphere};
+    use crate::model::READY_Q;
+    use crate::obstacles::ObstacleBuffer;
+
+    fn cfg_h(knots: u32) -> SolverConfig {
+        SolverConfig {
+            mode: SolverMode::Horizon,
+            horizon: HorizonConfig { knots, ..Default::default() },
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn config_validation_names_the_field() {
+        let mut c = HorizonConfig::default();
+        assert_eq!(c.validate(), Ok(()));
+        c.knots = 1;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.knots");
+        c.knots = 17;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.knots");
+        c.knots = 16;
+        assert_eq!(c.validate(), Ok(()));
+        c.knot_dt_s = 0.0;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.knot_dt_s");
+        c.knot_dt_s = f64::NAN;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.knot_dt_s");
+        c = HorizonConfig::default();
+        c.w_acceleration = f64::INFINITY;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.w_acceleration");
+        c = HorizonConfig::default();
+        c.w_plan_velocity = -1.0;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.w_plan_velocity");
+        c = HorizonConfig::default();
+        c.obstacle_margin_growth_m_per_s = f64::NAN;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.obstacle_margin_growth_m_per_s");
+        c = HorizonConfig::default();
+        c.max_iterations = 0;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.max_iterations");
+        c = HorizonConfig::default();
+        c.acceleration_fraction = 1.5;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.acceleration_fraction");
+        c.acceleration_fraction = 0.0;
+        assert_eq!(c.validate(), Ok(()));
+        c.collision_barrier_lead_s = -0.1;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.collision_barrier_lead_s");
+        c = HorizonConfig::default();
+        c.collision_barrier_arm_lead_s = f64::NAN;
+        assert_eq!(c.validate().unwrap_err().field, "horizon.collision_barrier_arm_lead_s");
+        // Through the solver configuration, with the section's prefix.
+        let mut s = SolverConfig::default();
+        s.horizon.knots = 0;
+        let e = s.validate().unwrap_err();
+        assert_eq!(std::format!("{e}"), "solver.horizon.knots: in [2, 16]");
+    }
+
+    #[test]
+    fn predicted_obstacles_move_with_their_velocity_and_grow_with_the_prediction_time() {
+        let h = HorizonConfig { knots: 5, knot_dt_s: 0.05, obstacle_margin_growth_m_per_s: 0.1, ..Default::default() };
+        let o = Obstacle {
+            id: 1,
+            primitive: Primitive::Sphere(Sphere { center: Vec3::new(0.5, 0.0, 0.3), radius: 0.05 }),
+            velocity: Vec3::new(0.0, 0.4, 0.0),
+        };
+        let mut last_growth = -1.0;
+        for k in 1..=5 {
+            let p = h.prediction(0.01, 0.05, k);
+            let ahead = 0.05 * (k - 1) as f64;
+            assert!((p.tau_s - (0.05 + ahead)).abs() < 1e-12);
+            assert!((p.margin_growth_m - 0.1 * ahead).abs() < 1e-12);
+            assert!(p.margin_growth_m > last_growth);
+            last_growth = p.margin_growth_m;
+            let Primitive::Sphere(s) = predict_obstacle(&o, &p) else { panic!("a sphere stays a sphere") };
+            assert!((s.center - Vec3::new(0.5, 0.4 * p.tau_s, 0.3)).norm() < 1e-12);
+            assert!((s.radius - (0.05 + p.margin_growth_m)).abs() < 1e-12);
+        }
+        // The cost's shifted-sphere distance equals the distance to the predicted primitive.
+        let cap = Obstacle {
+            id: 2,
+            primitive: Primitive::Capsule(Capsule {
+                a: Vec3::new(0.3, -0.1, 0.2),
+                b: Vec3::new(0.3, 0.1, 0.25),
+                radius: 0.03,
+            }),
+            velocity: Vec3::new(0.2, -0.1, 0.05),
+        };
+        let p = h.prediction(0.01, 0.05, 4);
+        let x = Vec3::new(0.45, 0.05, 0.3);
+        let direct = predict_obstacle(&cap, &p).distance_to_sphere(&x, 0.04).distance;
+        let shifted =
+            cap.primitive.distance_to_sphere(&(x - cap.velocity * p.tau_s), 0.04).distance - p.margin_growth_m;
+        assert!((direct - shifted).abs() < 1e-12, "{direct} vs {shifted}");
+        // Knot 1 predicts as single-step mode does: no growth.
+        assert_eq!(h.prediction(0.01, 0.05, 1), KnotPrediction { tau_s: 0.05, margin_growth_m: 0.0 });
+    }
+
+    /// Run the horizon closed-loop, the command following the plan's first
+    /// interval, as the shaper does; `each` sees every cycle's solver and
+    /// command (position, velocity). Returns the solver and the last command.
+    fn follow_plan(
+        m: &RobotModel,
+        cfg: SolverConfig,
+        q0: &JointVector,
+        target: &Transform,
+        cycles: usize,
+        mut each: impl FnMut(&HorizonSolver, &JointVector, &JointVector),
+    ) -> (HorizonSolver, JointVector) {
+        let mut hs = HorizonSolver::new(m, cfg, q0).unwrap();
+        let obstacles = ObstacleBuffer::new();
+        let mut q_cmd = *q0;
+        let mut v_cmd = [0.0; MAX_JOINTS];
+        for _ in 0..cycles {
+            let input = StepInput {
+                target,
+                q_cmd: &q_cmd,
+                v_cmd: &v_cmd,
+                obstacles: &obstacles,
+                speed_scale: 1.0,
+                obstacle_lookahead_s: 0.05,
+            };
+            let (_, r) = hs.step(m, &input, &NoClock);
+            assert_ne!(r.status, SolveStatus::NonFinite);
+            each(&hs, &q_cmd, &v_cmd);
+            let a = hs.first_interval_acceleration(&q_cmd, &v_cmd);
+            for i in 0..MAX_JOINTS {
+                v_cmd[i] += a[i] * cfg.cycle_s;
+                q_cmd[i] += v_cmd[i] * cfg.cycle_s;
+            }
+        }
+        (hs, q_cmd)
+    }
+
+    fn settle_horizon(
+        m: &RobotModel,
+        cfg: SolverConfig,
+        q0: &JointVector,
+        target: &Transform,
+        cycles: usize,
+    ) -> HorizonSolver {
+        follow_plan(m, cfg, q0, target, cycles, |_, _, _| {}).0
+    }
+
+    /// The FR3-like arm at the ready pose, horizon mode (H = 8), and a target
+    /// far enough away that the plan wants to run.
+    fn far_target() -> (RobotModel, JointVector, SolverConfig, Transform) {
+        let m = fr3_chain();
+        let mut q0 = [0.0; MAX_JOINTS];
+        q0[..7].copy_from_slice(&READY_Q);
+        let mut kin = Kinematics::new();
+        forward_kinematics(&m, &q0, &mut kin);
+        let target = Transform::new(kin.world_t_tip.rot, kin.world_t_tip.pos + Vec3::new(-0.3, 0.4, 0.2));
+        (m, q0, cfg_h(8), target)
+    }
+
+    #[test]
+    fn without_obstacles_the_horizon_settles_on_the_single_step_answer() {
+        let m = fr3_chain();
+        let mut q0 = [0.0; MAX_JOINTS];
+        q0[..7].copy_from_slice(&READY_Q);
+        let mut kin = Kinematics::new();
+        forward_kinematics(&m, &q0, &mut kin);
+        let target = Transform::new(kin.world_t_tip.rot, kin.world_t_tip.pos + Vec3::new(0.05, -0.04, 0.03));
+        for knots in [2u32, 8] {
+            let hs = settle_horizon(&m, cfg_h(knots), &q0, &target, 3000);
+            // Single-step mode, the same closed loop.
+            let mut s = Solver::new(&m, SolverConfig::default(), &q0).unwrap();
+            let obstacles = ObstacleBuffer::new();
+            let mut q_cmd = q0;
+            for _ in 0..3000 {
+                let input = StepInput {
+                    target: &target,
+                    q_cmd: &q_cmd,
+                    v_cmd: &[0.0; MAX_JOINTS],
+                    obstacles: &obstacles,
+                    speed_scale: 1.0,
+                    obstacle_lookahead_s: 0.05,
+                };
+                let (q, _) = s.step(&m, &input, &NoClock);
+                for i in 0..MAX_JOINTS {
+                    q_cmd[i] += 0.2 * (q[i] - q_cmd[i]);
+                }
+            }
+            let single = *s.solution();
+            let plan = hs.plan();
+            for (k, x) in plan.iter().enumerate().skip(1) {
+                let mut kin = Kinematics::new();
+                forward_kinematics(&m, x, &mut kin);
+                let (pe, re) = crate::math::pose_error(&kin.world_t_tip, &target);
+                assert!(pe < 2e-4 && re < 2e-3, "H {knots} knot {k}: pose error {pe} m {re} rad");
+                for i in 0..7 {
+                    assert!((x[i] - single[i]).abs() < 2e-3, "H {knots} knot {k} joint {i}: {} vs {}", x[i], single[i]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_target_is_extrapolated_while_it_moves_and_held_when_it_pauses() {
+        let m = fr3_chain();
+        let mut q0 = [0.0; MAX_JOINTS];
+        q0[..7].copy_from_slice(&READY_Q);
+        let mut hs = HorizonSolver::new(&m, cfg_h(4), &q0).unwrap();
+        let mut kin = Kinematics::new();
+        forward_kinematics(&m, &q0, &mut kin);
+        let base = kin.world_t_tip;
+        let obstacles = ObstacleBuffer::new();
+        // 0.1 m/s along x, published every 11 cycles (90 Hz).
+        let mut tgt = base;
+        for c in 0..200u32 {
+            if c % 11 == 0 {
+                tgt = Transform::new(base.rot, base.pos + Vec3::new(0.1 * c as f64 * 1e-3, 0.0, 0.0));
+            }
+            let input = StepInput {
+                target: &tgt,
+                q_cmd: &q0,
+                v_cmd: &[0.0; MAX_JOINTS],
+                obstacles: &obstacles,
+                speed_scale: 1.0,
+                obstacle_lookahead_s: 0.0,
+            };
+            hs.step(&m, &input, &NoClock);
+        }
+        let est = hs.target_velocity();
+        assert!((est.x - 0.1).abs() < 0.01 && est.y.abs() < 1e-9, "estimate {est:?}");
+        let ahead = hs.target_at(0.05);
+        assert!((ahead.pos.x - (tgt.pos.x + 0.005)).abs() < 5e-4);
+        // Beyond the extrapolation limit it stops growing.
+        let far = hs.target_at(10.0);
+        assert!((far.pos.x - tgt.pos.x - 0.1 * 0.1).abs() < 1e-3);
+        // Paused for longer than the hold time: held.
+        for _ in 0..80 {
+            let input = StepInput {
+                target: &tgt,
+                q_cmd: &q0,
+                v_cmd: &[0.0; MAX_JOINTS],
+                obstacles: &obstacles,
+                speed_scale: 1.0,
+                obstacle_lookahead_s: 0.0,
+            };
+            hs.step(&m, &input, &NoClock);
+        }
+        assert_eq!(hs.target_velocity(), Vec3::zeros());
+        assert_eq!(hs.target_at(0.1).pos, tgt.pos);
+        // A jump is not extrapolated.
+        let jump = Transform::new(base.rot, base.pos + Vec3::new(0.0, 0.5, 0.0));
+        let input = StepInput {
+            target: &jump,
+            q_cmd: &q0,
+            v_cmd: &[0.0; MAX_JOINTS],
+            obstacles: &obstacles,
+            speed_scale: 1.0,
+            obstacle_lookahead_s: 0.0,
+        };
+        hs.step(&m, &input, &NoClock);
+        assert_eq!(hs.target_velocity(), Vec3::zeros());
+    }
+
+    #[test]
+    fn the_first_interval_stays_inside_the_acceleration_box() {
+        // From rest towards a far target, no obstacles: every cycle's
+        // first-interval acceleration is within the configured share of the
+        // limit, and the command still gets going.
+        let (m, q0, cfg, target) = far_target();
+        let mut peak = 0.0f64;
+        let (_, q_cmd) = follow_plan(&m, cfg, &q0, &target, 400, |hs, q_cmd, v_cmd| {
+            let a = hs.first_interval_acceleration(q_cmd, v_cmd);
+            for (i, j) in m.joints().iter().enumerate() {
+                let cap = cfg.horizon.acceleration_fraction * j.limits.qdd_max;
+                assert!(a[i].abs() <= cap * (1.0 + 1e-6), "joint {i}: {} > {cap}", a[i]);
+                peak = peak.max(a[i].abs() / cap);
+            }
+        });
+        assert!(peak > 0.5, "the box was used: {peak}");
+        let moved: f64 = (0..7).map(|i| (q_cmd[i] - q0[i]).abs()).sum();
+        assert!(moved > 0.05, "moved {moved} rad");
+    }
+
+    #[test]
+    fn the_plan_respects_joint_and_velocity_limits_between_knots() {
+        let (m, q0, cfg, target) = far_target();
+        let hs = settle_horizon(&m, cfg, &q0, &target, 50);
+        let plan = hs.plan();
+        let t = hs.knot_times_s();
+        for k in 2..plan.len() {
+            for (i, j) in m.joints().iter().enumerate() {
+                let v = (plan[k][i] - plan[k - 1][i]).abs() / (t[k] - t[k - 1]);
+                assert!(v <= j.limits.qd_max * cfg.velocity_fraction + 1e-9, "knot {k} joint {i}: {v}");
+                assert!(plan[k][i] >= j.limits.q_min + cfg.joint_limit_margin_rad - 1e-12);
+                assert!(plan[k][i] <= j.limits.q_max - cfg.joint_limit_margin_rad + 1e-12);
+            }
+        }
+        // And it is moving: the last knot is farther along than the first.
+        let d1: f64 = (0..7).map(|i| (plan[1][i] - q0[i]).abs()).sum();
+        let dh: f64 = (0..7).map(|i| (plan[plan.len() - 1][i] - q0[i]).abs()).sum();
+        assert!(dh > d1, "{dh} vs {d1}");
+    }
+}
