@@ -385,3 +385,101 @@ impl ControlCore {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::NoClock;
+    use crate::fixtures::{fr3, ready};
+
+    const MS: u64 = 1_000_000;
+
+    fn core() -> ControlCore {
+        let mut cfg = CoreConfig::default();
+        cfg.supervisor.perception_required = false;
+        ControlCore::new(&fr3(), cfg, &ready()).unwrap()
+    }
+
+    /// An operator sample at the arm's current pose.
+    fn at_arm(core: &ControlCore, seq: u64, stamp_ns: u64, deadman: bool) -> OperatorSample {
+        let mut kin = Kinematics::new();
+        forward_kinematics(core.model(), core.last_command(), &mut kin);
+        let t = kin.world_t_tip;
+        OperatorSample {
+            seq,
+            stamp_ns,
+            deadman,
+            clutch: false,
+            gripper: false,
+            position: [t.pos.x, t.pos.y, t.pos.z],
+            quaternion_xyzw: t.quaternion_xyzw(),
+        }
+    }
+
+    fn run(core: &mut ControlCore, now_ns: u64, op: &OperatorSample) -> CycleOutput {
+        let robot = RobotState::at_rest(now_ns, *core.last_command());
+        let obstacles = ObstacleBuffer::new();
+        let input = CycleInput {
+            now_ns,
+            operator: Some(op),
+            robot: Some(&robot),
+            obstacles: &obstacles,
+            watchdog_fault: false,
+            suggestion: None,
+        };
+        core.cycle(&input, &NoClock)
+    }
+
+    #[test]
+    fn a_start_outside_the_limits_or_a_bad_safe_posture_is_refused() {
+        let mut q = ready();
+        q[3] = 0.0; // joint 4's upper limit is -0.1518
+        assert_eq!(ControlCore::new(&fr3(), CoreConfig::default(), &q).err(), Some(CoreError::StartState));
+        let cfg = CoreConfig { safe_q: q, ..Default::default() };
+        assert_eq!(ControlCore::new(&fr3(), cfg, &ready()).err(), Some(CoreError::SafePosture));
+    }
+
+    #[test]
+    fn a_nan_operator_pose_is_refused_and_the_last_valid_target_kept() {
+        let mut c = core();
+        let released = at_arm(&c, 1, 0, false);
+        run(&mut c, 0, &released);
+        let good = at_arm(&c, 2, MS, true);
+        let out = run(&mut c, MS, &good);
+        assert_eq!(out.decision.state, SupervisorState::Tracking);
+        assert!(!out.operator_rejected);
+        let target = out.target;
+        for (k, bad_pos) in [[f64::NAN, 0.3, 0.4], [0.3, f64::INFINITY, 0.4]].into_iter().enumerate() {
+            let bad = OperatorSample { seq: 3 + k as u64, stamp_ns: (2 + k as u64) * MS, position: bad_pos, ..good };
+            let out = run(&mut c, (2 + k as u64) * MS, &bad);
+            assert!(out.operator_rejected);
+            assert_eq!(out.decision.state, SupervisorState::Tracking);
+            assert_eq!(out.target, target, "the rejected pose never becomes the target");
+            assert!(out.q_cmd.iter().all(|v| v.is_finite()));
+        }
+        // A non-unit quaternion is refused likewise.
+        let bad = OperatorSample { seq: 9, stamp_ns: 5 * MS, quaternion_xyzw: [0.0, 0.0, 0.0, 0.0], ..good };
+        assert!(run(&mut c, 5 * MS, &bad).operator_rejected);
+    }
+
+    #[test]
+    fn the_first_command_is_the_measured_position_and_a_missing_state_faults() {
+        let mut c = core();
+        let op = at_arm(&c, 1, 0, false);
+        let out = run(&mut c, 0, &op);
+        assert_eq!(out.q_cmd, ready());
+        let obstacles = ObstacleBuffer::new();
+        let input = CycleInput {
+            now_ns: MS,
+            operator: Some(&op),
+            robot: None,
+            obstacles: &obstacles,
+            watchdog_fault: false,
+            suggestion: None,
+        };
+        let out = c.cycle(&input, &NoClock);
+        assert_eq!(out.decision.state, SupervisorState::Fault);
+        assert!(out.report.is_none(), "no solve in Fault");
+        assert_eq!(c.state(), SupervisorState::Fault);
+    }
+}

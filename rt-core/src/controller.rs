@@ -232,3 +232,60 @@ impl Controller {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::NoClock;
+    use crate::fixtures::{fr3, fr3_chain, ready, tip};
+    use crate::math::{pose_error, Vec3};
+
+    #[test]
+    fn a_model_without_dynamic_limits_is_refused() {
+        let r = Controller::new(&fr3_chain(), SolverConfig::default(), ShapingConfig::default(), &ready());
+        assert_eq!(r.err(), Some(ControllerError::NoDynamicLimits));
+    }
+
+    #[test]
+    fn both_modes_track_a_reachable_target_and_the_first_command_is_the_start() {
+        let m = fr3();
+        let q0 = ready();
+        let start = tip(&m, &q0);
+        let target = Transform::new(start.rot, start.pos + Vec3::new(0.06, -0.04, 0.05));
+        let obstacles = ObstacleBuffer::new();
+        for mode in [SolverMode::SingleStep, SolverMode::Horizon] {
+            let cfg = SolverConfig { mode, ..Default::default() };
+            let mut c = Controller::new(&m, cfg, ShapingConfig::default(), &q0).unwrap();
+            let first = c.update(&m, &target, &obstacles, 1.0, UpdateMode::Track, &NoClock);
+            assert_eq!(first.q_cmd, q0, "{mode:?}");
+            let mut q = first.q_cmd;
+            for _ in 0..2000 {
+                let out = c.update(&m, &target, &obstacles, 1.0, UpdateMode::Track, &NoClock);
+                assert!(out.report.is_some_and(|r| r.status != SolveStatus::NonFinite));
+                q = out.q_cmd;
+            }
+            let (pe, re) = pose_error(&tip(&m, &q), &target);
+            assert!(pe < 1e-3 && re < 1e-2, "{mode:?}: {pe} m, {re} rad");
+        }
+    }
+
+    #[test]
+    fn stop_comes_to_rest_without_running_the_solver() {
+        let m = fr3();
+        let q0 = ready();
+        let start = tip(&m, &q0);
+        let target = Transform::new(start.rot, start.pos + Vec3::new(0.0, 0.2, 0.0));
+        let obstacles = ObstacleBuffer::new();
+        let mut c = Controller::new(&m, SolverConfig::default(), ShapingConfig::default(), &q0).unwrap();
+        for _ in 0..200 {
+            c.update(&m, &target, &obstacles, 1.0, UpdateMode::Track, &NoClock);
+        }
+        assert!(!c.shaper().at_rest(1e-3), "moving before the stop");
+        for _ in 0..2000 {
+            let out = c.update(&m, &target, &obstacles, 1.0, UpdateMode::Stop, &NoClock);
+            assert!(out.report.is_none());
+        }
+        assert!(c.shaper().at_rest(1e-9));
+        assert!(pose_error(&tip(&m, c.shaper().position()), &target).0 > 0.05, "stopped, not tracked");
+    }
+}

@@ -2,8 +2,9 @@
 //! limits (`shared/reference/franka-facts.md`), with collision spheres along
 //! its coarse capsules, and helpers the unit tests share.
 
+use crate::kinematics::{forward_kinematics, Kinematics};
 use crate::math::{Transform, Vec3};
-use crate::model::{JointKind, JointLimits, RobotModel, RobotModelBuilder};
+use crate::model::{JointKind, JointLimits, JointVector, RobotModel, RobotModelBuilder, MAX_JOINTS, READY_Q};
 use core::f64::consts::{FRAC_PI_2, FRAC_PI_4};
 
 /// The FR3 chain (Franka's kinematic parameters as URDF-style origins, FR3
@@ -32,4 +33,44 @@ pub(crate) fn fr3_chain() -> RobotModel {
     }
     b.add_fixed("tcp", Transform::from_xyz_rpy([0.0, 0.0, 0.107 + 0.1034], [0.0, 0.0, -FRAC_PI_4]), "tcp").unwrap();
     b.build().unwrap()
+}
+
+/// [`fr3_chain`] with the FR3's acceleration and jerk limits (10 rad/s^2,
+/// 5000 rad/s^3) and collision spheres: three along each coarse capsule of
+/// links 1 to 7 and the hand (on the TCP link).
+pub(crate) fn fr3() -> RobotModel {
+    let mut m = fr3_chain();
+    let caps: [(&str, [f64; 3], f64, f64); 10] = [
+        ("l1", [0.0, 0.0, -0.1915], 0.06, 0.283),
+        ("l2", [0.0, 0.0, 0.0], 0.06, 0.12),
+        ("l3", [0.0, 0.0, -0.145], 0.06, 0.15),
+        ("l4", [0.0, 0.0, 0.0], 0.06, 0.12),
+        ("l5", [0.0, 0.0, -0.26], 0.06, 0.10),
+        ("l5", [0.0, 0.08, -0.13], 0.025, 0.14),
+        ("l6", [0.0, 0.0, -0.03], 0.05, 0.08),
+        ("l7", [0.0, 0.0, 0.01], 0.04, 0.14),
+        ("tcp", [0.0, 0.0, -0.06], 0.04, 0.10),
+        ("tcp", [0.0, 0.0, 0.0], 0.02, 0.10),
+    ];
+    for (link, c, r, len) in caps {
+        for s in [-0.5, 0.0, 0.5] {
+            m.add_sphere(link, Vec3::new(c[0], c[1], c[2] + s * len), r).unwrap();
+        }
+    }
+    m.set_dynamic_limits(&[10.0; 7], &[5000.0; 7]).unwrap();
+    m
+}
+
+/// The ready pose as a joint vector.
+pub(crate) fn ready() -> JointVector {
+    let mut q = [0.0; MAX_JOINTS];
+    q[..7].copy_from_slice(&READY_Q);
+    q
+}
+
+/// The tip pose of `model` at `q`.
+pub(crate) fn tip(model: &RobotModel, q: &JointVector) -> Transform {
+    let mut kin = Kinematics::new();
+    forward_kinematics(model, q, &mut kin);
+    kin.world_t_tip
 }

@@ -302,3 +302,76 @@ impl CommandShaper {
         self.q
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fixtures::{fr3, fr3_chain, ready};
+
+    #[test]
+    fn a_model_without_dynamic_limits_is_refused() {
+        assert!(CommandShaper::new(&fr3_chain(), ShapingConfig::default()).is_none());
+    }
+
+    #[test]
+    fn a_step_command_is_reached_within_the_velocity_acceleration_and_jerk_limits() {
+        let m = fr3();
+        let cfg = ShapingConfig::default();
+        let mut sh = CommandShaper::new(&m, cfg).unwrap();
+        let q0 = ready();
+        sh.reset(&q0);
+        // The first sample is the measured position.
+        assert_eq!(sh.step(&q0, &[0.0; MAX_JOINTS], ShapeMode::Track), q0);
+        let mut q_des = q0;
+        q_des[0] += 0.5;
+        q_des[3] -= 0.3;
+        let lim = *sh.limits();
+        let dt = cfg.dt_s;
+        let (mut q_prev, mut v_prev, mut a_prev) = (q0, [0.0; MAX_JOINTS], [0.0; MAX_JOINTS]);
+        let mut v_peak = 0.0f64;
+        for _ in 0..3000 {
+            let q = sh.step(&q_des, &[0.0; MAX_JOINTS], ShapeMode::Track);
+            for i in 0..7 {
+                // The checker's backward differences.
+                let v = (q[i] - q_prev[i]) / dt;
+                let a = (v - v_prev[i]) / dt;
+                let j = (a - a_prev[i]) / dt;
+                assert!(v.abs() <= lim.v_max[i] * (1.0 + 1e-9), "joint {i}: v {v}");
+                assert!(a.abs() <= lim.a_max[i] * (1.0 + 1e-6), "joint {i}: a {a}");
+                assert!(j.abs() <= lim.j_max[i] * (1.0 + 1e-6), "joint {i}: jerk {j}");
+                assert!(q[i] >= lim.q_min[i] && q[i] <= lim.q_max[i]);
+                v_peak = v_peak.max(v.abs());
+                (v_prev[i], a_prev[i]) = (v, a);
+            }
+            q_prev = q;
+        }
+        // Not merely slow: it got going and arrived, at rest.
+        assert!(v_peak > 0.5, "peak speed {v_peak}");
+        for i in 0..7 {
+            assert!((q_prev[i] - q_des[i]).abs() < 1e-6, "joint {i}: {} vs {}", q_prev[i], q_des[i]);
+        }
+        assert!(sh.at_rest(1e-6));
+    }
+
+    #[test]
+    fn stop_brings_a_moving_joint_to_rest_and_a_non_finite_target_stops() {
+        let m = fr3();
+        let mut sh = CommandShaper::new(&m, ShapingConfig::default()).unwrap();
+        let q0 = ready();
+        sh.reset(&q0);
+        let mut q_des = q0;
+        q_des[1] += 1.0;
+        for _ in 0..300 {
+            sh.step(&q_des, &[0.0; MAX_JOINTS], ShapeMode::Track);
+        }
+        assert!(!sh.at_rest(1e-3), "moving before the stop");
+        let mut nan = q_des;
+        nan[2] = f64::NAN;
+        for _ in 0..2000 {
+            let q = sh.step(&nan, &[0.0; MAX_JOINTS], ShapeMode::Track);
+            assert!(q.iter().all(|v| v.is_finite()));
+        }
+        assert!(sh.at_rest(1e-9));
+        assert!((sh.position()[1] - q_des[1]).abs() > 1e-3, "stopped short of the target, not tracking it");
+    }
+}

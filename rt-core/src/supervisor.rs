@@ -388,3 +388,86 @@ impl Supervisor {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::Vec3;
+
+    const MS: u64 = 1_000_000;
+
+    /// A cycle's facts: robot state fine and fresh, no perception needed,
+    /// the operator's sample stamped `op_stamp_ns` at `target`.
+    fn facts<'a>(now_ns: u64, op: Option<(u64, bool, bool, &'a Transform)>, arm: &'a Transform) -> Facts<'a> {
+        Facts {
+            now_ns,
+            operator: op,
+            obstacles_stamp_ns: None,
+            state_ok: Some(true),
+            state_stamp_ns: now_ns,
+            arm_pose: arm,
+            watchdog_fault: false,
+        }
+    }
+
+    fn supervisor() -> Supervisor {
+        Supervisor::new(SupervisorConfig { perception_required: false, ..Default::default() }).unwrap()
+    }
+
+    #[test]
+    fn a_deadman_held_from_the_start_must_be_released_before_it_engages() {
+        let arm = Transform::IDENTITY;
+        let mut s = supervisor();
+        for c in 0..5u64 {
+            let d = s.step(&facts(c * MS, Some((c * MS, true, false, &arm)), &arm));
+            assert_eq!(d.state, SupervisorState::Idle, "cycle {c}: engaged on a button held at start");
+        }
+        s.step(&facts(5 * MS, Some((5 * MS, false, false, &arm)), &arm));
+        let d = s.step(&facts(6 * MS, Some((6 * MS, true, false, &arm)), &arm));
+        assert_eq!(d.state, SupervisorState::Tracking);
+        assert_eq!(d.transition.map(|t| t.reason), Some(Reason::Engaged));
+        assert!(d.follow_operator && !d.stop);
+    }
+
+    #[test]
+    fn a_target_away_from_the_arm_does_not_engage() {
+        let arm = Transform::IDENTITY;
+        let far = Transform::new(arm.rot, Vec3::new(0.05, 0.0, 0.0));
+        let mut s = supervisor();
+        s.step(&facts(0, Some((0, false, false, &far)), &arm));
+        let d = s.step(&facts(MS, Some((MS, true, false, &far)), &arm));
+        assert_eq!(d.state, SupervisorState::Idle);
+    }
+
+    #[test]
+    fn stale_input_holds_then_goes_to_the_safe_posture() {
+        let arm = Transform::IDENTITY;
+        let cfg = SupervisorConfig { perception_required: false, ..Default::default() };
+        let mut s = supervisor();
+        s.step(&facts(0, Some((0, false, false, &arm)), &arm));
+        assert_eq!(s.step(&facts(MS, Some((MS, true, false, &arm)), &arm)).state, SupervisorState::Tracking);
+        // The last sample stays at 1 ms; just within the hold timeout: still tracking.
+        let d = s.step(&facts(MS + cfg.vr_hold_timeout_ns, Some((MS, true, false, &arm)), &arm));
+        assert_eq!(d.state, SupervisorState::Tracking);
+        let d = s.step(&facts(MS + cfg.vr_hold_timeout_ns + 1, Some((MS, true, false, &arm)), &arm));
+        assert_eq!(d.state, SupervisorState::Hold);
+        assert_eq!(d.transition.map(|t| (t.reason, t.reason.requirement())), Some((Reason::InputTimeout, "SUP-02")));
+        let d = s.step(&facts(MS + cfg.vr_safe_timeout_ns + 1, Some((MS, true, false, &arm)), &arm));
+        assert_eq!(d.state, SupervisorState::SafePosture);
+        assert_eq!(d.speed_scale, cfg.safe_posture_speed_scale);
+    }
+
+    #[test]
+    fn a_missing_robot_state_latches_a_fault_until_reset() {
+        let arm = Transform::IDENTITY;
+        let mut s = supervisor();
+        let mut f = facts(0, None, &arm);
+        f.state_ok = None;
+        let d = s.step(&f);
+        assert_eq!((d.state, d.stop), (SupervisorState::Fault, true));
+        // Latched: a good state does not clear it, a reset does.
+        assert_eq!(s.step(&facts(MS, None, &arm)).state, SupervisorState::Fault);
+        assert_eq!(s.reset().map(|t| t.to), Some(SupervisorState::Idle));
+        assert_eq!(s.step(&facts(2 * MS, None, &arm)).state, SupervisorState::Idle);
+    }
+}
