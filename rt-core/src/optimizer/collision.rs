@@ -15,7 +15,7 @@
 //! bound. The modes decide which pairs to measure and where the obstacles
 //! are (single-step: predicted once per cycle; horizon: per knot).
 
-use super::config::SolverConfig;
+use super::config::{KnotPrediction, SolverConfig};
 use crate::geometry::Primitive;
 use crate::kinematics::Kinematics;
 use crate::math::{sqrt, Vec3};
@@ -106,12 +106,13 @@ impl SphereLayout {
     }
 
     /// The broad phase's test of frame `f` (`kin` and `centres` at the
-    /// configuration tested): for every obstacle, every sphere of the frame
-    /// whose distance lower bound is at most `reach` goes to `keep(sphere,
-    /// obstacle, bound)`. Obstacles are seen moved by `velocity * tau_s` and
-    /// grown by `growth_m` (0 and 0: as in the buffer); a half-space never
-    /// constrains the first moving link, and its bound is its exact
-    /// distance. Wait-free, O(obstacles * spheres of f).
+    /// configuration tested): for every obstacle of `scene`, every sphere of
+    /// the frame whose distance lower bound is at most `reach` goes to
+    /// `keep(sphere, obstacle, bound)`. Obstacles are seen moved by
+    /// `velocity * pred.tau_s` and grown by `pred.margin_growth_m`
+    /// ([`AS_MEASURED`]: as in the buffer); a half-space never constrains the
+    /// first moving link, and its bound is its exact distance. Wait-free,
+    /// O(obstacles * spheres of f).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     pub(super) fn frame_pairs(
@@ -120,13 +121,12 @@ impl SphereLayout {
         kin: &Kinematics,
         centres: &[Vec3; MAX_SPHERES],
         f: usize,
-        obstacles: &[Obstacle],
-        bounds: &[(Vec3, f64); MAX_OBSTACLES],
+        scene: &Scene<'_>,
         reach: f64,
-        tau_s: f64,
-        growth_m: f64,
+        pred: &KnotPrediction,
         mut keep: impl FnMut(usize, usize, f64),
     ) {
+        let (obstacles, bounds, tau_s, growth_m) = (scene.obstacles, &scene.bounds, pred.tau_s, pred.margin_growth_m);
         let (c_local, r_frame) = self.frame_bound[f];
         if r_frame < 0.0 {
             return;
@@ -249,16 +249,27 @@ fn frame_sphere_lists(model: &RobotModel) -> ([u8; MAX_SPHERES], [u8; MAX_FRAMES
     (list, start)
 }
 
-/// Bounding sphere of each obstacle (radius -1: none, e.g. a half-space).
-/// Wait-free, O(obstacles).
-pub(super) fn obstacle_bounds(obstacles: &[Obstacle]) -> [(Vec3, f64); MAX_OBSTACLES] {
-    let mut out = [(Vec3::zeros(), -1.0f64); MAX_OBSTACLES];
-    for (o, b) in obstacles.iter().zip(out.iter_mut()) {
-        if let Some(s) = o.primitive.bounding_sphere() {
-            *b = s;
+/// A prediction that leaves the obstacles as measured (no shift, no growth).
+pub(super) const AS_MEASURED: KnotPrediction = KnotPrediction { tau_s: 0.0, margin_growth_m: 0.0 };
+
+/// The obstacles a broad phase tests, with their bounding spheres.
+pub(super) struct Scene<'a> {
+    obstacles: &'a [Obstacle],
+    /// Bounding sphere of each obstacle (radius -1: none, e.g. a half-space).
+    bounds: [(Vec3, f64); MAX_OBSTACLES],
+}
+
+impl<'a> Scene<'a> {
+    /// The scene of `obstacles`. Wait-free, O(obstacles).
+    pub(super) fn new(obstacles: &'a [Obstacle]) -> Self {
+        let mut bounds = [(Vec3::zeros(), -1.0f64); MAX_OBSTACLES];
+        for (o, b) in obstacles.iter().zip(bounds.iter_mut()) {
+            if let Some(s) = o.primitive.bounding_sphere() {
+                *b = s;
+            }
         }
+        Self { obstacles, bounds }
     }
-    out
 }
 
 /// The obstacles a solver last took, and the lookahead it took them with:
@@ -340,6 +351,19 @@ pub(super) fn wrench_rate(w: &Wrench, s: &[f64; 6]) -> f64 {
 pub(super) fn penalty_band(cfg: &SolverConfig, d_hard: f64, closing_mps: f64) -> f64 {
     (d_hard + cfg.collision_penalty_band_m + cfg.collision_penalty_lead_s * closing_mps.max(0.0))
         .min(cfg.collision_influence_m)
+}
+
+/// The collision penalty's residual `band - d` of a pair at distance `d`
+/// while `d` is below the band ([`penalty_band`]); `None` beyond it.
+/// Wait-free, O(1).
+#[inline(always)]
+pub(super) fn penalty_residual(cfg: &SolverConfig, d_hard: f64, d: f64, closing_mps: f64) -> Option<f64> {
+    let pen = penalty_band(cfg, d_hard, closing_mps);
+    if d < pen {
+        Some(pen - d)
+    } else {
+        None
+    }
 }
 
 /// How far `d` is inside the hard margin (0 outside it): the measure of a
@@ -429,6 +453,15 @@ impl FrameWrenches {
     #[inline(always)]
     pub(super) fn touch(&mut self, f: usize) {
         self.top = self.top.max(f);
+    }
+
+    /// The wrench of a pair within the influence distance at sphere centre
+    /// `p` along the distance's gradient `u`, acting through frame `f`
+    /// (which the fold then reaches). Wait-free, O(1).
+    #[inline(always)]
+    pub(super) fn pair(&mut self, p: &Vec3, u: &Vec3, f: usize) -> (Wrench, usize) {
+        self.touch(f);
+        (wrench(p, u), f)
     }
 
     /// One residual `r` of weight `weight` on wrench `w` at frame `f`

@@ -154,6 +154,15 @@ impl core::fmt::Display for ConfigError {
 }
 
 impl SolverConfig {
+    /// Set the posture term's rest configuration and weight; non-finite or
+    /// negative values are ignored. Wait-free, O(dof).
+    pub(super) fn set_posture(&mut self, rest_q: &JointVector, w_posture: f64) {
+        if rest_q.iter().all(|v| v.is_finite()) && w_posture.is_finite() && w_posture >= 0.0 {
+            self.rest_q = *rest_q;
+            self.w_posture = w_posture;
+        }
+    }
+
     /// Check every field. Not real-time (called when configuration loads).
     pub fn validate(&self) -> Result<(), ConfigError> {
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;

@@ -6,6 +6,8 @@
 //! the next by row key. Everything here is wait-free, O(1) unless stated,
 //! and allocation-free.
 
+use super::collision::DamperRows;
+use super::cycle::{SolveReport, SolveStatus};
 use crate::clock::Clock;
 use crate::qp::{Duals, MatN, VecN, MAX_ROWS};
 
@@ -125,6 +127,61 @@ pub(super) fn cycle_converged(step: f64, accepted: bool, model_exact: bool) -> b
 #[inline(always)]
 pub(super) fn budget_spent(clock: &dyn Clock, t0: u64, budget_ns: u64) -> bool {
     budget_ns > 0 && clock.now_ns().saturating_sub(t0) >= budget_ns
+}
+
+/// What an evaluation measures at an iterate, whatever the mode: its cost
+/// and violation (the merit), the hard rows, and what a report says.
+#[derive(Clone, Copy)]
+pub(super) struct Measured {
+    /// Weighted cost (NaN: not finite).
+    pub(super) cost: f64,
+    /// Hard-margin violation, metres.
+    pub(super) violation: f64,
+    /// The hard collision rows (single-step: of the configuration; horizon: of knot 1).
+    pub(super) rows: DamperRows,
+    /// Tip position error, metres.
+    pub(super) pos_err: f64,
+    /// Tip rotation error, radians.
+    pub(super) rot_err: f64,
+    /// Smallest distance among the candidates, metres.
+    pub(super) min_dist: f64,
+    /// Manipulability.
+    pub(super) manip: f64,
+}
+
+impl Measured {
+    /// Nothing measured (infinite cost and errors). O(MAX_ROWS).
+    pub(super) fn empty() -> Self {
+        Self {
+            cost: f64::INFINITY,
+            violation: 0.0,
+            rows: DamperRows::empty(),
+            pos_err: f64::INFINITY,
+            rot_err: f64::INFINITY,
+            min_dist: f64::INFINITY,
+            manip: 0.0,
+        }
+    }
+
+    /// The iterate's merit ([`merit`]).
+    pub(super) fn merit(&self) -> f64 {
+        merit(self.cost, self.violation)
+    }
+
+    /// The report of a solve that ended with `status` after `iterations` at this iterate.
+    pub(super) fn report(&self, status: SolveStatus, iterations: u32, candidates_dropped: u32) -> SolveReport {
+        SolveReport {
+            status,
+            iterations,
+            cost: self.cost,
+            position_error_m: self.pos_err,
+            rotation_error_rad: self.rot_err,
+            min_clearance_m: self.min_dist,
+            active_rows: self.rows.n as u32,
+            candidates_dropped,
+            manipulability: self.manip,
+        }
+    }
 }
 
 /// The last per-cycle QP's multipliers, its rows named by their (frame,

@@ -47,14 +47,14 @@
 //! tests. It checks its time budget between iterations.
 
 use super::collision::{
-    damper_target, exact_clearance, first_distance, hard_violation, joint_twists, obstacle_bounds, penalty_band,
-    wrench, wrench_rate, Candidate, DamperRows, FrameWrenches, ObstacleInput, SphereLayout, BROAD_PHASE_SLACK_M,
+    damper_target, exact_clearance, first_distance, hard_violation, joint_twists, penalty_residual, wrench_rate,
+    Candidate, DamperRows, FrameWrenches, ObstacleInput, Scene, SphereLayout, BROAD_PHASE_SLACK_M,
 };
 use super::config::{ConfigError, KnotPrediction, SolverConfig, MAX_KNOTS};
 use super::costs::{limit_and_posture, manipulability_term, pose_tracking};
 use super::cycle::{cycle_box, SolveReport, SolveStatus, StepInput};
 use super::damping::{
-    budget_spent, cycle_converged, cycle_schedule, diagonal_damping, merit, model_change, model_exact, RowDuals,
+    budget_spent, cycle_converged, cycle_schedule, diagonal_damping, model_change, model_exact, Measured, RowDuals,
 };
 use crate::banded::{BandedCholesky, MAX_BLOCKS};
 use crate::clock::Clock;
@@ -84,38 +84,23 @@ pub fn predict_obstacle(o: &Obstacle, p: &KnotPrediction) -> Primitive {
 
 #[derive(Clone, Copy)]
 struct Eval {
-    cost: f64,
-    violation: f64,
+    /// What is measured (knot 1's errors, rows and clearance; the whole plan's cost).
+    m: Measured,
     /// Per knot (index 1..=H): diagonal block and gradient (halved).
     h: [MatN; MAX_KNOTS + 1],
     g: [VecN; MAX_KNOTS + 1],
     /// `couple[k][m][i]`: Hessian entry between joint `i` of knots `k` and `k + 1 + m`.
     couple: [[[f64; MAX_JOINTS]; 2]; MAX_KNOTS + 1],
-    /// Knot 1's hard rows.
-    rows: DamperRows,
-    pos_err: f64,
-    rot_err: f64,
-    min_dist: f64,
-    manip: f64,
 }
 
 impl Eval {
     fn empty() -> Self {
         Self {
-            cost: f64::INFINITY,
-            violation: 0.0,
+            m: Measured::empty(),
             h: [MatN::zeros(); MAX_KNOTS + 1],
             g: [VecN::zeros(); MAX_KNOTS + 1],
             couple: [[[0.0; MAX_JOINTS]; 2]; MAX_KNOTS + 1],
-            rows: DamperRows::empty(),
-            pos_err: f64::INFINITY,
-            rot_err: f64::INFINITY,
-            min_dist: f64::INFINITY,
-            manip: 0.0,
         }
-    }
-    fn merit(&self) -> f64 {
-        merit(self.cost, self.violation)
     }
 }
 
@@ -268,10 +253,7 @@ impl HorizonSolver {
     /// Change the posture term's rest configuration and weight. Non-finite
     /// or negative values are ignored. Wait-free, O(dof).
     pub fn set_posture(&mut self, rest_q: &JointVector, w_posture: f64) {
-        if rest_q.iter().all(|v| v.is_finite()) && w_posture.is_finite() && w_posture >= 0.0 {
-            self.cfg.rest_q = *rest_q;
-            self.cfg.w_posture = w_posture;
-        }
+        self.cfg.set_posture(rest_q, w_posture);
     }
 
     /// The target extrapolated `tau_s` ahead from the operator's recent
@@ -359,7 +341,7 @@ impl HorizonSolver {
         let mut evs = [Eval::empty(), Eval::empty()];
         let mut chol = BandedCholesky::new();
         self.evaluate(model, input.q_cmd, true, &mut evs[cur]);
-        if !evs[cur].cost.is_finite() {
+        if !evs[cur].m.cost.is_finite() {
             self.plan = backup;
             report.iterations = 1;
             return (self.plan[1], report);
@@ -412,9 +394,9 @@ impl HorizonSolver {
                 dlb[i] = relaxed_lb[i] - self.plan[1][i];
                 dub[i] = relaxed_ub[i] - self.plan[1][i];
             }
-            let mut duals = self.duals.warm_start(&ev.rows.key, ev.rows.n);
+            let mut duals = self.duals.warm_start(&ev.m.rows.key, ev.m.rows.n);
             let mut dx1 = VecN::zeros();
-            let rows = ev.rows.as_slice();
+            let rows = ev.m.rows.as_slice();
             let warm = duals;
             let sweeps = self.cfg.qp_sweeps as usize;
             let mut qs = qp::solve_warm(&s, &(-r), &dlb, &dub, rows, sweeps, &mut dx1, &mut duals);
@@ -448,9 +430,9 @@ impl HorizonSolver {
                 status = SolveStatus::NonFinite;
                 break;
             }
-            self.duals.keep(&duals, &ev.rows.key, ev.rows.n);
+            self.duals.keep(&duals, &ev.m.rows.key, ev.m.rows.n);
             chol.backward(&mut rhs, &dx1);
-            let merit_old = ev.merit();
+            let merit_old = ev.m.merit();
             let accepted_plan = self.plan;
             let mut step = 0.0f64;
             for k in 1..=h_n {
@@ -484,16 +466,16 @@ impl HorizonSolver {
                 }
             }
             self.evaluate(model, input.q_cmd, false, &mut evs[1 - cur]);
-            if !evs[1 - cur].cost.is_finite() {
+            if !evs[1 - cur].m.cost.is_finite() {
                 self.plan = accepted_plan;
                 status = SolveStatus::NonFinite;
                 break;
             }
-            let merit_new = evs[1 - cur].merit();
+            let merit_new = evs[1 - cur].m.merit();
             let accepted = merit_new <= merit_old;
             // As in single-step mode: a feasible step whose decrease the model
             // predicted ends the cycle.
-            let exact = model_exact(accepted, evs[1 - cur].violation, merit_old - merit_new, predicted);
+            let exact = model_exact(accepted, evs[1 - cur].m.violation, merit_old - merit_new, predicted);
             if accepted {
                 cur = 1 - cur;
             } else {
@@ -515,15 +497,7 @@ impl HorizonSolver {
             return (self.plan[1], report);
         }
         let ev = &evs[cur];
-        report.status = status;
-        report.iterations = it;
-        report.cost = ev.cost;
-        report.position_error_m = ev.pos_err;
-        report.rotation_error_rad = ev.rot_err;
-        report.min_clearance_m = ev.min_dist;
-        report.active_rows = ev.rows.n as u32;
-        report.candidates_dropped = self.candidates_dropped;
-        report.manipulability = ev.manip;
+        let report = ev.m.report(status, it, self.candidates_dropped);
         (self.plan[1], report)
     }
 
@@ -681,46 +655,34 @@ impl HorizonSolver {
             return;
         }
         let reach = self.cfg.collision_influence_m + BROAD_PHASE_SLACK_M;
-        let bounds = obstacle_bounds(obstacles);
+        let scene = Scene::new(obstacles);
         for k in 1..=self.n_knots {
             let q = self.plan[k];
             forward_kinematics(model, &q, &mut self.kin);
             sphere_centers(model, &self.kin, &mut self.centres);
             let pred = self.pred[k];
             for f in 1..=model.dof() {
-                let (tau, growth) = (pred.tau_s, pred.margin_growth_m);
-                self.layout.frame_pairs(
-                    model,
-                    &self.kin,
-                    &self.centres,
-                    f,
-                    obstacles,
-                    &bounds,
-                    reach,
-                    tau,
-                    growth,
-                    |si, oi, lb| {
-                        let idx = si * MAX_OBSTACLES + oi;
-                        let Some(slot) = self.pair_index.get(idx).copied() else { return };
-                        if slot > 0 {
-                            let b = &mut self.lb[k - 1][slot as usize - 1];
-                            *b = (*b).min(lower_q(lb));
-                        } else if self.n_candidates < MAX_HORIZON_CANDIDATES {
-                            self.candidates[self.n_candidates] =
-                                Candidate { sphere: si as u8, obstacle: oi as u8, d0: f64::NAN };
-                            // Not within reach at the other knots (so far): at least `reach` away there.
-                            for kk in 0..MAX_KNOTS {
-                                self.lb[kk][self.n_candidates] = lower_q(reach);
-                            }
-                            self.lb[k - 1][self.n_candidates] = lower_q(lb);
-                            self.cand_frame[self.n_candidates] = (f as u8).min(MAX_FRAMES as u8 - 1);
-                            self.n_candidates += 1;
-                            self.pair_index[idx] = self.n_candidates as u16;
-                        } else {
-                            self.candidates_dropped += 1;
+                self.layout.frame_pairs(model, &self.kin, &self.centres, f, &scene, reach, &pred, |si, oi, lb| {
+                    let idx = si * MAX_OBSTACLES + oi;
+                    let Some(slot) = self.pair_index.get(idx).copied() else { return };
+                    if slot > 0 {
+                        let b = &mut self.lb[k - 1][slot as usize - 1];
+                        *b = (*b).min(lower_q(lb));
+                    } else if self.n_candidates < MAX_HORIZON_CANDIDATES {
+                        self.candidates[self.n_candidates] =
+                            Candidate { sphere: si as u8, obstacle: oi as u8, d0: f64::NAN };
+                        // Not within reach at the other knots (so far): at least `reach` away there.
+                        for kk in 0..MAX_KNOTS {
+                            self.lb[kk][self.n_candidates] = lower_q(reach);
                         }
-                    },
-                );
+                        self.lb[k - 1][self.n_candidates] = lower_q(lb);
+                        self.cand_frame[self.n_candidates] = (f as u8).min(MAX_FRAMES as u8 - 1);
+                        self.n_candidates += 1;
+                        self.pair_index[idx] = self.n_candidates as u16;
+                    } else {
+                        self.candidates_dropped += 1;
+                    }
+                });
             }
         }
         // Too many pairs: the reach is not guaranteed; rebuild next cycle.
@@ -735,13 +697,13 @@ impl HorizonSolver {
         let cfg = self.cfg;
         // Reset what this evaluation accumulates into (the per-knot blocks
         // and gradients are assigned below; the rows past `n_rows` are unused).
-        ev.cost = 0.0;
-        ev.violation = 0.0;
-        ev.rows.n = 0;
-        ev.pos_err = f64::INFINITY;
-        ev.rot_err = f64::INFINITY;
-        ev.min_dist = f64::INFINITY;
-        ev.manip = 0.0;
+        ev.m.cost = 0.0;
+        ev.m.violation = 0.0;
+        ev.m.rows.n = 0;
+        ev.m.pos_err = f64::INFINITY;
+        ev.m.rot_err = f64::INFINITY;
+        ev.m.min_dist = f64::INFINITY;
+        ev.m.manip = 0.0;
         for c in ev.couple.iter_mut().take(h_n + 1) {
             *c = [[0.0; MAX_JOINTS]; 2];
         }
@@ -760,8 +722,8 @@ impl HorizonSolver {
             let target = self.target_at(self.t[k]);
             let (pos_err, rot_err) = pose_tracking(&cfg, &self.kin, &self.jac, &target, &mut h, &mut g, &mut cost);
             if k == 1 {
-                ev.pos_err = pos_err;
-                ev.rot_err = rot_err;
+                ev.m.pos_err = pos_err;
+                ev.m.rot_err = rot_err;
             }
             // 2. Joint-limit barrier, 4. posture.
             for (i, joint) in model.joints().iter().enumerate() {
@@ -770,14 +732,14 @@ impl HorizonSolver {
             // 6. Manipulability.
             if let Some(m) = manipulability_term(&cfg, model, &self.kin, &self.jac, &mut h, &mut g, &mut cost) {
                 if k == 1 {
-                    ev.manip = m;
+                    ev.m.manip = m;
                 }
             }
             // 7. Collision against the obstacles predicted for this knot.
             if self.n_candidates > 0 {
                 let c = self.collision(model, k, &q, first, ev, &mut h, &mut g);
                 if !c.is_finite() {
-                    ev.cost = f64::NAN;
+                    ev.m.cost = f64::NAN;
                     return;
                 }
                 cost += c;
@@ -839,7 +801,7 @@ impl HorizonSolver {
             }
         }
         let finite = cost.is_finite() && (1..=h_n).all(|k| ev.g[k].iter().all(|v| v.is_finite()));
-        ev.cost = if finite { cost } else { f64::NAN };
+        ev.m.cost = if finite { cost } else { f64::NAN };
     }
 
     /// Knot `k`'s collision terms into `h`, `g` (and, for knot 1, the hard
@@ -904,19 +866,15 @@ impl HorizonSolver {
                 self.lb[k - 1][ci] = lower_q(d);
             }
             if k == 1 {
-                ev.min_dist = ev.min_dist.min(d);
+                ev.m.min_dist = ev.m.min_dist.min(d);
             }
             if d >= infl {
                 continue;
             }
             let twist = twist.get_or_insert_with(|| joint_twists(model, &self.kin));
-            let w = wrench(&p, &u);
-            let fj = fr.min(n);
-            wrenches.touch(fj);
-            let pen = penalty_band(cfg, d_hard, o.velocity.dot(&u));
+            let (w, fj) = wrenches.pair(&p, &u, fr.min(n));
             let (mut wh, mut wg) = (0.0, 0.0);
-            if d < pen {
-                let r = pen - d;
+            if let Some(r) = penalty_residual(cfg, d_hard, d, o.velocity.dot(&u)) {
                 cost += w_c * r * r;
                 (wh, wg) = (w_c, w_c * r);
             }
@@ -944,22 +902,22 @@ impl HorizonSolver {
             if k == 1 {
                 let at_first = &self.centres_first[c.sphere as usize];
                 let d0 = first_distance(&mut self.candidates[ci], first, d, || distance(o, at_first, s.radius).0);
-                ev.violation += hard_violation(d, d_hard);
+                ev.m.violation += hard_violation(d, d_hard);
                 let d_req = damper_target(d0, d_hard, rate, cfg.collision_push_max_m);
-                ev.rows.offer(DamperRows::key_of(s.frame, c.obstacle), d, d_req - d, &w, fj);
+                ev.m.rows.offer(DamperRows::key_of(s.frame, c.obstacle), d, d_req - d, &w, fj);
             }
         }
         if let Some(twist) = &twist {
             wrenches.fold(twist, h, g);
             if k == 1 {
-                ev.rows.fill_coefficients(twist);
+                ev.m.rows.fill_coefficients(twist);
             }
         }
         if first {
             self.lb_ref[k] = *q;
         }
         // Knot 1's reported clearance stays exact among the candidates.
-        if k == 1 && skipped_min < ev.min_dist {
+        if k == 1 && skipped_min < ev.m.min_dist {
             let (lb, cand_frame, candidates, centres) = (&self.lb, &self.cand_frame, &self.candidates, &self.centres);
             // After the refresh on a first evaluation the bound is relative to `q` itself.
             let bound = |ci: usize| lb_m(lb[k - 1][ci]) - if first { 0.0 } else { mv[cand_frame[ci] as usize] };
@@ -970,7 +928,7 @@ impl HorizonSolver {
                     None => f64::INFINITY,
                 }
             };
-            ev.min_dist = exact_clearance(self.n_candidates, infl, ev.min_dist, bound, measure);
+            ev.m.min_dist = exact_clearance(self.n_candidates, infl, ev.m.min_dist, bound, measure);
         }
         cost
     }

@@ -44,14 +44,14 @@
 //! extra reach.
 
 use super::collision::{
-    damper_target, exact_clearance, first_distance, hard_violation, joint_twists, obstacle_bounds, penalty_band,
-    wrench, Candidate, DamperRows, FrameWrenches, ObstacleInput, SphereLayout, BROAD_PHASE_SLACK_M,
+    damper_target, exact_clearance, first_distance, hard_violation, joint_twists, penalty_residual, Candidate,
+    DamperRows, FrameWrenches, ObstacleInput, Scene, SphereLayout, AS_MEASURED, BROAD_PHASE_SLACK_M,
 };
 use super::config::{ConfigError, SolverConfig};
 use super::costs::{limit_and_posture, manipulability, manipulability_term, pose_tracking};
 use super::cycle::{cycle_box, SolveReport, SolveStatus, StepInput};
 use super::damping::{
-    budget_spent, cycle_converged, cycle_schedule, diagonal_damping, merit, model_change, model_exact, Nielsen,
+    budget_spent, cycle_converged, cycle_schedule, diagonal_damping, model_change, model_exact, Measured, Nielsen,
     RowDuals, STEP_TOL_RAD,
 };
 use crate::clock::Clock;
@@ -93,33 +93,14 @@ pub(super) enum Problem {
 /// Everything an evaluation at one iterate produces.
 #[derive(Clone, Copy)]
 struct Eval {
-    cost: f64,
-    violation: f64,
+    m: Measured,
     h: MatN,
     g: VecN,
-    rows: DamperRows,
-    pos_err: f64,
-    rot_err: f64,
-    min_dist: f64,
-    manip: f64,
 }
 
 impl Eval {
     fn empty() -> Self {
-        Self {
-            cost: f64::INFINITY,
-            violation: 0.0,
-            h: MatN::zeros(),
-            g: VecN::zeros(),
-            rows: DamperRows::empty(),
-            pos_err: f64::INFINITY,
-            rot_err: f64::INFINITY,
-            min_dist: f64::INFINITY,
-            manip: 0.0,
-        }
-    }
-    fn merit(&self) -> f64 {
-        merit(self.cost, self.violation)
+        Self { m: Measured::empty(), h: MatN::zeros(), g: VecN::zeros() }
     }
 }
 
@@ -216,10 +197,7 @@ impl Solver {
     /// Change the posture term's rest configuration and weight (e.g. towards
     /// the safe posture). Non-finite or negative values are ignored. Wait-free, O(dof).
     pub fn set_posture(&mut self, rest_q: &JointVector, w_posture: f64) {
-        if rest_q.iter().all(|v| v.is_finite()) && w_posture.is_finite() && w_posture >= 0.0 {
-            self.cfg.rest_q = *rest_q;
-            self.cfg.w_posture = w_posture;
-        }
+        self.cfg.set_posture(rest_q, w_posture);
     }
 
     /// Restart the warm start at `q` (e.g. the measured position). Wait-free.
@@ -339,30 +317,19 @@ impl Solver {
         }
         forward_kinematics(model, q_ref, &mut self.kin);
         sphere_centers(model, &self.kin, &mut self.centres);
-        let bounds = obstacle_bounds(obstacles);
+        let scene = Scene::new(obstacles);
         for f in 1..=model.dof() {
-            // The predicted buffer is already where the cycle sees it: no shift, no growth.
-            self.layout.frame_pairs(
-                model,
-                &self.kin,
-                &self.centres,
-                f,
-                obstacles,
-                &bounds,
-                reach[f],
-                0.0,
-                0.0,
-                |si, k, lb| {
-                    if self.n_candidates < MAX_CANDIDATES {
-                        self.candidates[self.n_candidates] =
-                            Candidate { sphere: si as u8, obstacle: k as u8, d0: f64::NAN };
-                        self.cand_lb[self.n_candidates] = lb;
-                        self.n_candidates += 1;
-                    } else {
-                        self.candidates_dropped += 1;
-                    }
-                },
-            );
+            // The predicted buffer is already where the cycle sees it.
+            self.layout.frame_pairs(model, &self.kin, &self.centres, f, &scene, reach[f], &AS_MEASURED, |si, k, lb| {
+                if self.n_candidates < MAX_CANDIDATES {
+                    self.candidates[self.n_candidates] =
+                        Candidate { sphere: si as u8, obstacle: k as u8, d0: f64::NAN };
+                    self.cand_lb[self.n_candidates] = lb;
+                    self.n_candidates += 1;
+                } else {
+                    self.candidates_dropped += 1;
+                }
+            });
         }
     }
 
@@ -383,7 +350,6 @@ impl Solver {
         t0: u64,
         max_iterations: u32,
     ) -> SolveReport {
-        let mut report = SolveReport::EMPTY;
         // Warm start clamped into the box.
         for i in 0..model.dof() {
             self.q_sol[i] = self.q_sol[i].clamp(lb[i], ub[i]);
@@ -392,11 +358,13 @@ impl Solver {
         // `cur` holds the evaluation of the accepted iterate, the other the trial.
         let mut cur = 0;
         self.evaluate(model, target, problem, &q0, q_cmd, true, cur);
-        if !self.evs[cur].cost.is_finite() {
-            return report;
+        if !self.evs[cur].m.cost.is_finite() {
+            return SolveReport::EMPTY;
         }
         let converged = |ev: &Eval| match problem {
-            Problem::Ik(p) => ev.pos_err <= p.tol_position_m && ev.rot_err <= p.tol_rotation_rad && ev.violation == 0.0,
+            Problem::Ik(p) => {
+                ev.m.pos_err <= p.tol_position_m && ev.m.rot_err <= p.tol_rotation_rad && ev.m.violation == 0.0
+            }
             Problem::Cycle => false,
         };
         let mut status = SolveStatus::IterationBudget;
@@ -435,12 +403,12 @@ impl Solver {
                     }
                 }
             }
-            let rows = ev.rows.as_slice();
+            let rows = ev.m.rows.as_slice();
             let sweeps = self.cfg.qp_sweeps as usize;
             // Per cycle, the QP starts from the last QP's multipliers of the
             // same rows (IK: from this solve's last bounds' only).
             let mut duals = match problem {
-                Problem::Cycle => self.duals.warm_start(&ev.rows.key, ev.rows.n),
+                Problem::Cycle => self.duals.warm_start(&ev.m.rows.key, ev.m.rows.n),
                 Problem::Ik(_) => Duals { boxes: ik_boxes, ..Duals::ZERO },
             };
             let qs = qp::solve_warm(&h, &ev.g, &dlb, &dub, rows, sweeps, &mut dq, &mut duals);
@@ -449,12 +417,12 @@ impl Solver {
                 break;
             }
             match problem {
-                Problem::Cycle => self.duals.keep(&duals, &ev.rows.key, ev.rows.n),
+                Problem::Cycle => self.duals.keep(&duals, &ev.m.rows.key, ev.m.rows.n),
                 Problem::Ik(_) => ik_boxes = duals.boxes,
             }
             // Decrease of the cost's Gauss-Newton model.
             let predicted = -model_change(&ev.g, &ev.h, &dq);
-            let merit_old = ev.merit();
+            let merit_old = ev.m.merit();
             let mut q_try = self.q_sol;
             for i in 0..model.dof() {
                 q_try[i] = (q_try[i] + dq[i]).clamp(lb[i], ub[i]);
@@ -470,8 +438,8 @@ impl Solver {
                 break;
             }
             self.evaluate(model, target, problem, &q_try, q_cmd, false, 1 - cur);
-            let merit_new = self.evs[1 - cur].merit();
-            if !self.evs[1 - cur].cost.is_finite() {
+            let merit_new = self.evs[1 - cur].m.merit();
+            if !self.evs[1 - cur].m.cost.is_finite() {
                 status = SolveStatus::NonFinite;
                 break;
             }
@@ -501,7 +469,7 @@ impl Solver {
                 }
             }
             let exact = matches!(problem, Problem::Cycle)
-                && model_exact(accepted, self.evs[cur].violation, merit_old - merit_new, predicted);
+                && model_exact(accepted, self.evs[cur].m.violation, merit_old - merit_new, predicted);
             if cycle_converged(step, accepted, exact) {
                 status = SolveStatus::Converged;
                 break;
@@ -516,15 +484,7 @@ impl Solver {
         if is_ik && status != SolveStatus::NonFinite {
             status = if converged(ev) { SolveStatus::Converged } else { SolveStatus::IterationBudget };
         }
-        report.status = status;
-        report.iterations = it;
-        report.cost = ev.cost;
-        report.position_error_m = ev.pos_err;
-        report.rotation_error_rad = ev.rot_err;
-        report.min_clearance_m = ev.min_dist;
-        report.active_rows = ev.rows.n as u32;
-        report.manipulability = ev.manip;
-        report.candidates_dropped = self.candidates_dropped;
+        let mut report = ev.m.report(status, it, self.candidates_dropped);
         if is_ik {
             // Measured only at the returned iterate.
             forward_kinematics(model, &self.q_sol, &mut self.kin);
@@ -560,7 +520,7 @@ impl Solver {
         }
 
         // 1. Pose tracking.
-        (ev.pos_err, ev.rot_err) = pose_tracking(cfg, &self.kin, &self.jac, target, &mut h, &mut g, &mut cost);
+        (ev.m.pos_err, ev.m.rot_err) = pose_tracking(cfg, &self.kin, &self.jac, target, &mut h, &mut g, &mut cost);
 
         let cycle = matches!(problem, Problem::Cycle);
         let (w_limit, w_posture) = match problem {
@@ -598,18 +558,18 @@ impl Solver {
 
         // 6. Manipulability (Yoshikawa), penalising its inverse below the
         // threshold. IK measures it only at the returned iterate.
-        ev.manip = 0.0;
+        ev.m.manip = 0.0;
         if cycle {
             if let Some(m) = manipulability_term(cfg, model, &self.kin, &self.jac, &mut h, &mut g, &mut cost) {
-                ev.manip = m;
+                ev.m.manip = m;
             }
             // Exactly singular: the damping term keeps the step bounded.
         }
 
         // 7. Collision.
-        ev.rows.n = 0;
-        ev.min_dist = f64::INFINITY;
-        ev.violation = 0.0;
+        ev.m.rows.n = 0;
+        ev.m.min_dist = f64::INFINITY;
+        ev.m.violation = 0.0;
         if self.n_candidates > 0 {
             sphere_centers(model, &self.kin, &mut self.centres);
             if first {
@@ -644,30 +604,26 @@ impl Solver {
                 let sd = o.primitive.distance_to_sphere(&p, s.radius);
                 let d = sd.distance;
                 if !d.is_finite() {
-                    ev.cost = f64::NAN;
+                    ev.m.cost = f64::NAN;
                     return;
                 }
                 let at_first = &self.centres_first[c.sphere as usize];
                 let d0 = first_distance(&mut self.candidates[ci], first, d, || {
                     o.primitive.distance_to_sphere(at_first, s.radius).distance
                 });
-                if d < ev.min_dist {
-                    ev.min_dist = d;
+                if d < ev.m.min_dist {
+                    ev.m.min_dist = d;
                 }
                 if d >= infl {
                     continue;
                 }
                 let u = sd.gradient;
-                let w = wrench(&p, &u);
-                let fj = fr.min(n);
-                wrenches.touch(fj);
-                let pen = penalty_band(cfg, d_hard, o.velocity.dot(&u));
-                if d < pen {
-                    let r = pen - d;
+                let (w, fj) = wrenches.pair(&p, &u, fr.min(n));
+                if let Some(r) = penalty_residual(cfg, d_hard, d, o.velocity.dot(&u)) {
                     cost += cfg.w_collision * r * r;
                     wrenches.add_residual(fj, &w, cfg.w_collision, r);
                 }
-                ev.violation += hard_violation(d, d_hard);
+                ev.m.violation += hard_violation(d, d_hard);
                 // Hard row for the closest sphere of each (frame, obstacle):
                 // a velocity damper on the distance at the cycle's start
                 // (in IK mode: directly the hard margin).
@@ -675,13 +631,13 @@ impl Solver {
                     Problem::Ik(_) => d_hard,
                     Problem::Cycle => damper_target(d0, d_hard, rate, cfg.collision_push_max_m),
                 };
-                ev.rows.offer(DamperRows::key_of(s.frame, c.obstacle), d, d_req - d, &w, fj);
+                ev.m.rows.offer(DamperRows::key_of(s.frame, c.obstacle), d, d_req - d, &w, fj);
             }
             wrenches.fold(&twist, &mut h, &mut g);
-            ev.rows.fill_coefficients(&twist);
+            ev.m.rows.fill_coefficients(&twist);
             // The reported clearance stays exact: measure the skipped
             // candidates that could still be the closest.
-            if skipped_min < ev.min_dist {
+            if skipped_min < ev.m.min_dist {
                 let (candidates, cand_lb, centres) = (&self.candidates, &self.cand_lb, &self.centres);
                 let bound = |ci: usize| {
                     let c = &candidates[ci];
@@ -696,11 +652,11 @@ impl Solver {
                         .distance_to_sphere(&centres[c.sphere as usize], s.radius)
                         .distance
                 };
-                ev.min_dist = exact_clearance(self.n_candidates, infl, ev.min_dist, bound, distance);
+                ev.m.min_dist = exact_clearance(self.n_candidates, infl, ev.m.min_dist, bound, distance);
             }
         }
         let finite = cost.is_finite() && g.iter().all(|v| v.is_finite());
-        ev.cost = if finite { cost } else { f64::NAN };
+        ev.m.cost = if finite { cost } else { f64::NAN };
         ev.h = h;
         ev.g = g;
     }
