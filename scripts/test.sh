@@ -21,7 +21,7 @@ if ! python3 -c "import zmq" 2>/dev/null; then
 fi
 
 # Mesa's lavapipe (a Vulkan driver that runs on the CPU) for the wgpu tests
-# of the batched GPU IK (io-adapters/tests/gpu_ik.rs, cli_gpu_ik.rs); they fail
+# of the batched GPU IK (io-adapters/teleop/tests/gpu_ik.rs, cli_gpu_ik.rs); they fail
 # without an adapter unless TELEOP_GPU_TESTS=skip.
 if command -v dpkg >/dev/null && ! dpkg -s mesa-vulkan-drivers >/dev/null 2>&1; then
   sudo=""

@@ -48,7 +48,7 @@ if [ "${WEBXR_EXTERNAL_SERVER:-0}" = 1 ]; then
 fi
 
 # --- the teleop binary (debug; the caller's CARGO_TARGET_DIR if set)
-cargo build -p io-adapters --bin teleop
+cargo build -p teleop --bin teleop
 TARGET_DIR=${CARGO_TARGET_DIR:-target}
 case "$TARGET_DIR" in /*) ;; *) TARGET_DIR="$ROOT/$TARGET_DIR" ;; esac
 BIN="$TARGET_DIR/debug/teleop"

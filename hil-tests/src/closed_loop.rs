@@ -2,17 +2,20 @@
 //! the command exactly (the dynamic plant lives in io-adapters), recording
 //! what the scenario tests assert on. Not real-time.
 
+use rt_core::clock::NoClock;
 use rt_core::controller::{Controller, UpdateMode};
 use rt_core::kinematics::{forward_kinematics, Kinematics};
+use rt_core::math::pose_error;
 use rt_core::math::{Transform, Vec3};
+use rt_core::model::READY_Q;
 use rt_core::model::{JointVector, RobotModel, MAX_JOINTS};
 use rt_core::obstacles::ObstacleBuffer;
+use rt_core::optimizer::{SolveReport, SolverConfig};
 use rt_core::shaping::ShapingConfig;
-use rt_core::solver::{pose_error, NoClock, SolveReport, SolverConfig, READY_Q};
 
 /// The FR3 (with hand, spheres from its URDF at 5 mm tolerance).
 pub fn fr3() -> RobotModel {
-    use io_adapters::robot_description::{load_builtin, BuiltinRobot, CollisionSource, LoadOptions};
+    use teleop_description::robot_description::{load_builtin, BuiltinRobot, CollisionSource, LoadOptions};
     let opts = LoadOptions {
         base: None,
         tip: "fr3_hand_tcp".into(),
@@ -40,7 +43,7 @@ pub fn tip_pose(model: &RobotModel, q: &JointVector) -> Transform {
 /// brute force (every sphere, every obstacle). The table half-space is not
 /// checked against the base and the first link, which stand on it.
 pub fn clearance(model: &RobotModel, q: &JointVector, obstacles: &ObstacleBuffer) -> f64 {
-    io_adapters::demo::clearance(model, &mut Kinematics::new(), q, obstacles)
+    teleop::demo::clearance(model, &mut Kinematics::new(), q, obstacles)
 }
 
 /// What a run recorded, one entry per cycle.

@@ -2,12 +2,12 @@
 //! against a plant that follows the command exactly, with an injected clock.
 //! Not real-time.
 
+use rt_core::clock::{Clock, NoClock};
 use rt_core::control_core::{ControlCore, CoreConfig, CycleInput, CycleOutput, OperatorSample, RobotState};
 use rt_core::math::Transform;
 use rt_core::model::{JointVector, RobotModel};
 use rt_core::obstacles::ObstacleBuffer;
 use rt_core::reseed::IkSuggestion;
-use rt_core::solver::{Clock, NoClock};
 
 /// Period of the simulated loop, nanoseconds.
 pub const PERIOD_NS: u64 = 1_000_000;

@@ -6,4 +6,4 @@
 pub mod closed_loop;
 pub mod core_sim;
 /// The independent limit checker (shared with `teleop certify`).
-pub use io_adapters::limit_check;
+pub use teleop::limit_check;

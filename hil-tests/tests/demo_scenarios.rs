@@ -9,28 +9,24 @@
 //! loaded.
 
 use hil_tests::limit_check::check;
-use io_adapters::demo::{demo_model, run_scenario, DemoConfig, Scenario};
-use io_adapters::recorder::{read_file, replay_inputs};
-use rt_core::solver::{SolverConfig, READY_Q};
+use rt_core::model::READY_Q;
+use rt_core::optimizer::SolverConfig;
+use teleop::demo::{demo_model, run_scenario, DemoConfig, Scenario};
+use teleop_recording::{read_file, replay_inputs};
 
-fn run(sc: Scenario, dir: &str) -> io_adapters::demo::ScenarioResult {
+fn run(sc: Scenario, dir: &str) -> teleop::demo::ScenarioResult {
     run_via(sc, dir, None, None)
 }
 
 /// `link`: the operator goes through the live operator link (`zmq`,
 /// `websocket`); `dropout`: its messages are lost for a while.
-fn run_via(
-    sc: Scenario,
-    dir: &str,
-    link: Option<&str>,
-    dropout: Option<(f64, f64)>,
-) -> io_adapters::demo::ScenarioResult {
+fn run_via(sc: Scenario, dir: &str, link: Option<&str>, dropout: Option<(f64, f64)>) -> teleop::demo::ScenarioResult {
     let model = demo_model().unwrap();
     let out = std::env::temp_dir().join(format!("teleop-demo-{dir}-{}", std::process::id()));
     let cfg = DemoConfig {
         out,
         duration_s: None,
-        perception: io_adapters::demo_perception::factory(),
+        perception: teleop::demo_perception::factory(),
         progress: false,
         operator_link: link.map(str::to_string),
         horizon_knots: None,
@@ -46,7 +42,7 @@ fn run_via(
     r
 }
 
-fn assert_criteria(r: &io_adapters::demo::ScenarioResult) {
+fn assert_criteria(r: &teleop::demo::ScenarioResult) {
     let margin = SolverConfig::default().collision_margin_m;
     assert_eq!(r.collisions, 0, "{}: collisions", r.name);
     assert!(r.min_clearance_m >= margin - 0.001, "{}: clearance {}", r.name, r.min_clearance_m);

@@ -3,13 +3,14 @@
 //! stop/track switches, a non-finite solver input).
 
 use hil_tests::closed_loop::{fr3, ready, tip_pose};
-use io_adapters::bench_scene::{circle_target, obstacle_scene};
+use rt_core::clock::NoClock;
 use rt_core::controller::{Controller, UpdateMode};
 use rt_core::math::Transform;
+use rt_core::optimizer::{SolverConfig, SolverMode};
 use rt_core::shaping::ShapingConfig;
-use rt_core::solver::{NoClock, SolverConfig, SolverMode};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};
+use teleop::bench_scene::{circle_target, obstacle_scene};
 
 struct Counting;
 static ALLOCS: AtomicU64 = AtomicU64::new(0);
@@ -96,7 +97,7 @@ struct SometimesLate {
     t: std::cell::Cell<u64>,
     late: std::cell::Cell<bool>,
 }
-impl rt_core::solver::Clock for SometimesLate {
+impl rt_core::clock::Clock for SometimesLate {
     fn now_ns(&self) -> u64 {
         let step = if self.late.get() { 1_000_000 } else { 1 };
         self.t.set(self.t.get() + step);

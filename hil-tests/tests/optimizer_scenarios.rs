@@ -6,8 +6,8 @@ use hil_tests::limit_check::check;
 use rt_core::geometry::{Box3, Primitive, Sphere};
 use rt_core::math::{Mat3, Transform, Vec3};
 use rt_core::obstacles::{Obstacle, ObstacleBuffer};
+use rt_core::optimizer::{SolverConfig, SolverMode};
 use rt_core::shaping::ShapingConfig;
-use rt_core::solver::{SolverConfig, SolverMode};
 
 fn assert_limits(model: &rt_core::model::RobotModel, tr: &hil_tests::closed_loop::Trace, q0: &[f64]) {
     let peak =
@@ -133,7 +133,7 @@ fn detour_around_a_static_box(name: &str, cfg: SolverConfig) {
     // Straight through would have collided: the box stands where the arm would pass.
     let mut straight = q0;
     let (q_mid, _) = {
-        let mut s = rt_core::solver::Solver::new(&m, cfg, &q0).unwrap();
+        let mut s = rt_core::optimizer::Solver::new(&m, cfg, &q0).unwrap();
         let mid = Transform::new(start.rot, Vec3::new(0.45, 0.0, 0.30));
         s.solve_ik(&m, &mid, &q0, &ObstacleBuffer::new(), 200, 1e-5, 1e-4)
     };

@@ -1,18 +1,18 @@
-//! Re-seeding the core from batched IK (`rt_core::reseed`, `io_adapters::reseed`):
+//! Re-seeding the core from batched IK (`rt_core::reseed`, `teleop_gpu_ik::reseed`):
 //! a closed loop where the suggestion gets the arm to a far, twisted target sooner,
 //! the no-suggestion run equal bit for bit to a run without the feature,
 //! invalid suggestions ignored and counted.
 
 use hil_tests::closed_loop::{fr3, ready, tip_pose};
 use hil_tests::core_sim::CoreSim;
-use io_adapters::gpu_ik::BackendChoice;
-use io_adapters::reseed::{ReseedSolver, ReseedWorkerConfig};
 use rt_core::control_core::CoreConfig;
+use rt_core::math::pose_error;
 use rt_core::math::{rot_from_axis_angle, Transform, Vec3};
 use rt_core::model::RobotModel;
 use rt_core::reseed::{IkRequest, IkSuggestion, RequestReason, SuggestionSource, SuggestionVerdict};
-use rt_core::solver::pose_error;
 use rt_core::supervisor::SupervisorState;
+use teleop_gpu_ik::reseed::{ReseedSolver, ReseedWorkerConfig};
+use teleop_gpu_ik::BackendChoice;
 
 /// Engage at the arm's pose (deadman released, then held) until Tracking.
 fn engage(sim: &mut CoreSim, m: &RobotModel) {
@@ -138,7 +138,7 @@ fn a_suggestion_steers_the_horizon_optimizer_too() {
     // The same trap in horizon mode: the suggestion is blended into every
     // knot of the plan and guides its posture term.
     let mut cfg = CoreConfig::default();
-    cfg.solver.mode = rt_core::solver::SolverMode::Horizon;
+    cfg.solver.mode = rt_core::optimizer::SolverMode::Horizon;
     reseeding_gets_there_sooner("horizon H=8", cfg);
 }
 
@@ -244,9 +244,9 @@ fn invalid_suggestions_are_ignored_and_counted() {
 
 #[test]
 fn a_recording_with_suggestions_replays_bit_for_bit_without_a_gpu() {
-    use io_adapters::recorder::{replay, Recorder};
     use rt_core::telemetry::CycleRecord;
-    let m = io_adapters::demo::demo_model().expect("model");
+    use teleop_recording::{replay, Recorder};
+    let m = teleop::demo::demo_model().expect("model");
     let mut cfg = CoreConfig::default();
     cfg.supervisor.perception_required = false;
     let q0 = ready();

@@ -3,11 +3,11 @@
 //! both the FR3 and the Panda.
 
 use hil_tests::limit_check::check;
-use io_adapters::robot_description::{load_builtin, BuiltinRobot, LoadOptions};
 use proptest::prelude::*;
+use rt_core::model::READY_Q;
 use rt_core::model::{RobotModel, MAX_JOINTS};
 use rt_core::shaping::{CommandShaper, ShapeMode, ShapingConfig};
-use rt_core::solver::READY_Q;
+use teleop_description::robot_description::{load_builtin, BuiltinRobot, LoadOptions};
 
 /// The robot's shaper, started at the ready pose; `drive` emits samples
 /// through it, and every sample is checked by the independent checker.

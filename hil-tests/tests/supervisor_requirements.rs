@@ -5,12 +5,13 @@
 use hil_tests::closed_loop::{clearance, fr3, ready, tip_pose};
 use hil_tests::core_sim::{CoreSim, PERIOD_NS};
 use hil_tests::limit_check::check;
+use rt_core::clock::Clock;
 use rt_core::control_core::{CoreConfig, RobotState};
 use rt_core::geometry::{Primitive, Sphere};
 use rt_core::math::{Transform, Vec3};
 use rt_core::model::RobotModel;
 use rt_core::obstacles::{Obstacle, ObstacleBuffer};
-use rt_core::solver::{Clock, SolverConfig, SolverMode};
+use rt_core::optimizer::{SolverConfig, SolverMode};
 use rt_core::supervisor::{Reason, SupervisorState as S};
 use std::cell::Cell;
 
@@ -208,8 +209,9 @@ fn sup05_overrun_stops_within_limits_in_the_same_cycle() {
 
 #[test]
 fn sup05_non_finite_solver_input_stops_in_the_same_cycle() {
+    use rt_core::clock::NoClock;
     use rt_core::controller::{Controller, UpdateMode};
-    use rt_core::solver::{NoClock, SolveStatus};
+    use rt_core::optimizer::SolveStatus;
     let m = fr3();
     let cfg = CoreConfig::default();
     let q0 = ready();

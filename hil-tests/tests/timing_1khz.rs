@@ -9,12 +9,13 @@
 //! 500 us. Set `TELEOP_TIMING_CPU=N` to pin the loop to CPU N.
 
 use hil_tests::closed_loop::{fr3, ready, tip_pose};
-use io_adapters::bench_scene::{circle_target, obstacle_scene};
+use rt_core::clock::NoClock;
 use rt_core::controller::{Controller, UpdateMode};
 use rt_core::executor::{CycleInfo, Executor, ExecutorConfig, HistogramSummary};
+use rt_core::optimizer::SolverConfig;
 use rt_core::rt_setup::{CpuList, RtPolicy, RtSettings};
 use rt_core::shaping::ShapingConfig;
-use rt_core::solver::{NoClock, SolverConfig};
+use teleop::bench_scene::{circle_target, obstacle_scene};
 
 fn json_str(s: &str) -> String {
     let mut out = String::from("\"");

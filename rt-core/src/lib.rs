@@ -18,7 +18,6 @@ pub mod controller;
 #[cfg(test)]
 mod fixtures;
 pub mod geometry;
-pub mod horizon;
 pub mod kinematics;
 pub mod math;
 pub mod model;
@@ -28,7 +27,6 @@ pub mod qp;
 pub mod reseed;
 pub mod shaping;
 pub mod slot;
-pub mod solver;
 pub mod spsc;
 pub mod supervisor;
 mod sync;

@@ -2,7 +2,7 @@
 //! never panics, and every value it writes into the core's slot is finite,
 //! inside the workspace and a proper rotation.
 #![no_main]
-use io_adapters::operator::link::{LinkConfig, OperatorLink, SourceId};
+use teleop_operator::link::{LinkConfig, OperatorLink, SourceId};
 use libfuzzer_sys::fuzz_target;
 use rt_core::control_core::OperatorSample;
 use rt_core::slot::Slot;

@@ -3,8 +3,8 @@
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    if let Ok(m) = io_adapters::operator::message::parse(data) {
-        assert!(data.len() <= io_adapters::operator::message::MAX_MESSAGE_BYTES);
+    if let Ok(m) = teleop_operator::message::parse(data) {
+        assert!(data.len() <= teleop_operator::message::MAX_MESSAGE_BYTES);
         assert!(m.vr_t_controller.is_finite());
         // The rotation is proper: the renormalised quaternion gave an orthonormal matrix.
         let r = m.vr_t_controller.rot;

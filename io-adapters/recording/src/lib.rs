@@ -1,0 +1,749 @@
+//! MCAP recording of a session, with schemas a Foxglove user can open, and
+//! reading a recording back (channels, counts, sequence gaps, replay inputs).
+//!
+//! Not real-time: the recorder runs on its own thread, fed by the core's
+//! telemetry queue; it never blocks the core (the queue counts what it drops).
+//!
+//! Channels (JSON messages, `jsonschema` schemas):
+//!
+//! | topic | schema | when |
+//! |---|---|---|
+//! | `/meta` | `teleop.SessionMeta` | once: robot, start configuration, core configuration |
+//! | `/teleop/cycle` | `teleop.CycleRecord` | every cycle: all inputs and outputs, including the batched-IK suggestion seen and the request emitted (replay reads this) |
+//! | `/command` | `teleop.JointCommand` | every cycle |
+//! | `/robot/state` | `teleop.RobotState` | every cycle with a state |
+//! | `/vr/input` | `teleop.OperatorSample` | each new operator sample the core saw |
+//! | `/target_pose` | `foxglove.PoseInFrame` | every cycle |
+//! | `/tf` | `foxglove.FrameTransform` | every 10th cycle: world -> tcp |
+//! | `/obstacles` | `foxglove.SceneUpdate` | each new obstacle buffer |
+//! | `/obstacles/raw` | `teleop.Obstacles` | each new obstacle buffer (replay reads this) |
+//! | `/robot/spheres` | `foxglove.SceneUpdate` | every 50th cycle |
+//! | `/supervisor/state` | `teleop.SupervisorState` | on change and every 100th cycle |
+//! | `/supervisor/transition` | `teleop.Transition` | on each transition |
+//! | `/timing` | `teleop.CycleTiming` | every cycle |
+#![deny(missing_docs)]
+#![allow(clippy::needless_range_loop)]
+
+use mcap::records::MessageHeader;
+use rt_core::control_core::{CoreConfig, OperatorSample, RobotState};
+use rt_core::kinematics::{forward_kinematics, link_pose, sphere_centers, Kinematics};
+use rt_core::math::Vec3;
+use rt_core::model::{JointVector, RobotModel, MAX_SPHERES};
+use rt_core::obstacles::ObstacleBuffer;
+use rt_core::optimizer::SolveStatus;
+use rt_core::reseed::{IkRequest, IkSuggestion, RequestReason, SuggestionSource, SuggestionVerdict};
+use rt_core::supervisor::{Reason, SupervisorState};
+use rt_core::telemetry::CycleRecord;
+use serde_json::{json, Value};
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+use teleop_description::obstacles_file;
+
+fn state_name(s: u8) -> &'static str {
+    [
+        SupervisorState::Idle,
+        SupervisorState::Tracking,
+        SupervisorState::Hold,
+        SupervisorState::SafePosture,
+        SupervisorState::Fault,
+    ]
+    .get(s as usize)
+    .map(|s| s.name())
+    .unwrap_or("Unknown")
+}
+
+fn reason_name(r: u8) -> &'static str {
+    use Reason::*;
+    [
+        Engaged,
+        DeadmanReleased,
+        ClutchOpen,
+        InputTimeout,
+        InputLost,
+        PerceptionStale,
+        StateMissing,
+        StateInconsistent,
+        Watchdog,
+        Reset,
+    ]
+    .get(r as usize)
+    .map(|r| r.name())
+    .unwrap_or("Unknown")
+}
+
+fn status_name(s: Option<SolveStatus>) -> Value {
+    match s {
+        None => Value::Null,
+        Some(SolveStatus::Converged) => json!("Converged"),
+        Some(SolveStatus::IterationBudget) => json!("IterationBudget"),
+        Some(SolveStatus::TimeBudget) => json!("TimeBudget"),
+        Some(SolveStatus::NonFinite) => json!("NonFinite"),
+    }
+}
+
+fn status_from(v: &Value) -> Option<SolveStatus> {
+    match v.as_str()? {
+        "Converged" => Some(SolveStatus::Converged),
+        "IterationBudget" => Some(SolveStatus::IterationBudget),
+        "TimeBudget" => Some(SolveStatus::TimeBudget),
+        "NonFinite" => Some(SolveStatus::NonFinite),
+        _ => None,
+    }
+}
+
+fn time_json(ns: u64) -> Value {
+    json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
+}
+
+fn f(x: f64) -> Value {
+    // JSON has no inf/NaN: they are written as null.
+    if x.is_finite() {
+        json!(x)
+    } else {
+        Value::Null
+    }
+}
+
+fn opf(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(f64::INFINITY)
+}
+
+const SCHEMA_OBJECT: &str = r#"{"type": "object"}"#;
+
+fn foxglove_schema(name: &str) -> String {
+    let vec3 = r#"{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}}"#;
+    let quat = r#"{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}"#;
+    let time = r#"{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}}"#;
+    let pose = format!(r#"{{"type":"object","properties":{{"position":{vec3},"orientation":{quat}}}}}"#);
+    let color = r#"{"type":"object","properties":{"r":{"type":"number"},"g":{"type":"number"},"b":{"type":"number"},"a":{"type":"number"}}}"#;
+    match name {
+        "foxglove.PoseInFrame" => format!(
+            r#"{{"title":"foxglove.PoseInFrame","type":"object","properties":{{"timestamp":{time},"frame_id":{{"type":"string"}},"pose":{pose}}}}}"#
+        ),
+        "foxglove.FrameTransform" => format!(
+            r#"{{"title":"foxglove.FrameTransform","type":"object","properties":{{"timestamp":{time},"parent_frame_id":{{"type":"string"}},"child_frame_id":{{"type":"string"}},"translation":{vec3},"rotation":{quat}}}}}"#
+        ),
+        "foxglove.SceneUpdate" => {
+            let prim = format!(r#"{{"type":"object","properties":{{"pose":{pose},"size":{vec3},"color":{color}}}}}"#);
+            let cyl = format!(
+                r#"{{"type":"object","properties":{{"pose":{pose},"size":{vec3},"bottom_scale":{{"type":"number"}},"top_scale":{{"type":"number"}},"color":{color}}}}}"#
+            );
+            format!(
+                r#"{{"title":"foxglove.SceneUpdate","type":"object","properties":{{"deletions":{{"type":"array"}},"entities":{{"type":"array","items":{{"type":"object","properties":{{"timestamp":{time},"frame_id":{{"type":"string"}},"id":{{"type":"string"}},"lifetime":{time},"frame_locked":{{"type":"boolean"}},"metadata":{{"type":"array"}},"arrows":{{"type":"array"}},"cubes":{{"type":"array","items":{prim}}},"spheres":{{"type":"array","items":{prim}}},"cylinders":{{"type":"array","items":{cyl}}},"lines":{{"type":"array"}},"triangles":{{"type":"array"}},"texts":{{"type":"array"}},"models":{{"type":"array"}}}}}}}}}}}}"#
+            )
+        }
+        _ => SCHEMA_OBJECT.to_string(),
+    }
+}
+
+/// Topics and their schema names, in channel-id order.
+pub const CHANNELS: [(&str, &str); 13] = [
+    ("/meta", "teleop.SessionMeta"),
+    ("/teleop/cycle", "teleop.CycleRecord"),
+    ("/command", "teleop.JointCommand"),
+    ("/robot/state", "teleop.RobotState"),
+    ("/vr/input", "teleop.OperatorSample"),
+    ("/target_pose", "foxglove.PoseInFrame"),
+    ("/tf", "foxglove.FrameTransform"),
+    ("/obstacles", "foxglove.SceneUpdate"),
+    ("/obstacles/raw", "teleop.Obstacles"),
+    ("/robot/spheres", "foxglove.SceneUpdate"),
+    ("/supervisor/state", "teleop.SupervisorState"),
+    ("/supervisor/transition", "teleop.Transition"),
+    ("/timing", "teleop.CycleTiming"),
+];
+
+/// Writes a session to an MCAP file. Not real-time.
+pub struct Recorder {
+    w: mcap::Writer<BufWriter<File>>,
+    ids: Vec<u16>,
+    seq: Vec<u32>,
+    model: RobotModel,
+    kin: Kinematics,
+    last_op_seq: u64,
+    last_state: Option<u8>,
+    messages: u64,
+}
+
+/// Operator sample as JSON.
+pub fn operator_json(o: &OperatorSample) -> Value {
+    json!({"seq": o.seq, "stamp_ns": o.stamp_ns, "deadman": o.deadman, "clutch": o.clutch, "gripper": o.gripper,
+        "position": o.position, "quaternion_xyzw": o.quaternion_xyzw})
+}
+
+fn operator_from(v: &Value) -> Option<OperatorSample> {
+    let arr = |k: &str, n: usize| -> Option<Vec<f64>> {
+        let a = v.get(k)?.as_array()?;
+        (a.len() == n).then(|| a.iter().map(opf).collect())
+    };
+    let p = arr("position", 3)?;
+    let q = arr("quaternion_xyzw", 4)?;
+    Some(OperatorSample {
+        seq: v.get("seq")?.as_u64()?,
+        stamp_ns: v.get("stamp_ns")?.as_u64()?,
+        deadman: v.get("deadman")?.as_bool()?,
+        clutch: v.get("clutch")?.as_bool()?,
+        gripper: v.get("gripper")?.as_bool()?,
+        position: [p[0], p[1], p[2]],
+        quaternion_xyzw: [q[0], q[1], q[2], q[3]],
+    })
+}
+
+fn jv(v: &Value) -> Option<JointVector> {
+    let a = v.as_array()?;
+    let mut q = [0.0; rt_core::model::MAX_JOINTS];
+    for (i, x) in a.iter().enumerate().take(q.len()) {
+        q[i] = x.as_f64()?;
+    }
+    Some(q)
+}
+
+/// Robot state as JSON.
+pub fn state_json(s: &RobotState) -> Value {
+    json!({"stamp_ns": s.stamp_ns, "q_rad": s.q, "qd_rad_s": s.qd, "gripper_width_m": s.gripper_width_m})
+}
+
+fn state_from(v: &Value) -> Option<RobotState> {
+    Some(RobotState {
+        stamp_ns: v.get("stamp_ns")?.as_u64()?,
+        q: jv(v.get("q_rad")?)?,
+        qd: jv(v.get("qd_rad_s")?)?,
+        gripper_width_m: v.get("gripper_width_m")?.as_f64()?,
+    })
+}
+
+/// A batched-IK request as JSON.
+pub fn request_json(r: &IkRequest) -> Value {
+    json!({"id": r.id, "reason": r.reason.name(), "position": r.position, "quaternion_xyzw": r.quaternion_xyzw,
+        "q_from": r.q_from, "stamp_ns": r.stamp_ns})
+}
+
+fn request_from(v: &Value) -> Option<IkRequest> {
+    let p = v.get("position")?.as_array()?;
+    let q = v.get("quaternion_xyzw")?.as_array()?;
+    if p.len() != 3 || q.len() != 4 {
+        return None;
+    }
+    Some(IkRequest {
+        id: v.get("id")?.as_u64()?,
+        reason: RequestReason::from_name(v.get("reason")?.as_str()?)?,
+        position: [p[0].as_f64()?, p[1].as_f64()?, p[2].as_f64()?],
+        quaternion_xyzw: [q[0].as_f64()?, q[1].as_f64()?, q[2].as_f64()?, q[3].as_f64()?],
+        q_from: jv(v.get("q_from")?)?,
+        stamp_ns: v.get("stamp_ns")?.as_u64()?,
+    })
+}
+
+/// A batched-IK suggestion as JSON (non-finite numbers as `null`, read back as NaN).
+pub fn suggestion_json(s: &IkSuggestion) -> Value {
+    json!({"request_id": s.request_id, "q": s.q.iter().map(|x| f(*x)).collect::<Vec<_>>(), "source": s.source.name(),
+        "position_error_m": f(s.position_error_m), "rotation_error_rad": f(s.rotation_error_rad), "stamp_ns": s.stamp_ns})
+}
+
+fn suggestion_from(v: &Value) -> Option<IkSuggestion> {
+    let a = v.get("q")?.as_array()?;
+    let mut q = [0.0; rt_core::model::MAX_JOINTS];
+    for (i, x) in a.iter().enumerate().take(q.len()) {
+        q[i] = x.as_f64().unwrap_or(f64::NAN);
+    }
+    Some(IkSuggestion {
+        request_id: v.get("request_id")?.as_u64()?,
+        q,
+        source: SuggestionSource::from_name(v.get("source")?.as_str()?)?,
+        position_error_m: v.get("position_error_m")?.as_f64().unwrap_or(f64::NAN),
+        rotation_error_rad: v.get("rotation_error_rad")?.as_f64().unwrap_or(f64::NAN),
+        stamp_ns: v.get("stamp_ns")?.as_u64()?,
+    })
+}
+
+/// A cycle record as JSON (lossless for replay: floats round-trip exactly).
+pub fn cycle_json(r: &CycleRecord) -> Value {
+    json!({
+        "cycle": r.cycle, "now_ns": r.now_ns,
+        "operator": r.operator.as_ref().map(operator_json),
+        "robot": r.robot.as_ref().map(state_json),
+        "obstacles_seq": r.obstacles_seq, "watchdog_fault": r.watchdog_fault,
+        "q_cmd": r.q_cmd, "target": r.target,
+        "state": state_name(r.state),
+        "state_code": r.state,
+        "transition": r.transition.map(|(a, b, c)| json!([a, b, c])),
+        "solver_status": status_name(r.solver_status), "iterations": r.iterations,
+        "min_clearance_m": f(r.min_clearance_m), "position_error_m": f(r.position_error_m),
+        "solver_fallback": r.solver_fallback, "operator_rejected": r.operator_rejected,
+        "speed_scale": r.speed_scale, "jitter_ns": r.jitter_ns, "compute_ns": r.compute_ns,
+        "clock_reads": &r.clock_reads[..r.n_clock_reads as usize],
+        "suggestion": r.suggestion.as_ref().map(suggestion_json),
+        "suggestion_verdict": r.suggestion_verdict.map(|v| v.name()),
+        "ik_request": r.ik_request.as_ref().map(request_json),
+    })
+}
+
+/// Parse a cycle record back.
+pub fn cycle_from(v: &Value) -> Option<CycleRecord> {
+    let t = v.get("target")?.as_array()?;
+    let mut target = [0.0; 7];
+    for (i, x) in t.iter().enumerate().take(7) {
+        target[i] = x.as_f64()?;
+    }
+    Some(CycleRecord {
+        cycle: v.get("cycle")?.as_u64()?,
+        now_ns: v.get("now_ns")?.as_u64()?,
+        operator: match v.get("operator")? {
+            Value::Null => None,
+            o => Some(operator_from(o)?),
+        },
+        robot: match v.get("robot")? {
+            Value::Null => None,
+            s => Some(state_from(s)?),
+        },
+        obstacles_seq: v.get("obstacles_seq")?.as_u64()?,
+        watchdog_fault: v.get("watchdog_fault")?.as_bool()?,
+        q_cmd: jv(v.get("q_cmd")?)?,
+        target,
+        state: v.get("state_code")?.as_u64()? as u8,
+        transition: v.get("transition").and_then(|t| t.as_array()).map(|a| {
+            (a[0].as_u64().unwrap_or(0) as u8, a[1].as_u64().unwrap_or(0) as u8, a[2].as_u64().unwrap_or(0) as u8)
+        }),
+        solver_status: status_from(v.get("solver_status")?),
+        iterations: v.get("iterations")?.as_u64()? as u32,
+        min_clearance_m: opf(v.get("min_clearance_m")?),
+        position_error_m: v.get("position_error_m")?.as_f64().unwrap_or(f64::NAN),
+        solver_fallback: v.get("solver_fallback")?.as_bool()?,
+        operator_rejected: v.get("operator_rejected")?.as_bool()?,
+        speed_scale: v.get("speed_scale")?.as_f64()?,
+        jitter_ns: v.get("jitter_ns")?.as_u64()?,
+        compute_ns: v.get("compute_ns")?.as_u64()?,
+        clock_reads: {
+            let mut c = [0u64; rt_core::telemetry::MAX_CLOCK_READS];
+            for (i, x) in v.get("clock_reads")?.as_array()?.iter().enumerate().take(c.len()) {
+                c[i] = x.as_u64()?;
+            }
+            c
+        },
+        n_clock_reads: v.get("clock_reads")?.as_array()?.len().min(rt_core::telemetry::MAX_CLOCK_READS) as u8,
+        // Absent in recordings made before re-seeding existed: none.
+        suggestion: match v.get("suggestion") {
+            None | Some(Value::Null) => None,
+            Some(s) => Some(suggestion_from(s)?),
+        },
+        suggestion_verdict: match v.get("suggestion_verdict") {
+            None | Some(Value::Null) => None,
+            Some(s) => Some(SuggestionVerdict::from_name(s.as_str()?)?),
+        },
+        ik_request: match v.get("ik_request") {
+            None | Some(Value::Null) => None,
+            Some(r) => Some(request_from(r)?),
+        },
+    })
+}
+
+fn pose_json(p: &Vec3, q: [f64; 4]) -> Value {
+    json!({"position": {"x": p.x, "y": p.y, "z": p.z}, "orientation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}})
+}
+
+fn entity(stamp_ns: u64, id: &str) -> Value {
+    json!({"timestamp": time_json(stamp_ns), "frame_id": "world", "id": id, "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": false, "metadata": [], "arrows": [], "cubes": [], "spheres": [], "cylinders": [],
+        "lines": [], "triangles": [], "texts": [], "models": []})
+}
+
+/// Obstacles as a foxglove.SceneUpdate (a half-space as a large thin box).
+pub fn obstacles_scene(buf: &ObstacleBuffer, stamp_ns: u64) -> Value {
+    use rt_core::geometry::Primitive;
+    let color = json!({"r": 1.0, "g": 0.4, "b": 0.1, "a": 0.6});
+    let mut e = entity(stamp_ns, "obstacles");
+    for o in buf.as_slice() {
+        match &o.primitive {
+            Primitive::Sphere(s) => e["spheres"].as_array_mut().expect("array").push(json!({
+                "pose": pose_json(&s.center, [0.0, 0.0, 0.0, 1.0]),
+                "size": {"x": 2.0 * s.radius, "y": 2.0 * s.radius, "z": 2.0 * s.radius}, "color": color})),
+            Primitive::Capsule(c) => {
+                let d = c.b - c.a;
+                let len = d.norm();
+                let z = Vec3::new(0.0, 0.0, 1.0);
+                let rot = if len > 1e-9 {
+                    let axis = z.cross(&(d / len));
+                    let s = axis.norm();
+                    let ang = s.atan2(z.dot(&(d / len)));
+                    if s > 1e-12 { rt_core::math::rot_from_axis_angle(&(axis / s), ang) } else { rt_core::math::Mat3::identity() }
+                } else {
+                    rt_core::math::Mat3::identity()
+                };
+                let mid = (c.a + c.b) * 0.5;
+                e["cylinders"].as_array_mut().expect("array").push(json!({
+                    "pose": pose_json(&mid, rt_core::math::quaternion_from_rot(&rot)),
+                    "size": {"x": 2.0 * c.radius, "y": 2.0 * c.radius, "z": len}, "bottom_scale": 1.0, "top_scale": 1.0, "color": color}));
+                for p in [c.a, c.b] {
+                    e["spheres"].as_array_mut().expect("array").push(json!({
+                        "pose": pose_json(&p, [0.0, 0.0, 0.0, 1.0]),
+                        "size": {"x": 2.0 * c.radius, "y": 2.0 * c.radius, "z": 2.0 * c.radius}, "color": color}));
+                }
+            }
+            Primitive::Box(b) => e["cubes"].as_array_mut().expect("array").push(json!({
+                "pose": pose_json(&b.center, rt_core::math::quaternion_from_rot(&b.rot)),
+                "size": {"x": 2.0 * b.half_extents.x, "y": 2.0 * b.half_extents.y, "z": 2.0 * b.half_extents.z}, "color": color})),
+            Primitive::HalfSpace(h) => {
+                let c = h.normal * h.offset - h.normal * 0.005;
+                let z = Vec3::new(0.0, 0.0, 1.0);
+                let axis = z.cross(&h.normal);
+                let s = axis.norm();
+                let rot = if s > 1e-12 { rt_core::math::rot_from_axis_angle(&(axis / s), s.atan2(z.dot(&h.normal))) } else { rt_core::math::Mat3::identity() };
+                e["cubes"].as_array_mut().expect("array").push(json!({
+                    "pose": pose_json(&c, rt_core::math::quaternion_from_rot(&rot)),
+                    "size": {"x": 2.0, "y": 2.0, "z": 0.01}, "color": {"r": 0.5, "g": 0.5, "b": 0.5, "a": 0.3}}));
+            }
+        }
+    }
+    json!({"deletions": [], "entities": [e]})
+}
+
+impl Recorder {
+    /// Create `path` and write the schemas, channels and the session meta.
+    pub fn create(
+        path: &Path,
+        model: &RobotModel,
+        robot: &str,
+        q0: &JointVector,
+        core: &CoreConfig,
+    ) -> Result<Self, String> {
+        let file = File::create(path).map_err(|e| format!("{}: cannot create: {e}", path.display()))?;
+        let mut w = mcap::WriteOptions::new()
+            .compression(None)
+            .profile("")
+            .create(BufWriter::with_capacity(1 << 20, file))
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        let mut schema_ids: HashMap<&str, u16> = HashMap::new();
+        let mut ids = Vec::new();
+        for (topic, schema) in CHANNELS {
+            let sid = match schema_ids.get(schema) {
+                Some(id) => *id,
+                None => {
+                    let text = foxglove_schema(schema);
+                    let id = w.add_schema(schema, "jsonschema", text.as_bytes()).map_err(|e| e.to_string())?;
+                    schema_ids.insert(schema, id);
+                    id
+                }
+            };
+            ids.push(w.add_channel(sid, topic, "json", &BTreeMap::new()).map_err(|e| e.to_string())?);
+        }
+        let mut r = Self {
+            w,
+            ids,
+            seq: vec![0; CHANNELS.len()],
+            model: model.clone(),
+            kin: Kinematics::new(),
+            last_op_seq: 0,
+            last_state: None,
+            messages: 0,
+        };
+        let meta = json!({
+            "robot": robot,
+            "tip": model.tip_link().name.as_str(),
+            "joint_names": model.joints().iter().map(|j| j.name.as_str()).collect::<Vec<_>>(),
+            "q0": q0,
+            "core_config": serde_json::to_value(core).map_err(|e| e.to_string())?,
+        });
+        r.put(0, 0, &meta)?;
+        Ok(r)
+    }
+
+    fn put(&mut self, ch: usize, t_ns: u64, v: &Value) -> Result<(), String> {
+        let data = serde_json::to_vec(v).map_err(|e| e.to_string())?;
+        let header =
+            MessageHeader { channel_id: self.ids[ch], sequence: self.seq[ch], log_time: t_ns, publish_time: t_ns };
+        self.seq[ch] += 1;
+        self.messages += 1;
+        self.w.write_to_known_channel(&header, &data).map_err(|e| e.to_string())
+    }
+
+    /// Messages written so far.
+    pub fn messages(&self) -> u64 {
+        self.messages
+    }
+
+    /// Record a new obstacle buffer (by its `seq`).
+    pub fn obstacles(&mut self, buf: &ObstacleBuffer) -> Result<(), String> {
+        let t = buf.stamp_ns;
+        let mut raw = obstacles_file::to_value(buf);
+        raw["seq"] = json!(buf.seq);
+        raw["stamp_ns"] = json!(buf.stamp_ns);
+        self.put(8, t, &raw)?;
+        self.put(7, t, &obstacles_scene(buf, t))
+    }
+
+    /// Record one cycle.
+    pub fn cycle(&mut self, r: &CycleRecord) -> Result<(), String> {
+        let t = r.now_ns;
+        self.put(1, t, &cycle_json(r))?;
+        self.put(2, t, &json!({"cycle": r.cycle, "stamp_ns": t, "q_rad": &r.q_cmd[..self.model.dof()]}))?;
+        if let Some(s) = &r.robot {
+            self.put(3, t, &state_json(s))?;
+        }
+        if let Some(o) = &r.operator {
+            if o.seq != self.last_op_seq {
+                self.last_op_seq = o.seq;
+                self.put(4, t, &operator_json(o))?;
+            }
+        }
+        let p = Vec3::new(r.target[0], r.target[1], r.target[2]);
+        self.put(5, t, &json!({"timestamp": time_json(t), "frame_id": "world", "pose": pose_json(&p, [r.target[3], r.target[4], r.target[5], r.target[6]])}))?;
+        if r.cycle.is_multiple_of(10) || r.cycle.is_multiple_of(50) {
+            forward_kinematics(&self.model, &r.q_cmd, &mut self.kin);
+        }
+        if r.cycle.is_multiple_of(10) {
+            let tip = self.kin.world_t_tip;
+            let q = tip.quaternion_xyzw();
+            self.put(6, t, &json!({"timestamp": time_json(t), "parent_frame_id": "world", "child_frame_id": "tcp",
+                "translation": {"x": tip.pos.x, "y": tip.pos.y, "z": tip.pos.z}, "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}}))?;
+        }
+        if r.cycle.is_multiple_of(50) && !self.model.spheres().is_empty() {
+            let mut c = [Vec3::zeros(); MAX_SPHERES];
+            sphere_centers(&self.model, &self.kin, &mut c);
+            let mut e = entity(t, "robot_spheres");
+            for (k, s) in self.model.spheres().iter().enumerate() {
+                e["spheres"].as_array_mut().expect("array").push(json!({"pose": pose_json(&c[k], [0.0, 0.0, 0.0, 1.0]),
+                    "size": {"x": 2.0 * s.radius, "y": 2.0 * s.radius, "z": 2.0 * s.radius}, "color": {"r": 0.2, "g": 0.6, "b": 1.0, "a": 0.4}}));
+            }
+            let _ = link_pose;
+            self.put(9, t, &json!({"deletions": [], "entities": [e]}))?;
+        }
+        if self.last_state != Some(r.state) || r.cycle.is_multiple_of(100) {
+            self.last_state = Some(r.state);
+            self.put(10, t, &json!({"cycle": r.cycle, "state": state_name(r.state), "speed_scale": r.speed_scale}))?;
+        }
+        if let Some((a, b, c)) = r.transition {
+            self.put(
+                11,
+                t,
+                &json!({"cycle": r.cycle, "from": state_name(a), "to": state_name(b), "reason": reason_name(c),
+                "requirement": Reason::requirement_of(c)}),
+            )?;
+        }
+        self.put(
+            12,
+            t,
+            &json!({"cycle": r.cycle, "jitter_ns": r.jitter_ns, "compute_ns": r.compute_ns, "iterations": r.iterations,
+            "solver_status": status_name(r.solver_status)}),
+        )
+    }
+
+    /// Finish the file (writes the summary). Returns the message count.
+    pub fn finish(mut self) -> Result<u64, String> {
+        self.w.finish().map_err(|e| e.to_string())?;
+        Ok(self.messages)
+    }
+}
+
+/// What a recording holds, read back.
+#[derive(Debug, Default)]
+pub struct RecordingSummary {
+    /// Message count per topic.
+    pub counts: BTreeMap<String, u64>,
+    /// Schema name per topic.
+    pub schemas: BTreeMap<String, String>,
+    /// Topics whose MCAP sequence numbers have a gap (topic, expected, found).
+    pub sequence_gaps: Vec<(String, u32, u32)>,
+    /// Gaps in the cycle index of `/teleop/cycle`.
+    pub cycle_gaps: u64,
+}
+
+/// Read an MCAP file whole. Not real-time.
+pub fn read_file(path: &Path) -> Result<Vec<u8>, String> {
+    std::fs::read(path).map_err(|e| format!("{}: cannot read: {e}", path.display()))
+}
+
+/// Summarise a recording: channels, counts, sequence gaps.
+pub fn summarize(bytes: &[u8]) -> Result<RecordingSummary, String> {
+    let mut s = RecordingSummary::default();
+    let mut next_seq: HashMap<String, u32> = HashMap::new();
+    let mut last_cycle: Option<u64> = None;
+    for m in mcap::MessageStream::new(bytes).map_err(|e| e.to_string())? {
+        let m = m.map_err(|e| format!("corrupt MCAP: {e}"))?;
+        let topic = m.channel.topic.clone();
+        *s.counts.entry(topic.clone()).or_default() += 1;
+        if let Some(sc) = &m.channel.schema {
+            s.schemas.insert(topic.clone(), sc.name.clone());
+        }
+        let want = next_seq.entry(topic.clone()).or_insert(0);
+        if m.sequence != *want {
+            s.sequence_gaps.push((topic.clone(), *want, m.sequence));
+        }
+        *want = m.sequence + 1;
+        if topic == "/teleop/cycle" {
+            let v: Value = serde_json::from_slice(&m.data).map_err(|e| e.to_string())?;
+            let c = v["cycle"].as_u64().unwrap_or(0);
+            if let Some(l) = last_cycle {
+                if c != l + 1 {
+                    s.cycle_gaps += 1;
+                }
+            }
+            last_cycle = Some(c);
+        }
+    }
+    Ok(s)
+}
+
+/// The inputs of a recorded session, for replay.
+pub struct ReplayInputs {
+    /// Robot name (`fr3`, `panda`).
+    pub robot: String,
+    /// Tip link.
+    pub tip: String,
+    /// Start configuration.
+    pub q0: JointVector,
+    /// Core configuration.
+    pub core: CoreConfig,
+    /// Obstacle buffers by sequence number.
+    pub obstacles: HashMap<u64, ObstacleBuffer>,
+    /// Cycle records in order.
+    pub cycles: Vec<CycleRecord>,
+}
+
+/// Load replay inputs from a recording.
+pub fn replay_inputs(bytes: &[u8]) -> Result<ReplayInputs, String> {
+    let mut meta = None;
+    let mut obstacles = HashMap::new();
+    let mut cycles = Vec::new();
+    for m in mcap::MessageStream::new(bytes).map_err(|e| e.to_string())? {
+        let m = m.map_err(|e| format!("corrupt MCAP: {e}"))?;
+        match m.channel.topic.as_str() {
+            "/meta" => meta = Some(serde_json::from_slice::<Value>(&m.data).map_err(|e| e.to_string())?),
+            "/obstacles/raw" => {
+                let v: Value = serde_json::from_slice(&m.data).map_err(|e| e.to_string())?;
+                let mut b = obstacles_file::from_value(&v).map_err(|e| format!("/obstacles/raw: {e}"))?;
+                b.seq = v["seq"].as_u64().unwrap_or(0);
+                b.stamp_ns = v["stamp_ns"].as_u64().unwrap_or(0);
+                obstacles.insert(b.seq, b);
+            }
+            "/teleop/cycle" => {
+                let v: Value = serde_json::from_slice(&m.data).map_err(|e| e.to_string())?;
+                cycles.push(cycle_from(&v).ok_or_else(|| format!("/teleop/cycle: malformed record {}", m.sequence))?);
+            }
+            _ => {}
+        }
+    }
+    let meta = meta.ok_or("no /meta message: not a teleop recording")?;
+    let core: CoreConfig =
+        serde_json::from_value(meta["core_config"].clone()).map_err(|e| format!("/meta core_config: {e}"))?;
+    Ok(ReplayInputs {
+        robot: meta["robot"].as_str().unwrap_or("fr3").to_string(),
+        tip: meta["tip"].as_str().unwrap_or("").to_string(),
+        q0: jv(&meta["q0"]).ok_or("/meta q0 missing")?,
+        core,
+        obstacles,
+        cycles,
+    })
+}
+
+/// The first command that came out differently on replay.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Divergence {
+    /// Cycle index.
+    pub cycle: u64,
+    /// Joint.
+    pub joint: usize,
+    /// Recorded value.
+    pub recorded: f64,
+    /// Replayed value.
+    pub replayed: f64,
+}
+
+/// Outcome of a replay.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReplayResult {
+    /// Cycles replayed.
+    pub cycles: u64,
+    /// The first divergence, if any.
+    pub first_divergence: Option<Divergence>,
+}
+
+/// Feed a recording's inputs back through a fresh core with the recorded
+/// clock and compare the commands bit for bit. Not real-time.
+pub fn replay(bytes: &[u8]) -> Result<ReplayResult, String> {
+    use rt_core::control_core::{ControlCore, CycleInput};
+    use rt_core::telemetry::ReplayClock;
+    use teleop_description::robot_description::{load_builtin, BuiltinRobot, CollisionSource, LoadOptions};
+    let inp = replay_inputs(bytes)?;
+    let robot =
+        BuiltinRobot::parse(&inp.robot).ok_or_else(|| format!("/meta robot '{}' is not built in", inp.robot))?;
+    let tip = if inp.tip.is_empty() { robot.default_tip() } else { inp.tip.clone() };
+    let opts = LoadOptions {
+        base: None,
+        tip,
+        collision: CollisionSource::Urdf { tolerance_m: teleop_description::DEFAULT_SPHERE_TOLERANCE_M },
+        dynamic_limits: None,
+    };
+    let model = load_builtin(robot, &opts).map_err(|e| e.to_string())?.model;
+    let mut core = ControlCore::new(&model, inp.core, &inp.q0).map_err(|e| e.to_string())?;
+    let empty = ObstacleBuffer::new();
+    for r in &inp.cycles {
+        let obstacles = if r.obstacles_seq == 0 {
+            &empty
+        } else {
+            inp.obstacles
+                .get(&r.obstacles_seq)
+                .ok_or_else(|| format!("cycle {}: obstacle buffer {} not recorded", r.cycle, r.obstacles_seq))?
+        };
+        let input = CycleInput {
+            now_ns: r.now_ns,
+            operator: r.operator.as_ref(),
+            robot: r.robot.as_ref(),
+            obstacles,
+            watchdog_fault: r.watchdog_fault,
+            // The recorded suggestion: replay needs no GPU.
+            suggestion: r.suggestion.as_ref(),
+        };
+        let clock = ReplayClock::new(r.clock_reads, r.n_clock_reads);
+        let out = core.cycle(&input, &clock);
+        for j in 0..model.dof() {
+            if out.q_cmd[j].to_bits() != r.q_cmd[j].to_bits() {
+                return Ok(ReplayResult {
+                    cycles: r.cycle + 1,
+                    first_divergence: Some(Divergence {
+                        cycle: r.cycle,
+                        joint: j,
+                        recorded: r.q_cmd[j],
+                        replayed: out.q_cmd[j],
+                    }),
+                });
+            }
+        }
+    }
+    Ok(ReplayResult { cycles: inp.cycles.len() as u64, first_divergence: None })
+}
+
+/// The session's recording as a telemetry sink: the MCAP file is created
+/// when the session starts (with the start configuration it reports), then
+/// every obstacle buffer and cycle record goes in. Not real-time.
+pub struct RecordingSink {
+    path: std::path::PathBuf,
+    model: RobotModel,
+    robot: String,
+    core: CoreConfig,
+    recorder: Option<Recorder>,
+}
+
+impl RecordingSink {
+    /// A recording of `robot` (`fr3`, `panda`) with `model` and `core`, to `path`.
+    pub fn new(path: &Path, model: &RobotModel, robot: &str, core: &CoreConfig) -> Self {
+        Self { path: path.to_path_buf(), model: model.clone(), robot: robot.into(), core: *core, recorder: None }
+    }
+}
+
+impl teleop_runtime::TelemetrySink for RecordingSink {
+    fn start(&mut self, q_start: &JointVector) -> Result<(), String> {
+        self.recorder = Some(Recorder::create(&self.path, &self.model, &self.robot, q_start, &self.core)?);
+        Ok(())
+    }
+    fn obstacles(&mut self, buffer: &ObstacleBuffer) -> Result<(), String> {
+        self.recorder.as_mut().map_or(Ok(()), |r| r.obstacles(buffer))
+    }
+    fn cycle(&mut self, record: &CycleRecord) -> Result<(), String> {
+        self.recorder.as_mut().map_or(Ok(()), |r| r.cycle(record))
+    }
+    fn finish(self: Box<Self>) -> Result<u64, String> {
+        self.recorder.map_or(Ok(0), Recorder::finish)
+    }
+}

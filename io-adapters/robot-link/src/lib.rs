@@ -1,0 +1,136 @@
+//! Robot links: the simulated FR3/Panda plant ([`plant`]), the UDP link to a
+//! plant in its own process ([`udp_link`]), and both as the runtime's
+//! [`RobotInterface`] ([`SimRobot`], [`UdpRobot`], opened from a
+//! [`PlantLink`]). The home of the real robot's link to come.
+//!
+//! **Real-time:** [`RobotInterface::read`] and [`RobotInterface::write`] of
+//! both links run inside the control cycle: no allocation, non-blocking
+//! sockets. Opening a link (the UDP handshake) is not real-time.
+#![deny(missing_docs)]
+#![allow(clippy::needless_range_loop)]
+
+pub mod plant;
+pub mod udp_link;
+
+use plant::{PlantConfig, SimPlant};
+use rt_core::control_core::RobotState;
+use rt_core::executor::monotonic_ns;
+use rt_core::model::{JointVector, RobotModel};
+use std::net::SocketAddr;
+use std::time::Duration;
+use teleop_runtime::{RobotInterface, RobotReport, SessionError};
+use udp_link::{to_robot_state, UdpRobotLink};
+
+/// Where the robot is.
+#[derive(Clone, Debug)]
+pub enum PlantLink {
+    /// The simulated plant, stepped inside the control cycle.
+    InProcess(PlantConfig),
+    /// A plant (simulated or real bridge) over UDP.
+    Udp(SocketAddr),
+}
+
+impl PlantLink {
+    /// Open the link: build the in-process plant at `q0`, or hand-shake with
+    /// the UDP plant (up to 3 s for its first state, whose position becomes
+    /// the start). Errors name the plant. Not real-time.
+    pub fn open(&self, model: &RobotModel, q0: &JointVector) -> Result<Box<dyn RobotInterface>, SessionError> {
+        Ok(match self {
+            Self::InProcess(pc) => Box::new(SimRobot::new(model, *pc, q0)),
+            Self::Udp(addr) => Box::new(UdpRobot::connect(*addr, model.dof(), q0).map_err(SessionError::Robot)?),
+        })
+    }
+}
+
+/// The simulated plant, stepped inside the control cycle with the previous
+/// cycle's command.
+pub struct SimRobot {
+    plant: Box<SimPlant>,
+    q0: JointVector,
+    last_cmd: Option<JointVector>,
+}
+
+impl SimRobot {
+    /// A plant at rest at `q0`. Not real-time.
+    pub fn new(model: &RobotModel, cfg: PlantConfig, q0: &JointVector) -> Self {
+        Self { plant: Box::new(SimPlant::new(model, cfg, q0)), q0: *q0, last_cmd: None }
+    }
+}
+
+impl RobotInterface for SimRobot {
+    fn initial_q(&self) -> JointVector {
+        self.q0
+    }
+    /// Steps the plant with the last command. Real-time: O(dof), no allocation.
+    fn read(&mut self, now_ns: u64) -> Option<RobotState> {
+        let mut s = self.plant.step(self.last_cmd.as_ref());
+        s.stamp_ns = now_ns;
+        Some(s)
+    }
+    /// Real-time: stores the command for the next step.
+    fn write(&mut self, _now_ns: u64, q_cmd: &JointVector, gripper_closed: bool) {
+        self.last_cmd = Some(*q_cmd);
+        self.plant.set_gripper(gripper_closed);
+    }
+    fn report(&self) -> RobotReport {
+        RobotReport {
+            received: self.plant.received(),
+            missed: self.plant.missed_total(),
+            reflex: udp_link::reflex_code(self.plant.reflex()),
+            link: None,
+        }
+    }
+}
+
+/// A plant over UDP: commands out, state packets in, both non-blocking.
+pub struct UdpRobot {
+    link: UdpRobotLink,
+    dof: usize,
+    q_start: JointVector,
+    last: Option<RobotState>,
+    counters: (u64, u64, u8),
+}
+
+impl UdpRobot {
+    /// Connect and wait (up to 3 s) for the plant's first state: the plant
+    /// answers every period once it hears from us, so ask with `q0` until it
+    /// does. Not real-time.
+    pub fn connect(addr: SocketAddr, dof: usize, q0: &JointVector) -> Result<Self, String> {
+        let mut link = UdpRobotLink::connect(addr).map_err(|e| format!("plant {addr}: {e}"))?;
+        let t0 = monotonic_ns();
+        let mut first = None;
+        while first.is_none() && monotonic_ns() - t0 < 3_000_000_000 {
+            link.send(monotonic_ns(), dof, q0, false);
+            std::thread::sleep(Duration::from_millis(5));
+            first = link.poll();
+        }
+        let p = first.ok_or_else(|| format!("plant {addr}: no state within 3 s"))?;
+        Ok(Self { link, dof, q_start: p.q_rad, last: None, counters: (0, 0, 0) })
+    }
+}
+
+impl RobotInterface for UdpRobot {
+    fn initial_q(&self) -> JointVector {
+        self.q_start
+    }
+    /// The newest state packet, else the last one. Real-time: non-blocking receive.
+    fn read(&mut self, now_ns: u64) -> Option<RobotState> {
+        if let Some(p) = self.link.poll() {
+            self.last = Some(to_robot_state(&p, now_ns));
+            self.counters = (p.received_total, p.missed_total, p.reflex);
+        }
+        self.last
+    }
+    /// Real-time: one non-blocking send.
+    fn write(&mut self, now_ns: u64, q_cmd: &JointVector, gripper_closed: bool) {
+        self.link.send(now_ns, self.dof, q_cmd, gripper_closed);
+    }
+    fn report(&self) -> RobotReport {
+        RobotReport {
+            received: self.counters.0,
+            missed: self.counters.1,
+            reflex: self.counters.2,
+            link: Some(self.link.stats()),
+        }
+    }
+}

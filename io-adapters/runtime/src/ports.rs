@@ -1,0 +1,155 @@
+//! The ports a session is written against: what the runtime needs from the
+//! robot, the operator, perception, the telemetry consumers and the
+//! re-seeding worker. Adapter crates implement them (`teleop-robot-link`,
+//! `teleop-operator`, `teleop-perception` through the demo,
+//! `teleop-recording`, `teleop-gpu-ik`); the runtime depends on none of them.
+//!
+//! Only [`RobotInterface::read`] and [`RobotInterface::write`] run on the
+//! real-time path (inside the cycle); every other method here runs on a
+//! non-real-time thread or at set-up and tear-down.
+
+use rt_core::control_core::{OperatorSample, RobotState};
+use rt_core::math::Transform;
+use rt_core::model::JointVector;
+use rt_core::obstacles::ObstacleBuffer;
+use rt_core::reseed::{IkRequest, IkSuggestion};
+use rt_core::slot::{SlotReader, SlotWriter};
+use rt_core::telemetry::CycleRecord;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+/// Counters of a packet link to the robot.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct LinkStats {
+    /// Packets sent.
+    pub sent: u64,
+    /// Valid packets received.
+    pub received: u64,
+    /// Malformed packets dropped.
+    pub malformed: u64,
+    /// Valid but stale (out-of-order) packets dropped.
+    pub stale: u64,
+}
+
+/// What the robot reported by the end of a session.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RobotReport {
+    /// Commands the robot reported receiving.
+    pub received: u64,
+    /// Command periods the robot reported missing.
+    pub missed: u64,
+    /// The robot's reflex code at the end (0: none).
+    pub reflex: u8,
+    /// The packet link's own counters (`None`: no packet link, e.g. in-process).
+    pub link: Option<LinkStats>,
+}
+
+/// The robot as the cycle sees it: one read and one write per cycle.
+///
+/// Today the executor clocks the loop and the robot is polled
+/// ([`read`](Self::read) returns the newest state, or none yet). A robot
+/// that clocks the loop itself (FCI: its state packet starts each cycle)
+/// implements the same two calls, with its own blocking receive in place of
+/// the executor's sleep.
+pub trait RobotInterface: Send {
+    /// The configuration the session starts from (the robot's measured
+    /// position where it reports one). Not real-time (set-up).
+    fn initial_q(&self) -> JointVector;
+    /// The newest robot state at cycle time `now_ns`, or `None` when none has
+    /// arrived yet. **Real-time**: non-blocking, no allocation.
+    fn read(&mut self, now_ns: u64) -> Option<RobotState>;
+    /// Send this cycle's joint command and gripper request. **Real-time**:
+    /// non-blocking, no allocation.
+    fn write(&mut self, now_ns: u64, q_cmd: &JointVector, gripper_closed: bool);
+    /// What the robot reported. Not real-time (tear-down).
+    fn report(&self) -> RobotReport;
+}
+
+/// One operator sample from a script: the target pose and the three buttons.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OperatorCommand {
+    /// The target end-effector pose, robot base frame.
+    pub world_t_target: Transform,
+    /// The deadman button is held.
+    pub deadman: bool,
+    /// The clutch button is held.
+    pub clutch: bool,
+    /// The gripper is asked to close.
+    pub gripper: bool,
+}
+
+/// What the operator does at time `t_s` (seconds since start); `None`: no
+/// message this time. Not real-time (runs on the operator thread).
+pub type OperatorScript = Box<dyn FnMut(f64) -> Option<OperatorCommand> + Send>;
+
+/// The obstacles perception reports at time `t_s`, given the newest measured
+/// robot state (for the self-filter); `None`: no update. Not real-time (runs
+/// on the perception thread).
+pub type ObstacleScript = Box<dyn FnMut(f64, &RobotState) -> Option<ObstacleBuffer> + Send>;
+
+/// Where the operator's samples come from.
+pub enum OperatorSource {
+    /// A script polled at the session's operator rate on the runtime's
+    /// operator thread.
+    Script(OperatorScript),
+    /// An adapter that publishes on its own threads (a live link): it gets
+    /// the operator slot's writer once, at start.
+    Attached(Arc<dyn AttachOperator>),
+}
+
+/// An operator adapter with its own threads (ZMQ, WebSocket): it takes the
+/// operator slot's writer at start and publishes into it. Not real-time.
+pub trait AttachOperator: Send + Sync {
+    /// Take the operator slot's writer (called once, before the loop starts).
+    fn attach(&self, writer: SlotWriter<'static, OperatorSample>);
+}
+
+/// A consumer of the core's telemetry, fed on the runtime's telemetry
+/// thread in cycle order. Not real-time: it may block and allocate, and the
+/// core never waits for it (the queue counts what it drops).
+pub trait TelemetrySink: Send {
+    /// Called once, on the telemetry thread, before the first record, with
+    /// the configuration the session starts from.
+    fn start(&mut self, q_start: &JointVector) -> Result<(), String>;
+    /// Each obstacle buffer published to the core, before any cycle that can see it.
+    fn obstacles(&mut self, buffer: &ObstacleBuffer) -> Result<(), String>;
+    /// Each cycle's record, in order.
+    fn cycle(&mut self, record: &CycleRecord) -> Result<(), String>;
+    /// The session is over: flush. Returns the messages this sink wrote.
+    fn finish(self: Box<Self>) -> Result<u64, String>;
+}
+
+/// What the re-seeding worker did during a session.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct ReseedWorkerReport {
+    /// The backend it ran on (`gpu`, `cpu`), or `None` when it could not start.
+    pub backend: Option<String>,
+    /// The adapter description.
+    pub adapter: String,
+    /// Requests it solved.
+    pub solved: u64,
+    /// Suggestions it published.
+    pub published: u64,
+    /// Requests whose answer failed the f64 check (not finite or outside the limits) and were not published.
+    pub discarded: u64,
+    /// Batch failures (device errors).
+    pub errors: u64,
+    /// Wall time per solve, microseconds (mean), for information.
+    pub mean_solve_us: f64,
+    /// Why it could not start or the first error, if any.
+    pub error: Option<String>,
+}
+
+/// The re-seeding worker: answers the core's IK requests with suggestions,
+/// on its own thread. Not real-time: the core only publishes requests and
+/// reads suggestions (wait-free) and never waits for it.
+pub trait ReseedWorker: Send {
+    /// Run until `stop` is set. `now_ns` is the core's clock (suggestions are stamped with it).
+    fn run(
+        self: Box<Self>,
+        requests: SlotReader<'static, IkRequest>,
+        suggestions: SlotWriter<'static, IkSuggestion>,
+        stop: Arc<AtomicBool>,
+        now_ns: fn() -> u64,
+    ) -> ReseedWorkerReport;
+}

@@ -1,0 +1,146 @@
+//! `teleop demo`: the whole system in simulation (see [`crate::demo`]).
+//!
+//! Contract: prints a table like the paper's Table 1; `--json` prints
+//! `{"scenarios": [{"name", "latency_us": {"min", "avg", "p99", "p999", "max"},
+//! "tracking_rmse_m", "min_clearance_m", "collisions", "deadline_misses", ...,
+//! "reseed": {"requests", "suggestions", "accepted_gpu", "accepted_cpu", "rejected"} | null,
+//! "reseed_worker": {"backend", "adapter", "solved", "published", ...} | null,
+//! "operator_recoveries"}]}` (`operator_recoveries`: holds the simulated
+//! operator did not ask for and re-engaged from, `crate::demo::ScriptedOperator`).
+//! Writes an MCAP per scenario and SVG plots into `--out DIR`.
+
+use super::CliError;
+use crate::demo::{default_out, demo_model, run_scenario, table, DemoConfig, Scenario};
+use std::path::PathBuf;
+use teleop_gpu_ik::BackendChoice;
+
+/// Arguments of `teleop demo`.
+#[derive(clap::Args, Debug)]
+pub struct DemoArgs {
+    /// Which scenario: a, b, c or all.
+    #[arg(long, default_value = "all")]
+    scenario: String,
+    /// Seconds per scenario (default: the pick-and-place script's length, about 19 s).
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Output directory for the MCAP recordings and plots.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print the results as one JSON object.
+    #[arg(long)]
+    json: bool,
+    /// Obstacles from ground truth instead of the simulated cameras and perception.
+    #[arg(long)]
+    ground_truth: bool,
+    /// Send the operator through the live operator link over a loopback
+    /// socket: `zmq` or `websocket` (default: straight into the slot).
+    #[arg(long)]
+    operator_link: Option<String>,
+    /// Run the controller in horizon mode with H knots (2-16); default single-step.
+    #[arg(long, value_name = "H")]
+    horizon: Option<u32>,
+    /// Re-seed the controller from batched IK off the deadline path: `auto`,
+    /// `gpu`, `cpu` or `off` (default; the demo as without it).
+    #[arg(long, default_value = "off")]
+    reseed: String,
+    /// Lose the operator's messages for LENGTH_S seconds from START_S
+    /// seconds after it starts (`START_S:LENGTH_S`, e.g. `5:0.3`): the
+    /// supervisor holds (SUP-02) and the simulated operator re-engages at the
+    /// arm and carries on.
+    #[arg(long, value_name = "START_S:LENGTH_S")]
+    operator_dropout: Option<String>,
+}
+
+/// Parses `--operator-dropout START_S:LENGTH_S`.
+fn parse_dropout(v: &str) -> Result<(f64, f64), String> {
+    let bad = |why: &str| format!("--operator-dropout: '{v}' {why} (expected START_S:LENGTH_S, e.g. 5:0.3)");
+    let (a, b) = v.split_once(':').ok_or_else(|| bad("has no ':'"))?;
+    let start: f64 = a.trim().parse().map_err(|_| bad("has a start that is not a number"))?;
+    let len: f64 = b.trim().parse().map_err(|_| bad("has a length that is not a number"))?;
+    if !(start.is_finite() && (0.0..=3600.0).contains(&start)) {
+        return Err(bad("has a start outside [0, 3600] s"));
+    }
+    if !(len.is_finite() && len > 0.0 && len <= 60.0) {
+        return Err(bad("has a length outside (0, 60] s"));
+    }
+    Ok((start, len))
+}
+
+/// Run `teleop demo`.
+pub fn run(args: &DemoArgs) -> Result<(), CliError> {
+    let scenarios = match args.scenario.to_ascii_lowercase().as_str() {
+        "a" => vec![Scenario::A],
+        "b" => vec![Scenario::B],
+        "c" => vec![Scenario::C],
+        "all" => vec![Scenario::A, Scenario::B, Scenario::C],
+        other => return Err(CliError::usage(format!("--scenario: '{other}' is not a, b, c or all"))),
+    };
+    if let Some(d) = args.duration_s {
+        if !(d > 0.5 && d <= 3600.0) {
+            return Err(CliError::usage(format!("--duration-s: {d} is out of range (0.5, 3600]")));
+        }
+    }
+    if let Some(h) = args.horizon {
+        if !(2..=rt_core::optimizer::MAX_KNOTS as u32).contains(&h) {
+            return Err(CliError::usage(format!(
+                "--horizon: {h} knots is out of range [2, {}]",
+                rt_core::optimizer::MAX_KNOTS
+            )));
+        }
+    }
+    let reseed = match args.reseed.to_ascii_lowercase().as_str() {
+        "off" => None,
+        "auto" => Some(BackendChoice::Auto),
+        "gpu" => Some(BackendChoice::Gpu),
+        "cpu" => Some(BackendChoice::Cpu),
+        other => return Err(CliError::usage(format!("--reseed: '{other}' (expected auto, gpu, cpu or off)"))),
+    };
+    let operator_dropout = args.operator_dropout.as_deref().map(parse_dropout).transpose().map_err(CliError::usage)?;
+    let model = demo_model().map_err(CliError::runtime)?;
+    let perception = if args.ground_truth { None } else { crate::demo_perception::factory() };
+    let cfg = DemoConfig {
+        out: args.out.clone().unwrap_or_else(default_out),
+        duration_s: args.duration_s,
+        perception,
+        progress: true,
+        operator_link: args.operator_link.clone(),
+        horizon_knots: args.horizon,
+        reseed,
+        operator_dropout,
+    };
+    if let Some(t) = &args.operator_link {
+        if t != "zmq" && t != "websocket" {
+            return Err(CliError::usage(format!("--operator-link: '{t}' (expected zmq or websocket)")));
+        }
+    }
+    let mut results = Vec::new();
+    for sc in scenarios {
+        eprintln!("scenario {} ({})...", sc.name(), sc.description());
+        let r = run_scenario(sc, &model, &cfg).map_err(CliError::runtime)?;
+        results.push(r);
+    }
+    if args.json {
+        println!("{}", serde_json::json!({"scenarios": results}));
+    } else {
+        print!("{}", table(&results));
+        for r in &results {
+            println!("{}: {} | plots {}", r.name, r.recording, r.plots.join(", "));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_dropout;
+
+    #[test]
+    fn dropout_values_parse_and_bad_ones_name_the_flag() {
+        assert_eq!(parse_dropout("5:0.3"), Ok((5.0, 0.3)));
+        assert_eq!(parse_dropout(" 0 : 1 "), Ok((0.0, 1.0)));
+        for bad in ["5", "x:1", "5:y", "5:0", "5:-1", "-1:1", "nan:1", "5:inf", "5:61"] {
+            let e = parse_dropout(bad).unwrap_err();
+            assert!(e.starts_with("--operator-dropout: '") && e.contains(bad), "{bad}: {e}");
+        }
+    }
+}

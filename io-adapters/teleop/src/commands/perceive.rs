@@ -1,0 +1,257 @@
+//! `teleop perceive`: depth frames to obstacle primitives, as JSON.
+//!
+//! Contract:
+//! `teleop perceive --frames DIR (--robot fr3|panda | --urdf PATH) [--voxel-m 0.01] [--workspace-m XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX]`
+//! reads `DIR/frames.json` (see [`teleop_perception::frames_dir`]),
+//! integrates every frame (frames with the same `stamp_ns` form one update,
+//! in stamp order) and prints one JSON object: the obstacles of the last
+//! update in the shared obstacles format (`{"frame": "world", "obstacles":
+//! [...]}`, each with `"id"` and `"velocity"`), plus `"timing_ms"`
+//! (`integrate`, `filter`, `cluster`, `fit`, `total`: summed over all
+//! updates), `"frames"` and `"updates"`.
+//!
+//! `--mcap FILE --cameras CAMERAS.json` reads `foxglove.RawImage` depth
+//! instead (see [`teleop_perception::mcap_input`]); the joint states come
+//! from the recording's `/robot/state` or, failing that, `--q`.
+//!
+//! `--simulate-to DIR` writes a frames directory of the simulated demo scene
+//! instead (`--sim-frames N`, `--sim-size WxH`), for trying the command out.
+//!
+//! Bad input (a missing or unreadable file, a wrong image size, a PNG that is
+//! not 16-bit single-channel, non-finite intrinsics, a quaternion that is not
+//! unit, a wrong joint count) is an error naming the frame, exit code 2.
+
+use super::{parse_numbers, CliError, RobotArgs};
+use rt_core::model::MAX_JOINTS;
+use std::io::Write;
+use std::path::PathBuf;
+use teleop_description::obstacles_file;
+use teleop_perception::frames_dir::{read_depth_png, read_frames_index};
+use teleop_perception::mcap_input::{read_cameras_file, read_mcap_depth};
+use teleop_perception::{
+    CameraModel, DepthFrame, PerceptionConfig, PerceptionPipeline, RobotStateHistory, TimingMs, DEFAULT_VOXEL_M,
+};
+
+/// Arguments of `teleop perceive`.
+#[derive(clap::Args, Debug)]
+pub struct PerceiveArgs {
+    #[command(flatten)]
+    robot: RobotArgs,
+    /// A frames directory: DIR/frames.json and 16-bit PNG depth images.
+    #[arg(
+        long,
+        value_name = "DIR",
+        required_unless_present_any = ["mcap", "simulate_to"],
+        conflicts_with_all = ["mcap", "simulate_to"]
+    )]
+    frames: Option<PathBuf>,
+    /// An MCAP recording with foxglove.RawImage depth (16UC1 or 32FC1), JSON-encoded.
+    #[arg(long, value_name = "FILE", requires = "cameras", conflicts_with = "simulate_to")]
+    mcap: Option<PathBuf>,
+    /// The cameras of --mcap (frames.json-style; topic "/NAME/depth" unless a camera has "topic").
+    #[arg(long, value_name = "CAMERAS.json")]
+    cameras: Option<PathBuf>,
+    /// A fixed joint configuration for --mcap when the recording has no /robot/state.
+    #[arg(long, value_name = "Q1,Q2,...", allow_hyphen_values = true)]
+    q: Option<String>,
+    /// Voxel edge, metres.
+    #[arg(long, value_name = "M", default_value_t = DEFAULT_VOXEL_M)]
+    voxel_m: f64,
+    /// The workspace box (base frame), metres (default -0.3,-0.6,0.02,0.9,0.6,1.02).
+    #[arg(long, value_name = "XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX", allow_hyphen_values = true)]
+    workspace_m: Option<String>,
+    /// DBSCAN radius, metres (default: 2 voxels).
+    #[arg(long, value_name = "M")]
+    eps_m: Option<f64>,
+    /// DBSCAN core threshold (default 6).
+    #[arg(long, value_name = "N")]
+    min_points: Option<usize>,
+    /// Robot sphere padding for self-filtering, metres (default 0.03).
+    #[arg(long, value_name = "M")]
+    padding_m: Option<f64>,
+    /// Instead of perceiving: write a frames directory of the simulated demo
+    /// scene (4 cameras, the arm sweeping joint 1, a conveyor) to DIR.
+    #[arg(long, value_name = "DIR")]
+    simulate_to: Option<PathBuf>,
+    /// With --simulate-to: stamps to render (30 Hz).
+    #[arg(long, value_name = "N", default_value_t = 30)]
+    sim_frames: usize,
+    /// With --simulate-to: image size.
+    #[arg(long, value_name = "WxH", default_value = "640x480")]
+    sim_size: String,
+}
+
+/// `--simulate-to DIR`: render the demo scene and write it as a frames directory.
+fn simulate(args: &PerceiveArgs, dir: &std::path::Path, model: &rt_core::model::RobotModel) -> Result<(), CliError> {
+    use teleop_perception::sim::{demo_cameras, demo_scene, simulate_frames, NoiseModel};
+    let bad = || CliError::usage(format!("--sim-size: expected WxH, got '{}'", args.sim_size));
+    let (w, h) = args.sim_size.split_once('x').ok_or_else(bad)?;
+    let (w, h): (usize, usize) = (w.parse().map_err(|_| bad())?, h.parse().map_err(|_| bad())?);
+    if !(1..=4096).contains(&w) || !(1..=4096).contains(&h) || args.sim_frames == 0 {
+        return Err(CliError::usage("--sim-size: 1..=4096 each; --sim-frames: at least 1"));
+    }
+    let cams = demo_cameras(w, h);
+    let dof = model.dof();
+    let q_of_t = |t: f64| {
+        let ready =
+            [0.0, -std::f64::consts::FRAC_PI_4, 0.0, -2.356194490192345, 0.0, std::f64::consts::FRAC_PI_2, 0.785];
+        let mut q = [0.0; MAX_JOINTS];
+        q[..dof.min(7)].copy_from_slice(&ready[..dof.min(7)]);
+        q[0] = 0.4 * (1.5 * t).sin();
+        q
+    };
+    let frames =
+        simulate_frames(&demo_scene(), &cams, model, &q_of_t, args.sim_frames, 1.0 / 30.0, Some(NoiseModel::default()));
+    teleop_perception::write_frames_dir(dir, &cams, &frames).map_err(CliError::runtime)?;
+    let doc = serde_json::json!({"written": dir.display().to_string(), "cameras": cams.len(), "frames": frames.len()});
+    writeln!(std::io::stdout().lock(), "{doc}").map_err(|e| CliError::runtime(format!("cannot write output: {e}")))
+}
+
+/// One frame to integrate: where its depth comes from.
+enum Source {
+    Png { index: usize, path: PathBuf, name: String },
+    Loaded(Vec<f32>),
+}
+
+struct Pending {
+    camera: usize,
+    stamp_ns: u64,
+    source: Source,
+}
+
+/// Run `teleop perceive`.
+pub fn run(args: &PerceiveArgs) -> Result<(), CliError> {
+    let loaded = args.robot.load(true)?;
+    let model = &loaded.model;
+    if let Some(dir) = &args.simulate_to {
+        return simulate(args, dir, model);
+    }
+    let dof = model.dof();
+    let mut history_states: Vec<(u64, Vec<f64>)> = Vec::new();
+    let (cameras, mut pending): (Vec<CameraModel>, Vec<Pending>) = if let Some(dir) = &args.frames {
+        let index = read_frames_index(dir, Some(dof)).map_err(CliError::usage)?;
+        let pending = index
+            .frames
+            .iter()
+            .enumerate()
+            .map(|(i, f)| {
+                history_states.push((f.stamp_ns, f.joint_positions.clone()));
+                Pending {
+                    camera: f.camera,
+                    stamp_ns: f.stamp_ns,
+                    source: Source::Png { index: i, path: dir.join(&f.depth), name: f.depth.clone() },
+                }
+            })
+            .collect();
+        (index.cameras, pending)
+    } else {
+        let mcap_path = args.mcap.as_ref().ok_or_else(|| CliError::usage("give --frames DIR or --mcap FILE"))?;
+        let cams_path = args.cameras.as_ref().ok_or_else(|| CliError::usage("--mcap needs --cameras CAMERAS.json"))?;
+        let set = read_cameras_file(cams_path).map_err(CliError::usage)?;
+        let bytes = std::fs::read(mcap_path)
+            .map_err(|e| CliError::usage(format!("{}: cannot read: {e}", mcap_path.display())))?;
+        let rec =
+            read_mcap_depth(&bytes, &set).map_err(|e| CliError::usage(format!("{}: {e}", mcap_path.display())))?;
+        if rec.frames.is_empty() {
+            return Err(CliError::usage(format!(
+                "{}: no depth messages on the cameras' topics ({})",
+                mcap_path.display(),
+                set.topics.join(", ")
+            )));
+        }
+        for (s, q) in &rec.robot_states {
+            if q.len() < dof {
+                return Err(CliError::usage(format!(
+                    "/robot/state at {s}: {} joint values, the chain has {dof}",
+                    q.len()
+                )));
+            }
+            history_states.push((*s, q[..dof].to_vec()));
+        }
+        if history_states.is_empty() {
+            let q = args.q.as_ref().ok_or_else(|| {
+                CliError::usage("the recording has no /robot/state messages: give the configuration with --q Q1,...")
+            })?;
+            let q = parse_numbers(q, "--q")?;
+            if q.len() != dof {
+                return Err(CliError::usage(format!("--q: {} values, the chain has {dof} joints", q.len())));
+            }
+            history_states.push((0, q));
+        }
+        let pending = rec
+            .frames
+            .into_iter()
+            .map(|f| Pending { camera: f.camera, stamp_ns: f.stamp_ns, source: Source::Loaded(f.depth_m) })
+            .collect();
+        (set.cameras, pending)
+    };
+
+    let mut config = PerceptionConfig::new(cameras, args.voxel_m);
+    if let Some(w) = &args.workspace_m {
+        let v = parse_numbers(w, "--workspace-m")?;
+        if v.len() != 6 {
+            return Err(CliError::usage(format!("--workspace-m: expected 6 numbers, got {}", v.len())));
+        }
+        config = config.with_workspace([v[0], v[1], v[2], v[3], v[4], v[5]]);
+    }
+    if let Some(e) = args.eps_m {
+        config.dbscan_eps_m = e;
+    }
+    if let Some(m) = args.min_points {
+        config.dbscan_min_points = m;
+    }
+    if let Some(p) = args.padding_m {
+        config.robot_padding_m = p;
+    }
+    let mut pipeline =
+        PerceptionPipeline::new(config, model).map_err(|e| CliError::usage(format!("configuration: {e}")))?;
+    let mut history = RobotStateHistory::new(history_states.len() + 2);
+    for (s, q) in &history_states {
+        let mut jv = [0.0; MAX_JOINTS];
+        jv[..dof].copy_from_slice(&q[..dof]);
+        history.push(*s, &jv);
+    }
+
+    pending.sort_by_key(|p| p.stamp_ns); // stable: file order within a stamp
+    let mut total = TimingMs::default();
+    let mut last = None;
+    let mut updates = 0usize;
+    let mut buffers: Vec<Vec<f32>> = Vec::new();
+    let mut start = 0;
+    while start < pending.len() {
+        let stamp = pending[start].stamp_ns;
+        let end = start + pending[start..].iter().take_while(|p| p.stamp_ns == stamp).count();
+        let group = &mut pending[start..end];
+        buffers.resize_with(buffers.len().max(group.len()), Vec::new);
+        for (k, p) in group.iter_mut().enumerate() {
+            match &mut p.source {
+                Source::Png { index, path, name } => {
+                    let cam = &pipeline.config().cameras[p.camera];
+                    read_depth_png(path, cam, &mut buffers[k])
+                        .map_err(|e| CliError::usage(format!("frames[{index}] \"{name}\": {e}")))?;
+                }
+                Source::Loaded(d) => std::mem::swap(&mut buffers[k], d),
+            }
+        }
+        let frames: Vec<DepthFrame> = group
+            .iter()
+            .enumerate()
+            .map(|(k, p)| DepthFrame { camera: p.camera, stamp_ns: p.stamp_ns, depth_m: &buffers[k] })
+            .collect();
+        let out = pipeline.process(&frames, &history).map_err(|e| CliError::runtime(e.to_string()))?;
+        total.accumulate(&out.timing_ms);
+        last = Some(out);
+        updates += 1;
+        start = end;
+    }
+    let out = last.ok_or_else(|| CliError::usage("no frames to integrate"))?;
+    let mut doc = obstacles_file::to_value(&out.obstacles);
+    doc["timing_ms"] = serde_json::json!({
+        "integrate": total.integrate, "filter": total.filter, "cluster": total.cluster, "fit": total.fit,
+        "total": total.total()});
+    doc["frames"] = serde_json::json!(pending.len());
+    doc["updates"] = serde_json::json!(updates);
+    let mut stdout = std::io::stdout().lock();
+    writeln!(stdout, "{doc}").map_err(|e| CliError::runtime(format!("cannot write output: {e}")))?;
+    Ok(())
+}

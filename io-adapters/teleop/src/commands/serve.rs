@@ -1,0 +1,607 @@
+//! `teleop serve --config FILE`: the deployable service. The real-time core on
+//! the executor (SCHED_FIFO, memory lock, affinity as configured), the robot
+//! adapter (the simulated plant in-process or over UDP), the operator input,
+//! perception, the recorder and the watchdog. Clean start-up checks, clean
+//! shutdown on SIGINT/SIGTERM (the operator is withdrawn, the arm comes to
+//! rest within the limits, the recording is finished), and an exit code per
+//! failure kind:
+//!
+//! | code | meaning |
+//! |---|---|
+//! | 0 | ran and stopped cleanly |
+//! | 2 | configuration invalid (the message names the key) |
+//! | 3 | a real-time setting was refused under `policy = "enforce"` |
+//! | 4 | the robot could not be reached or loaded |
+//! | 5 | the session ended in Fault or the watchdog tripped |
+//! | 1 | any other runtime failure |
+//!
+//! The configuration reference is `docs/configuration.md`.
+
+use super::{CliError, RobotArgs};
+use crate::demo::{scene_truth, OperatorScript, Scenario};
+use rt_core::control_core::{CoreConfig, RobotState};
+use rt_core::kinematics::{forward_kinematics, Kinematics};
+use rt_core::model::MAX_JOINTS;
+use rt_core::model::READY_Q;
+use rt_core::rt_setup::{RtPolicy, RtSettings};
+use serde::Deserialize;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use teleop_operator::link::LinkConfig;
+use teleop_operator::live::LiveView;
+use teleop_operator::mapping::{MappingConfig, MappingMode};
+use teleop_operator::message::Hand;
+use teleop_operator::web::DEFAULT_HTTP_ADDR;
+use teleop_operator::zmq_input::DEFAULT_ZMQ_ENDPOINT;
+use teleop_operator::{check_security, EndpointConfig};
+use teleop_robot_link::plant::PlantConfig;
+use teleop_robot_link::PlantLink;
+use teleop_runtime::{
+    run_session, ObstacleScript, OperatorScript as OpScript, OperatorSource, SessionConfig, TelemetrySink,
+};
+
+/// Arguments of `teleop serve`.
+#[derive(clap::Args, Debug)]
+pub struct ServeArgs {
+    /// The service configuration (TOML; see docs/configuration.md).
+    #[arg(long)]
+    config: PathBuf,
+    /// Check the configuration and the start-up conditions, then exit.
+    #[arg(long)]
+    check: bool,
+}
+
+/// The service configuration file.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServeConfig {
+    /// File format version (1).
+    pub version: u32,
+    /// The robot.
+    pub robot: RobotSection,
+    /// The robot link.
+    pub plant: PlantSection,
+    /// Real-time settings of the control thread.
+    #[serde(default)]
+    pub realtime: RealtimeSection,
+    /// Operator input.
+    #[serde(default)]
+    pub operator: OperatorSection,
+    /// Perception.
+    #[serde(default)]
+    pub perception: SourceSection,
+    /// Recording.
+    #[serde(default)]
+    pub recording: RecordingSection,
+    /// The calibration file (robot_T_vr, ee_T_controller, cameras); validated at start-up.
+    #[serde(default)]
+    pub calibration: CalibrationSection,
+    /// Core configuration (solver, shaping, supervisor, safe_q), overrides of the defaults.
+    #[serde(default)]
+    pub core: CoreConfig,
+    /// Re-seeding from batched IK (`[reseed] backend = "auto"`).
+    #[serde(default)]
+    pub reseed: ReseedSection,
+    /// Stop after this many seconds (default: run until SIGINT/SIGTERM).
+    pub duration_s: Option<f64>,
+}
+
+/// `[robot]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSection {
+    /// `fr3` or `panda` (or leave out and give `urdf`).
+    pub name: Option<String>,
+    /// A URDF file.
+    pub urdf: Option<PathBuf>,
+    /// Tip link.
+    pub tip: Option<String>,
+    /// Sphere file.
+    pub spheres: Option<PathBuf>,
+    /// Acceleration/jerk limits sidecar.
+    pub limits: Option<PathBuf>,
+}
+
+/// `[plant]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantSection {
+    /// `in-process` or `udp`.
+    pub kind: String,
+    /// UDP address of the robot's bridge (for `udp`; loopback by default).
+    pub address: Option<String>,
+    /// Allow a non-loopback address.
+    #[serde(default)]
+    pub allow_remote: bool,
+}
+
+/// `[realtime]`.
+#[derive(Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeSection {
+    /// SCHED_FIFO priority (1-99).
+    pub fifo_priority: Option<i32>,
+    /// CPUs of the control thread.
+    pub cpus: Option<Vec<usize>>,
+    /// mlockall.
+    #[serde(default)]
+    pub lock_memory: bool,
+    /// Stack to prefault, KiB.
+    #[serde(default)]
+    pub prefault_stack_kib: usize,
+    /// PM QoS CPU wake-up latency bound, microseconds (0: idle CPUs poll).
+    pub cpu_latency_us: Option<u32>,
+    /// `enforce` or `warn` (default).
+    pub policy: Option<String>,
+    /// Period, microseconds (default 1000).
+    pub period_us: Option<u64>,
+    /// Watchdog bound, periods (default 10).
+    pub watchdog_stall_periods: Option<u32>,
+}
+
+/// `[operator]` / `[perception]`.
+#[derive(Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct SourceSection {
+    /// `none`, `scripted` (operator: the demo's pick-and-place) or
+    /// `simulated` (perception: simulated cameras over the scenario's scene,
+    /// through the perception pipeline).
+    pub source: Option<String>,
+    /// Scenario for simulated perception: `a`, `b`, `c`.
+    pub scenario: Option<String>,
+}
+
+/// `[operator]`.
+#[derive(Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct OperatorSection {
+    /// `none` (default: the arm holds), `scripted` (the demo's
+    /// pick-and-place) or `live` (VR messages over ZMQ and WebSocket).
+    pub source: Option<String>,
+    /// Live: the ZMQ SUB endpoint to bind (default `tcp://127.0.0.1:5555`; `""`: none).
+    pub zmq: Option<String>,
+    /// Live: the HTTP + WebSocket address (default `127.0.0.1:8787`; `""`: none).
+    pub http: Option<String>,
+    /// Live: the operator page's files (`web/`), relative to this file.
+    pub web_root: Option<PathBuf>,
+    /// Live: `clutch` (default) or `absolute`.
+    pub mapping: Option<String>,
+    /// Live, clutch mapping: controller translation scale (default 1).
+    pub motion_scale: Option<f64>,
+    /// Live: `right` (default) or `left`.
+    pub hand: Option<String>,
+    /// Live: the pairing token (or the `TELEOP_OPERATOR_TOKEN` environment variable).
+    pub token: Option<String>,
+    /// Live: allow binding off loopback (needs the token).
+    #[serde(default)]
+    pub allow_remote: bool,
+    /// Live: control passes on after the holder is silent this long (default 500 ms).
+    pub control_timeout_ms: Option<u64>,
+    /// Live: largest controller speed between messages, m/s (default 3).
+    pub max_speed_m_s: Option<f64>,
+    /// Live: largest controller angular speed, rad/s (default 12).
+    pub max_angular_speed_rad_s: Option<f64>,
+    /// Live: target workspace, lower corner (robot frame, m).
+    pub workspace_min_m: Option<[f64; 3]>,
+    /// Live: target workspace, upper corner (robot frame, m).
+    pub workspace_max_m: Option<[f64; 3]>,
+    /// Live: messages per second per connection (default 500).
+    pub max_rate_hz: Option<f64>,
+    /// Live: burst above the rate, messages (default 100).
+    pub burst: Option<f64>,
+}
+
+/// The live operator link's settings from `[operator]` and the calibration
+/// file. Errors name the key.
+pub fn live_link_config(
+    cfg: &ServeConfig,
+    config_path: &Path,
+    robot_name: &str,
+) -> Result<(EndpointConfig, LinkConfig), CliError> {
+    let o = &cfg.operator;
+    let key = |k: &str, m: String| cfg_err(config_path, format!("operator.{k}: {m}"));
+    let base = config_path.parent().unwrap_or(Path::new("."));
+    let mode: MappingMode = o.mapping.as_deref().unwrap_or("clutch").parse().map_err(|e| key("mapping", e))?;
+    let mut mapping = MappingConfig { mode, motion_scale: o.motion_scale.unwrap_or(1.0), ..Default::default() };
+    match &cfg.calibration.path {
+        Some(p) => {
+            let full = if p.is_absolute() { p.clone() } else { base.join(p) };
+            let c = calibration::file::CalibrationFile::load(&full)
+                .map_err(|e| cfg_err(config_path, format!("calibration.path: {e}")))?;
+            mapping.robot_t_vr = c.robot_t_vr.to_transform();
+            mapping.ee_t_controller = c.ee_t_controller.to_transform();
+            mapping.vr_scale = c.vr_scale;
+        }
+        None if mode == MappingMode::Absolute => {
+            return Err(key("mapping", "\"absolute\" needs the calibration ([calibration] path)".into()))
+        }
+        None => {}
+    }
+    let hand = match o.hand.as_deref().unwrap_or("right") {
+        "right" => Hand::Right,
+        "left" => Hand::Left,
+        h => return Err(key("hand", format!("'{h}' (expected \"right\" or \"left\")"))),
+    };
+    let d = LinkConfig::default();
+    let token = o.token.clone().or_else(|| std::env::var("TELEOP_OPERATOR_TOKEN").ok().filter(|t| !t.is_empty()));
+    let link = LinkConfig {
+        mapping,
+        hand,
+        token,
+        control_timeout_ns: o.control_timeout_ms.map(|m| m.saturating_mul(1_000_000)).unwrap_or(d.control_timeout_ns),
+        max_speed_m_s: o.max_speed_m_s.unwrap_or(d.max_speed_m_s),
+        max_angular_speed_rad_s: o.max_angular_speed_rad_s.unwrap_or(d.max_angular_speed_rad_s),
+        workspace_min_m: o.workspace_min_m.unwrap_or(d.workspace_min_m),
+        workspace_max_m: o.workspace_max_m.unwrap_or(d.workspace_max_m),
+        max_rate_hz: o.max_rate_hz.unwrap_or(d.max_rate_hz),
+        burst: o.burst.unwrap_or(d.burst),
+    };
+    // The error names the key, e.g. "motion_scale: -1 must be > 0".
+    link.validate().map_err(|e| cfg_err(config_path, format!("operator.{e}")))?;
+    let zmq = match o.zmq.as_deref() {
+        None => Some(DEFAULT_ZMQ_ENDPOINT.to_string()),
+        Some("") => None,
+        Some(z) => Some(z.to_string()),
+    };
+    let http = match o.http.as_deref() {
+        None => Some(DEFAULT_HTTP_ADDR.parse().expect("a valid default")),
+        Some("") => None,
+        Some(h) => Some(h.parse::<SocketAddr>().map_err(|e| key("http", format!("'{h}': {e}")))?),
+    };
+    let web_root = match &o.web_root {
+        Some(p) => {
+            let full = if p.is_absolute() { p.clone() } else { base.join(p) };
+            if !full.join("index.html").is_file() {
+                return Err(key("web_root", format!("{}: no index.html there", full.display())));
+            }
+            Some(full)
+        }
+        None => None,
+    };
+    let ep = EndpointConfig { zmq, http, web_root, allow_remote: o.allow_remote, robot_name: robot_name.to_string() };
+    check_security(&ep, &link).map_err(|e| cfg_err(config_path, format!("operator.{e}")))?;
+    Ok((ep, link))
+}
+
+/// `[calibration]`.
+#[derive(Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationSection {
+    /// Path of the calibration TOML (`calibration/example.toml`, docs/calibration.md).
+    pub path: Option<PathBuf>,
+}
+
+/// `[reseed]`: the batched-IK worker that answers the core's requests.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReseedSection {
+    /// `off` (default), `auto`, `gpu` or `cpu`.
+    #[serde(default = "reseed_off")]
+    pub backend: String,
+    /// Seeds per request.
+    #[serde(default = "reseed_seeds")]
+    pub seeds: usize,
+}
+
+fn reseed_off() -> String {
+    "off".into()
+}
+fn reseed_seeds() -> usize {
+    32
+}
+
+impl Default for ReseedSection {
+    fn default() -> Self {
+        Self { backend: reseed_off(), seeds: reseed_seeds() }
+    }
+}
+
+impl ReseedSection {
+    /// The worker's settings (`None`: off); errors name the key.
+    pub fn worker(&self) -> Result<Option<teleop_gpu_ik::reseed::ReseedWorkerConfig>, String> {
+        use teleop_gpu_ik::BackendChoice;
+        let backend = match self.backend.as_str() {
+            "off" => return Ok(None),
+            "auto" => BackendChoice::Auto,
+            "gpu" => BackendChoice::Gpu,
+            "cpu" => BackendChoice::Cpu,
+            other => return Err(format!("reseed.backend: '{other}' (expected off, auto, gpu or cpu)")),
+        };
+        if !(1..=4096).contains(&self.seeds) {
+            return Err(format!("reseed.seeds: {} is out of range [1, 4096]", self.seeds));
+        }
+        Ok(Some(teleop_gpu_ik::reseed::ReseedWorkerConfig {
+            seeds: self.seeds,
+            ..teleop_gpu_ik::reseed::ReseedWorkerConfig::new(backend)
+        }))
+    }
+}
+
+/// `[recording]`.
+#[derive(Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct RecordingSection {
+    /// MCAP output path.
+    pub path: Option<PathBuf>,
+}
+
+fn cfg_err(path: &Path, msg: impl std::fmt::Display) -> CliError {
+    CliError::usage(format!("{}: {msg}", path.display()))
+}
+
+/// The control period when `realtime.period_us` is not given, microseconds.
+pub const DEFAULT_PERIOD_US: u64 = 1000;
+
+/// Parse and validate a configuration. Errors name the key.
+pub fn load_config(path: &Path) -> Result<ServeConfig, CliError> {
+    let text = std::fs::read_to_string(path).map_err(|e| cfg_err(path, format!("cannot read: {e}")))?;
+    let mut cfg: ServeConfig = toml::from_str(&text).map_err(|e| cfg_err(path, e))?;
+    if cfg.version != 1 {
+        return Err(cfg_err(path, format!("version: {} is not supported (expected 1)", cfg.version)));
+    }
+    if let Some(p) = cfg.realtime.period_us {
+        if !(100..=100_000).contains(&p) {
+            return Err(cfg_err(path, format!("realtime.period_us: {p} is outside 100..=100000")));
+        }
+    }
+    // One period: the shaper and the solver follow realtime.period_us; a
+    // configuration that also gives either one must agree with it.
+    let raw: toml::Table = toml::from_str(&text).map_err(|e| cfg_err(path, e))?;
+    let period_us = cfg.realtime.period_us.unwrap_or(DEFAULT_PERIOD_US);
+    let period_s = period_us as f64 * 1e-6;
+    for (section, key) in [("shaping", "dt_s"), ("solver", "cycle_s")] {
+        let given = raw.get("core").and_then(|c| c.get(section)).and_then(|t| t.get(key)).is_some();
+        let v = match section {
+            "shaping" => &mut cfg.core.shaping.dt_s,
+            _ => &mut cfg.core.solver.cycle_s,
+        };
+        if given && (*v - period_s).abs() > 1e-12 {
+            return Err(cfg_err(
+                path,
+                format!(
+                    "core.{section}.{key}: {} s disagrees with realtime.period_us = {period_us} (the control period); give the period once, in realtime.period_us",
+                    *v
+                ),
+            ));
+        }
+        *v = period_s;
+    }
+    cfg.core.solver.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
+    cfg.core.shaping.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
+    cfg.core.supervisor.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
+    cfg.core.reseed.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
+    cfg.reseed.worker().map_err(|e| cfg_err(path, e))?;
+    match cfg.plant.kind.as_str() {
+        "in-process" => {}
+        "udp" => {
+            let a = cfg
+                .plant
+                .address
+                .as_deref()
+                .ok_or_else(|| cfg_err(path, "plant.address: required for kind = \"udp\""))?;
+            let addr: SocketAddr = a.parse().map_err(|e| cfg_err(path, format!("plant.address: '{a}': {e}")))?;
+            if !addr.ip().is_loopback() && !cfg.plant.allow_remote {
+                return Err(cfg_err(
+                    path,
+                    format!("plant.address: {addr} is not loopback; set plant.allow_remote = true to use it"),
+                ));
+            }
+        }
+        other => return Err(cfg_err(path, format!("plant.kind: '{other}' (expected \"in-process\" or \"udp\")"))),
+    }
+    if let Some(p) = &cfg.realtime.policy {
+        if p != "enforce" && p != "warn" {
+            return Err(cfg_err(path, format!("realtime.policy: '{p}' (expected \"enforce\" or \"warn\")")));
+        }
+    }
+    for (key, s) in [("operator.source", &cfg.operator.source), ("perception.source", &cfg.perception.source)] {
+        if let Some(v) = s {
+            let ok = matches!(
+                (key, v.as_str()),
+                (_, "none")
+                    | ("operator.source", "scripted")
+                    | ("operator.source", "live")
+                    | ("perception.source", "simulated")
+            );
+            if !ok {
+                return Err(cfg_err(path, format!("{key}: '{v}' is not supported here")));
+            }
+        }
+    }
+    if let Some(p) = &cfg.calibration.path {
+        // Relative to the configuration file.
+        let full = if p.is_absolute() { p.clone() } else { path.parent().unwrap_or(Path::new(".")).join(p) };
+        calibration::file::CalibrationFile::load(&full).map_err(|e| cfg_err(path, format!("calibration.path: {e}")))?;
+    }
+    if cfg.operator.source.as_deref() == Some("live") {
+        live_link_config(&cfg, path, cfg.robot.name.as_deref().unwrap_or("robot"))?;
+    }
+    if let Some(d) = cfg.duration_s {
+        if !(d > 0.0 && d.is_finite()) {
+            return Err(cfg_err(path, format!("duration_s: {d} must be > 0")));
+        }
+    }
+    Ok(cfg)
+}
+
+/// Run `teleop serve`.
+pub fn run(args: &ServeArgs) -> Result<(), CliError> {
+    let cfg = load_config(&args.config)?;
+    let robot_args = RobotArgs {
+        robot: cfg.robot.name.clone(),
+        urdf: cfg.robot.urdf.clone(),
+        base: None,
+        tip: cfg.robot.tip.clone(),
+        spheres: cfg.robot.spheres.clone(),
+        limits: cfg.robot.limits.clone(),
+    };
+    let loaded = robot_args.load(true).map_err(|e| CliError { code: 4, message: format!("robot: {}", e.message) })?;
+    let model = loaded.model;
+    if !model.dynamic_limits_known() {
+        return Err(cfg_err(&args.config, "robot.limits: acceleration and jerk limits are required (give a sidecar)"));
+    }
+    let policy = if cfg.realtime.policy.as_deref() == Some("enforce") { RtPolicy::Enforce } else { RtPolicy::Warn };
+    let mut rt = RtSettings::none();
+    rt.policy = policy;
+    rt.fifo_priority = cfg.realtime.fifo_priority;
+    rt.lock_memory = cfg.realtime.lock_memory;
+    rt.prefault_stack_kib = cfg.realtime.prefault_stack_kib;
+    rt.cpu_latency_us = cfg.realtime.cpu_latency_us;
+    if let Some(c) = &cfg.realtime.cpus {
+        let mut v = heapless::Vec::new();
+        for x in c {
+            v.push(*x).map_err(|_| cfg_err(&args.config, "realtime.cpus: at most 16"))?;
+        }
+        rt.cpus = Some(v);
+    }
+    // Start-up check of the real-time settings on this thread, so a refusal is reported before anything moves.
+    match rt_core::rt_setup::apply(&RtSettings { fifo_priority: None, cpus: None, ..rt.clone() }) {
+        Ok(rep) => {
+            for w in &rep.warnings {
+                eprintln!("teleop serve: warning: {w}");
+            }
+        }
+        Err(e) => return Err(CliError { code: 3, message: format!("realtime: {e}") }),
+    }
+    let mut q0 = [0.0; MAX_JOINTS];
+    q0[..model.dof().min(7)].copy_from_slice(&READY_Q[..model.dof().min(7)]);
+    let plant = match cfg.plant.kind.as_str() {
+        "udp" => PlantLink::Udp(cfg.plant.address.as_deref().unwrap_or_default().parse().expect("validated")),
+        _ => PlantLink::InProcess(PlantConfig {
+            block_width_m: 0.05,
+            dt_s: cfg.realtime.period_us.unwrap_or(DEFAULT_PERIOD_US) as f64 * 1e-6,
+            ..Default::default()
+        }),
+    };
+    if args.check {
+        println!(
+            "{}",
+            serde_json::json!({"config": args.config.display().to_string(), "ok": true, "robot": loaded.robot_name})
+        );
+        return Ok(());
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = super::plant::install_stop_handlers();
+    let s2 = stop.clone();
+    std::thread::spawn(move || loop {
+        if flag.load(Ordering::SeqCst) {
+            s2.store(true, Ordering::SeqCst);
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    });
+    let mut kin = Kinematics::new();
+    forward_kinematics(&model, &q0, &mut kin);
+    let start = kin.world_t_tip;
+    // The scripted operator sees the arm (it re-engages after a hold it did
+    // not ask for, like a person: crate::demo::ScriptedOperator).
+    let scripted_live =
+        (cfg.operator.source.as_deref() == Some("scripted")).then(|| Arc::new(LiveView::new(model.clone())));
+    let operator: OpScript = match &scripted_live {
+        Some(live) => Box::new(crate::demo::demo_operator(
+            OperatorScript::pick_and_place(start),
+            live.clone(),
+            None,
+            Arc::new(std::sync::atomic::AtomicU32::new(0)),
+            None,
+        )),
+        None => Box::new(|_| None),
+    };
+    let scenario = match cfg.perception.scenario.as_deref() {
+        Some("b") => Scenario::B,
+        Some("c") => Scenario::C,
+        _ => Scenario::A,
+    };
+    let perception_on = cfg.perception.source.as_deref() == Some("simulated");
+    let obstacles: ObstacleScript = if perception_on {
+        // Simulated cameras over the scenario's scene, through the real perception pipeline.
+        crate::demo_perception::perception_script(scenario, &model).unwrap_or_else(|e| {
+            eprintln!("teleop serve: perception unavailable ({e}); using the scene's ground truth");
+            Box::new(move |t: f64, _: &RobotState| Some(scene_truth(scenario, t)))
+        })
+    } else {
+        Box::new(|_, _| None)
+    };
+    // The live operator link: its endpoints start before the core, so a
+    // bind failure is reported before anything moves.
+    let live_endpoints = if cfg.operator.source.as_deref() == Some("live") {
+        let (ep, link_cfg) = live_link_config(&cfg, &args.config, &loaded.robot_name)?;
+        let live = Arc::new(LiveView::new(model.clone()));
+        let e = teleop_operator::start(&ep, link_cfg, Some(live.clone()))
+            .map_err(|e| CliError::runtime(format!("operator: {e}")))?;
+        if let Some(z) = &e.zmq {
+            eprintln!("teleop serve: operator ZMQ SUB bound at {}", z.endpoint);
+        }
+        if let Some(w) = &e.web {
+            eprintln!("teleop serve: operator page and WebSocket at http://{}/", w.local_addr);
+        }
+        Some((e, live))
+    } else {
+        None
+    };
+    let mut core = cfg.core;
+    if !perception_on {
+        core.supervisor.perception_required = false;
+    }
+    let robot = plant.open(&model, &q0)?;
+    let mut telemetry: Vec<Box<dyn TelemetrySink>> = Vec::new();
+    if let Some(live) = live_endpoints.as_ref().map(|(_, l)| l.clone()).or(scripted_live) {
+        telemetry.push(Box::new(teleop_operator::live::LiveSink(live)));
+    }
+    if let Some(path) = &cfg.recording.path {
+        telemetry.push(Box::new(teleop_recording::RecordingSink::new(path, &model, &loaded.robot_name, &core)));
+    }
+    let session =
+        SessionConfig {
+            model: model.clone(),
+            core,
+            duration_s: cfg.duration_s.unwrap_or(f64::INFINITY),
+            robot,
+            rt,
+            period_ns: cfg.realtime.period_us.unwrap_or(DEFAULT_PERIOD_US) * 1000,
+            watchdog_stall_periods: cfg.realtime.watchdog_stall_periods.unwrap_or(10),
+            operator_hz: 90.0,
+            perception_hz: 30.0,
+            stop: Some(stop),
+            telemetry,
+            reseed: cfg.reseed.worker().map_err(CliError::usage)?.map(|w| {
+                Box::new(teleop_gpu_ik::reseed::Worker::new(&model, w)) as Box<dyn teleop_runtime::ReseedWorker>
+            }),
+        };
+    let operator = match &live_endpoints {
+        Some((e, _)) => OperatorSource::Attached(e.link.clone()),
+        None => OperatorSource::Script(operator),
+    };
+    eprintln!("teleop serve: running ({}; SIGINT/SIGTERM stops)", loaded.robot_name);
+    let rep = run_session(session, operator, obstacles)?;
+    let operator_counters = live_endpoints.map(|(e, _)| {
+        let c = e.link.counters();
+        drop(e.zmq);
+        drop(e.web);
+        c
+    });
+    let ex = rep.executor.unwrap_or_default();
+    let summary = serde_json::json!({
+        "operator": operator_counters,
+        "cycles": ex.cycles,
+        "missed_periods": ex.missed_periods,
+        "jitter_p99_us": ex.jitter.p99_ns as f64 / 1e3,
+        "compute_p99_us": ex.compute.p99_ns as f64 / 1e3,
+        "cycles_per_state": rep.cycles_per_state,
+        "telemetry_dropped": rep.telemetry_dropped,
+        "watchdog_tripped": rep.watchdog_tripped,
+        "plant_reflex": rep.robot.reflex,
+        "recording": cfg.recording.path.as_ref().map(|p| p.display().to_string()),
+        "calibration": cfg.calibration.path.as_ref().map(|p| p.display().to_string()),
+    });
+    println!("{summary}");
+    if let Some(e) = rep.recorder_error {
+        return Err(CliError::runtime(format!("recorder: {e}")));
+    }
+    if rep.watchdog_tripped || rep.fault_cycles() > 0 || rep.robot.reflex != 0 {
+        return Err(CliError { code: 5, message: "the session ended in Fault (see the summary)".into() });
+    }
+    Ok(())
+}
