@@ -18,7 +18,7 @@ use crate::obstacles::{FrameId, ObstacleBuffer};
 use crate::optimizer::{SolveReport, SolveStatus, SolverConfig};
 use crate::reseed::{IkRequest, IkSuggestion, ReseedConfig, ReseedInput, ReseedStats, Reseeder, SuggestionVerdict};
 use crate::shaping::ShapingConfig;
-use crate::supervisor::{Decision, Facts, Supervisor, SupervisorConfig, SupervisorState, Transition};
+use crate::supervisor::{Decision, Facts, OperatorInput, Supervisor, SupervisorConfig, SupervisorState, Transition};
 use crate::target::validate_pose;
 
 /// Posture weight used while moving to the safe posture.
@@ -195,7 +195,7 @@ pub struct ControlCore {
     hold_target: Transform,
     safe_target: Transform,
     empty: ObstacleBuffer,
-    last_valid_operator: Option<(u64, bool, bool, Transform)>,
+    last_valid_operator: Option<OperatorInput>,
     last_operator_seq: u64,
     reseed: Reseeder,
 }
@@ -291,7 +291,12 @@ impl ControlCore {
             if op.seq != self.last_operator_seq {
                 match validate_pose(op.position, op.quaternion_xyzw) {
                     Ok(t) => {
-                        self.last_valid_operator = Some((op.stamp_ns, op.deadman, op.clutch, t));
+                        self.last_valid_operator = Some(OperatorInput {
+                            stamp_ns: op.stamp_ns,
+                            deadman: op.deadman,
+                            clutch: op.clutch,
+                            world_t_target: t,
+                        });
                         self.last_operator_seq = op.seq;
                     }
                     Err(_) => operator_rejected = true,
@@ -318,7 +323,7 @@ impl ControlCore {
         let op = self.last_valid_operator;
         let facts = Facts {
             now_ns: input.now_ns,
-            operator: op.as_ref().map(|(s, d, c, t)| (*s, *d, *c, t)),
+            operator: op,
             obstacles_stamp_ns: obstacles_stamp,
             state_ok,
             state_stamp_ns: state_stamp,
@@ -341,7 +346,7 @@ impl ControlCore {
             }
         }
         let target = match decision.state {
-            SupervisorState::Tracking => op.map(|(_, _, _, t)| t).unwrap_or(self.hold_target),
+            SupervisorState::Tracking => op.map(|o| o.world_t_target).unwrap_or(self.hold_target),
             SupervisorState::SafePosture => self.safe_target,
             _ => self.hold_target,
         };

@@ -210,13 +210,26 @@ impl SupervisorConfig {
     }
 }
 
+/// The newest valid operator sample, as the supervisor judges it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OperatorInput {
+    /// When it was sent (the sample's stamp), nanoseconds (monotonic).
+    pub stamp_ns: u64,
+    /// The deadman button is held.
+    pub deadman: bool,
+    /// The clutch button is held (open).
+    pub clutch: bool,
+    /// The validated target, robot base frame.
+    pub world_t_target: Transform,
+}
+
 /// The facts of one cycle, already validated by the core.
 #[derive(Clone, Copy, Debug)]
 pub struct Facts<'a> {
     /// Now, nanoseconds (monotonic).
     pub now_ns: u64,
-    /// Newest valid operator sample: stamp, deadman, clutch, target.
-    pub operator: Option<(u64, bool, bool, &'a Transform)>,
+    /// Newest valid operator sample.
+    pub operator: Option<OperatorInput>,
     /// Stamp of the newest obstacle data, if any.
     pub obstacles_stamp_ns: Option<u64>,
     /// Robot state: `None` missing; `Some(false)` inconsistent; `Some(true)` fine.
@@ -324,7 +337,7 @@ impl Supervisor {
                 perception_slow: false,
             };
         }
-        let input_age = f.operator.map(|(s, ..)| f.now_ns.saturating_sub(s));
+        let input_age = f.operator.map(|o| f.now_ns.saturating_sub(o.stamp_ns));
         let obstacle_age = match f.obstacles_stamp_ns {
             Some(s) => f.now_ns.saturating_sub(s),
             None if cfg.perception_required => u64::MAX,
@@ -333,7 +346,7 @@ impl Supervisor {
         let obstacles_slow = cfg.perception_required && obstacle_age > cfg.obstacle_slow_timeout_ns;
         let obstacles_hold = cfg.perception_required && obstacle_age > cfg.obstacle_hold_timeout_ns;
         let (deadman, clutch_closed) = match f.operator {
-            Some((_, d, c, _)) => (d, !c),
+            Some(o) => (o.deadman, !o.clutch),
             None => (false, false),
         };
         if !deadman {
@@ -360,7 +373,7 @@ impl Supervisor {
                 let age = input_age.unwrap_or(u64::MAX);
                 if self.state == Hold && age > cfg.vr_safe_timeout_ns {
                     transition = self.go(SafePosture, Reason::InputLost);
-                } else if let Some((_, _, _, target)) = f.operator {
+                } else if let Some(OperatorInput { world_t_target: target, .. }) = &f.operator {
                     let fresh = age <= cfg.vr_hold_timeout_ns;
                     let (pe, re) = pose_error(f.arm_pose, target);
                     let close = pe <= cfg.reengage_position_m && re <= cfg.reengage_rotation_rad;
@@ -401,7 +414,12 @@ mod tests {
     fn facts<'a>(now_ns: u64, op: Option<(u64, bool, bool, &'a Transform)>, arm: &'a Transform) -> Facts<'a> {
         Facts {
             now_ns,
-            operator: op,
+            operator: op.map(|(stamp_ns, deadman, clutch, t)| OperatorInput {
+                stamp_ns,
+                deadman,
+                clutch,
+                world_t_target: *t,
+            }),
             obstacles_stamp_ns: None,
             state_ok: Some(true),
             state_stamp_ns: now_ns,

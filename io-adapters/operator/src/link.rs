@@ -50,7 +50,7 @@ pub struct LinkConfig {
     /// message from the holder, nanoseconds.
     pub control_timeout_ns: u64,
     /// Largest controller speed between two messages, m/s (robot frame).
-    pub max_speed_m_s: f64,
+    pub max_speed_m_per_s: f64,
     /// Largest controller angular speed between two messages, rad/s.
     pub max_angular_speed_rad_s: f64,
     /// Target workspace, robot base frame: lower corner, metres.
@@ -70,7 +70,7 @@ impl Default for LinkConfig {
             hand: Hand::Right,
             token: None,
             control_timeout_ns: 500_000_000,
-            max_speed_m_s: 3.0,
+            max_speed_m_per_s: 3.0,
             max_angular_speed_rad_s: 12.0,
             workspace_min_m: [-0.9, -0.9, -0.05],
             workspace_max_m: [0.9, 0.9, 1.2],
@@ -86,7 +86,7 @@ impl LinkConfig {
         let pos =
             |k: &str, v: f64| if v > 0.0 && v.is_finite() { Ok(()) } else { Err(format!("{k}: {v} must be > 0")) };
         pos("motion_scale", self.mapping.motion_scale)?;
-        pos("max_speed_m_s", self.max_speed_m_s)?;
+        pos("max_speed_m_per_s", self.max_speed_m_per_s)?;
         pos("max_angular_speed_rad_s", self.max_angular_speed_rad_s)?;
         pos("max_rate_hz", self.max_rate_hz)?;
         pos("burst", self.burst)?;
@@ -170,7 +170,7 @@ pub enum Rejection {
     /// deadman is released.
     Jump {
         /// Speed found, m/s.
-        speed_m_s: f64,
+        speed_m_per_s: f64,
         /// Angular speed found, rad/s.
         angular_rad_s: f64,
     },
@@ -194,8 +194,11 @@ impl std::fmt::Display for Rejection {
                 "refused: operator {holder} holds control; it passes on release or after the holder's timeout"
             ),
             Rejection::OutOfOrder { seq, last } => write!(f, "seq: {seq} is not above the last accepted {last}"),
-            Rejection::Jump { speed_m_s, angular_rad_s } => {
-                write!(f, "pose: jump of {speed_m_s:.2} m/s, {angular_rad_s:.2} rad/s; release the deadman to resume")
+            Rejection::Jump { speed_m_per_s, angular_rad_s } => {
+                write!(
+                    f,
+                    "pose: jump of {speed_m_per_s:.2} m/s, {angular_rad_s:.2} rad/s; release the deadman to resume"
+                )
             }
             Rejection::OutsideWorkspace { position_m: p } => {
                 write!(f, "pose: target [{:.3}, {:.3}, {:.3}] m is outside the workspace", p[0], p[1], p[2])
@@ -485,13 +488,13 @@ impl OperatorLink {
             let speed = (robot_t_controller.pos - p.robot_t_controller.pos).norm() / dt;
             let dr = robot_t_controller.rot * p.robot_t_controller.rot.transpose();
             let angular = rt_core::math::so3_log(&dr).norm() / dt;
-            if speed > self.cfg.max_speed_m_s || angular > self.cfg.max_angular_speed_rad_s {
+            if speed > self.cfg.max_speed_m_per_s || angular > self.cfg.max_angular_speed_rad_s {
                 st.counters.jump += 1;
                 st.jump_hold = true;
                 st.prev = Some(Prev { seq: msg.seq, stamp_ns: msg.stamp_ns, arrival_ns, robot_t_controller });
                 st.holder = Some((source, arrival_ns));
                 self.withdraw(&mut st);
-                return Err(Rejection::Jump { speed_m_s: speed, angular_rad_s: angular });
+                return Err(Rejection::Jump { speed_m_per_s: speed, angular_rad_s: angular });
             }
         }
         st.prev = Some(Prev { seq: msg.seq, stamp_ns: msg.stamp_ns, arrival_ns, robot_t_controller });

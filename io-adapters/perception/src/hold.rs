@@ -5,9 +5,9 @@
 //! change with them, so a face moves by a voxel or more between updates. The
 //! controller sees that as a moving obstacle and the arm shakes near it.
 //!
-//! Here each still track (speed below `static_hold_speed_mps`) whose
+//! Here each still track (speed below `static_hold_speed_m_per_s`) whose
 //! cluster is one box keeps a held box in the frame of its first fit: every
-//! update the held faces may move in by at most `static_hold_shrink_mps`
+//! update the held faces may move in by at most `static_hold_shrink_m_per_s`
 //! times the elapsed time, and out as far as the cluster now reaches (the
 //! box of its voxel cubes in the held frame, so a new fit at another yaw
 //! step does not move the frame). So the output covers every voxel cube of
@@ -91,7 +91,7 @@ impl StaticHold {
         stamp_ns: u64,
         new: &Box3,
         in_frame: impl Fn(&Mat3) -> Box3,
-        shrink_mps: f64,
+        shrink_m_per_s: f64,
         max_growth: f64,
         clear: impl Fn(&Box3) -> bool,
     ) -> Box3 {
@@ -105,7 +105,7 @@ impl StaticHold {
         let h = &mut self.held[i];
         h.seen = true;
         let dt = stamp_ns.saturating_sub(h.stamp_ns) as f64 * 1e-9;
-        let s = Vec3::repeat(shrink_mps * dt);
+        let s = Vec3::repeat(shrink_m_per_s * dt);
         let (lo_new, hi_new) = extent_in(&h.rot, &in_frame(&h.rot));
         let lo = lo_new.inf(&(h.lo + s));
         let hi = hi_new.sup(&(h.hi - s));

@@ -122,11 +122,11 @@ pub struct PerceptionConfig {
     /// Track matching and velocity filtering.
     pub tracker: TrackerConfig,
     /// A track slower than this whose cluster is one box gets a steadied
-    /// box (`hold`: the faces move in at most `static_hold_shrink_mps`,
+    /// box (`hold`: the faces move in at most `static_hold_shrink_m_per_s`,
     /// out at once), m/s (default 0.05; 0: off).
-    pub static_hold_speed_mps: f64,
+    pub static_hold_speed_m_per_s: f64,
     /// How fast a steadied box's faces may move in, m/s (default 0.02).
-    pub static_hold_shrink_mps: f64,
+    pub static_hold_shrink_m_per_s: f64,
     /// A steadied box starts again from the newest fit when it would exceed
     /// this many times the fit's volume (default 2).
     pub static_hold_max_growth: f64,
@@ -161,8 +161,8 @@ impl PerceptionConfig {
             max_obstacles: MAX_OBSTACLES - 1,
             max_split_depth: 6,
             tracker: TrackerConfig::default(),
-            static_hold_speed_mps: 0.05,
-            static_hold_shrink_mps: 0.02,
+            static_hold_speed_m_per_s: 0.05,
+            static_hold_shrink_m_per_s: 0.02,
             static_hold_max_growth: 2.0,
         }
     }
@@ -207,8 +207,8 @@ impl PerceptionConfig {
             ("forget_after_s", self.forget_after_s, 0.0),
             ("min_depth_m", self.min_depth_m, 0.0),
             ("robot_clearance_m", self.robot_clearance_m, 0.0),
-            ("static_hold_speed_mps", self.static_hold_speed_mps, 0.0),
-            ("static_hold_shrink_mps", self.static_hold_shrink_mps, 1e-6),
+            ("static_hold_speed_m_per_s", self.static_hold_speed_m_per_s, 0.0),
+            ("static_hold_shrink_m_per_s", self.static_hold_shrink_m_per_s, 1e-6),
             ("static_hold_max_growth", self.static_hold_max_growth, 1.0),
         ];
         for (what, v, lo) in checks {
@@ -600,7 +600,7 @@ impl PerceptionPipeline {
             stats.split_primitives += self.pieces.len().saturating_sub(1);
             // A still object's box, steadied (it still contains the newest fit).
             if let ([Primitive::Box(b)], true) =
-                (&mut self.pieces[..], self.velocities[c].norm() < cfg.static_hold_speed_mps)
+                (&mut self.pieces[..], self.velocities[c].norm() < cfg.static_hold_speed_m_per_s)
             {
                 let (spheres, clearance) = (&self.spheres, cfg.robot_clearance_m);
                 let pts = &self.cluster_pts[a..b_end];
@@ -609,7 +609,7 @@ impl PerceptionPipeline {
                     stamp,
                     b,
                     |rot| Fitter::box_with_axes(pts, rot, inflate).0,
-                    cfg.static_hold_shrink_mps,
+                    cfg.static_hold_shrink_m_per_s,
                     cfg.static_hold_max_growth,
                     |h| spheres.min_distance(&Primitive::Box(*h)) > clearance,
                 );

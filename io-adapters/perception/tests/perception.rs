@@ -311,7 +311,7 @@ fn wall_steadiness(hold: bool) -> f64 {
     let cams = cameras(4, 320, 240);
     let mut cfg = PerceptionConfig::new(cams.clone(), 0.02);
     if !hold {
-        cfg.static_hold_speed_mps = 0.0;
+        cfg.static_hold_speed_m_per_s = 0.0;
     }
     let mut p = PerceptionPipeline::new(cfg.clone(), &model).unwrap();
     let hist = RobotStateHistory::at_rest(&q);

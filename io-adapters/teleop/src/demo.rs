@@ -163,13 +163,13 @@ pub const GRIPPER_OPENING_S: f64 = 0.3;
 pub const RECOVERY_RELEASE_S: f64 = 0.15;
 /// The peak speed of its hand when it reaches for the arm's pose, m/s (a
 /// calm hand; the operator link calls 3 m/s a jump).
-pub const RECOVERY_REACH_SPEED_M_S: f64 = 0.5;
+pub const RECOVERY_REACH_SPEED_M_PER_S: f64 = 0.5;
 /// How long it waits, deadman held at the arm, for Tracking before it tries
 /// the release and press again, seconds.
 pub const RECOVERY_RETRY_S: f64 = 1.0;
 /// The shortest time its hand takes to go from the arm's pose back onto the
 /// script once the arm tracks again, seconds (minimum jerk, also at most
-/// [`RECOVERY_REACH_SPEED_M_S`]).
+/// [`RECOVERY_REACH_SPEED_M_PER_S`]).
 pub const RECOVERY_BLEND_S: f64 = 0.5;
 
 /// Where the simulated operator is in a recovery.
@@ -197,11 +197,11 @@ enum Recovery {
 /// moves back onto the task where it stopped. So here: on a Hold seen while
 /// its deadman is held and the arm had been tracking since the press, the
 /// script's clock stops; the deadman is released while the hand reaches the
-/// measured tip (minimum jerk, at most [`RECOVERY_REACH_SPEED_M_S`], at least
+/// measured tip (minimum jerk, at most [`RECOVERY_REACH_SPEED_M_PER_S`], at least
 /// [`RECOVERY_RELEASE_S`]) and is pressed again there (again every
 /// [`RECOVERY_RETRY_S`] while the arm does not track); once it tracks, the
 /// hand returns onto the script in [`RECOVERY_BLEND_S`] (longer if far, at
-/// most [`RECOVERY_REACH_SPEED_M_S`]) and the clock runs
+/// most [`RECOVERY_REACH_SPEED_M_PER_S`]) and the clock runs
 /// on. Holds the operator asked for (its own deadman release), SafePosture
 /// and Fault get no recovery. Not real-time.
 pub struct ScriptedOperator {
@@ -219,10 +219,10 @@ const TRACKING: u8 = rt_core::supervisor::SupervisorState::Tracking as u8;
 const HOLD: u8 = rt_core::supervisor::SupervisorState::Hold as u8;
 
 /// How long a minimum-jerk move of `dist_m` takes at a peak speed of
-/// [`RECOVERY_REACH_SPEED_M_S`] (it peaks at 1.875 times the mean speed),
+/// [`RECOVERY_REACH_SPEED_M_PER_S`] (it peaks at 1.875 times the mean speed),
 /// and at least `min_s`, seconds.
 fn calm_move_s(dist_m: f64, min_s: f64) -> f64 {
-    (1.875 * dist_m / RECOVERY_REACH_SPEED_M_S).max(min_s)
+    (1.875 * dist_m / RECOVERY_REACH_SPEED_M_PER_S).max(min_s)
 }
 
 /// The pose a fraction `a` of the way from `from` to `to` (straight line,
@@ -904,7 +904,7 @@ mod tests {
         while pressed_at.is_none() {
             t += DT;
             let o = op.next(t, Some((2, arm)));
-            assert!((o.world_t_target.pos - prev).norm() / DT <= RECOVERY_REACH_SPEED_M_S + 1e-9, "a calm hand");
+            assert!((o.world_t_target.pos - prev).norm() / DT <= RECOVERY_REACH_SPEED_M_PER_S + 1e-9, "a calm hand");
             prev = o.world_t_target.pos;
             if o.deadman {
                 assert!((o.world_t_target.pos - arm.pos).norm() < 1e-12, "pressed at the arm");
@@ -981,9 +981,9 @@ mod tests {
             assert!(t - t_hold < 2.0, "never pressed");
         }
         // Minimum jerk over 1.875 d / v: the peak speed is v (sampled a little below).
-        let expect_s = 1.875 * 0.2 / RECOVERY_REACH_SPEED_M_S;
+        let expect_s = 1.875 * 0.2 / RECOVERY_REACH_SPEED_M_PER_S;
         assert!((t - t_hold - expect_s).abs() < 2.0 * DT, "{} vs {expect_s}", t - t_hold);
-        assert!(peak <= RECOVERY_REACH_SPEED_M_S + 1e-9 && peak > 0.9 * RECOVERY_REACH_SPEED_M_S, "{peak}");
+        assert!(peak <= RECOVERY_REACH_SPEED_M_PER_S + 1e-9 && peak > 0.9 * RECOVERY_REACH_SPEED_M_PER_S, "{peak}");
         assert!((prev.pos - arm.pos).norm() < 1e-12);
     }
 

@@ -345,11 +345,11 @@ pub(super) fn wrench_rate(w: &Wrench, s: &[f64; 6]) -> f64 {
 
 /// Where the collision penalty of a pair starts: `d_hard` plus
 /// `collision_penalty_band_m` plus `collision_penalty_lead_s` times the
-/// obstacle's closing speed (`closing_mps`, positive when it comes nearer),
+/// obstacle's closing speed (`closing_m_per_s`, positive when it comes nearer),
 /// at most `collision_influence_m`. Wait-free, O(1).
 #[inline]
-pub(super) fn penalty_band(cfg: &SolverConfig, d_hard: f64, closing_mps: f64) -> f64 {
-    (d_hard + cfg.collision_penalty_band_m + cfg.collision_penalty_lead_s * closing_mps.max(0.0))
+pub(super) fn penalty_band(cfg: &SolverConfig, d_hard: f64, closing_m_per_s: f64) -> f64 {
+    (d_hard + cfg.collision_penalty_band_m + cfg.collision_penalty_lead_s * closing_m_per_s.max(0.0))
         .min(cfg.collision_influence_m)
 }
 
@@ -357,8 +357,8 @@ pub(super) fn penalty_band(cfg: &SolverConfig, d_hard: f64, closing_mps: f64) ->
 /// while `d` is below the band ([`penalty_band`]); `None` beyond it.
 /// Wait-free, O(1).
 #[inline(always)]
-pub(super) fn penalty_residual(cfg: &SolverConfig, d_hard: f64, d: f64, closing_mps: f64) -> Option<f64> {
-    let pen = penalty_band(cfg, d_hard, closing_mps);
+pub(super) fn penalty_residual(cfg: &SolverConfig, d_hard: f64, d: f64, closing_m_per_s: f64) -> Option<f64> {
+    let pen = penalty_band(cfg, d_hard, closing_m_per_s);
     if d < pen {
         Some(pen - d)
     } else {

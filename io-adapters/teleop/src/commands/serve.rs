@@ -53,6 +53,72 @@ pub struct ServeArgs {
     check: bool,
 }
 
+/// Where the operator's samples come from (`operator.source`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OperatorSourceKind {
+    /// No operator: the arm holds.
+    None,
+    /// The demo's pick-and-place script.
+    Scripted,
+    /// VR messages over ZMQ and WebSocket.
+    Live,
+}
+
+/// Where obstacles come from (`perception.source`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PerceptionSourceKind {
+    /// No perception.
+    None,
+    /// Simulated cameras over a scenario's scene, through the perception pipeline.
+    Simulated,
+}
+
+/// The robot link (`plant.kind`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PlantKind {
+    /// The simulated plant, stepped in the cycle.
+    InProcess,
+    /// A plant or bridge over UDP.
+    Udp,
+}
+
+impl ServeConfig {
+    /// `operator.source`, validated. Errors name the key.
+    pub fn operator_source(&self) -> Result<OperatorSourceKind, String> {
+        match self.operator.source.as_deref() {
+            None | Some("none") => Ok(OperatorSourceKind::None),
+            Some("scripted") => Ok(OperatorSourceKind::Scripted),
+            Some("live") => Ok(OperatorSourceKind::Live),
+            Some(v) => Err(format!("operator.source: '{v}' is not supported here (expected none, scripted or live)")),
+        }
+    }
+    /// `perception.source`, validated. Errors name the key.
+    pub fn perception_source(&self) -> Result<PerceptionSourceKind, String> {
+        match self.perception.source.as_deref() {
+            None | Some("none") => Ok(PerceptionSourceKind::None),
+            Some("simulated") => Ok(PerceptionSourceKind::Simulated),
+            Some(v) => Err(format!("perception.source: '{v}' is not supported here (expected none or simulated)")),
+        }
+    }
+    /// `perception.scenario` (default `a`), validated. Errors name the key.
+    pub fn scenario(&self) -> Result<Scenario, String> {
+        match self.perception.scenario.as_deref() {
+            None | Some("a") => Ok(Scenario::A),
+            Some("b") => Ok(Scenario::B),
+            Some("c") => Ok(Scenario::C),
+            Some(v) => Err(format!("perception.scenario: '{v}' (expected a, b or c)")),
+        }
+    }
+    /// `plant.kind`, validated. Errors name the key.
+    pub fn plant_kind(&self) -> Result<PlantKind, String> {
+        match self.plant.kind.as_str() {
+            "in-process" => Ok(PlantKind::InProcess),
+            "udp" => Ok(PlantKind::Udp),
+            other => Err(format!("plant.kind: '{other}' (expected \"in-process\" or \"udp\")")),
+        }
+    }
+}
+
 /// The service configuration file.
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -180,7 +246,8 @@ pub struct OperatorSection {
     /// Live: control passes on after the holder is silent this long (default 500 ms).
     pub control_timeout_ms: Option<u64>,
     /// Live: largest controller speed between messages, m/s (default 3).
-    pub max_speed_m_s: Option<f64>,
+    #[serde(alias = "max_speed_m_s")]
+    pub max_speed_m_per_s: Option<f64>,
     /// Live: largest controller angular speed, rad/s (default 12).
     pub max_angular_speed_rad_s: Option<f64>,
     /// Live: target workspace, lower corner (robot frame, m).
@@ -231,7 +298,7 @@ pub fn live_link_config(
         hand,
         token,
         control_timeout_ns: o.control_timeout_ms.map(|m| m.saturating_mul(1_000_000)).unwrap_or(d.control_timeout_ns),
-        max_speed_m_s: o.max_speed_m_s.unwrap_or(d.max_speed_m_s),
+        max_speed_m_per_s: o.max_speed_m_per_s.unwrap_or(d.max_speed_m_per_s),
         max_angular_speed_rad_s: o.max_angular_speed_rad_s.unwrap_or(d.max_angular_speed_rad_s),
         workspace_min_m: o.workspace_min_m.unwrap_or(d.workspace_min_m),
         workspace_max_m: o.workspace_max_m.unwrap_or(d.workspace_max_m),
@@ -373,49 +440,31 @@ pub fn load_config(path: &Path) -> Result<ServeConfig, CliError> {
     cfg.core.supervisor.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
     cfg.core.reseed.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
     cfg.reseed.worker().map_err(|e| cfg_err(path, e))?;
-    match cfg.plant.kind.as_str() {
-        "in-process" => {}
-        "udp" => {
-            let a = cfg
-                .plant
-                .address
-                .as_deref()
-                .ok_or_else(|| cfg_err(path, "plant.address: required for kind = \"udp\""))?;
-            let addr: SocketAddr = a.parse().map_err(|e| cfg_err(path, format!("plant.address: '{a}': {e}")))?;
-            if !addr.ip().is_loopback() && !cfg.plant.allow_remote {
-                return Err(cfg_err(
-                    path,
-                    format!("plant.address: {addr} is not loopback; set plant.allow_remote = true to use it"),
-                ));
-            }
+    if cfg.plant_kind().map_err(|e| cfg_err(path, e))? == PlantKind::Udp {
+        let a =
+            cfg.plant.address.as_deref().ok_or_else(|| cfg_err(path, "plant.address: required for kind = \"udp\""))?;
+        let addr: SocketAddr = a.parse().map_err(|e| cfg_err(path, format!("plant.address: '{a}': {e}")))?;
+        if !addr.ip().is_loopback() && !cfg.plant.allow_remote {
+            return Err(cfg_err(
+                path,
+                format!("plant.address: {addr} is not loopback; set plant.allow_remote = true to use it"),
+            ));
         }
-        other => return Err(cfg_err(path, format!("plant.kind: '{other}' (expected \"in-process\" or \"udp\")"))),
     }
     if let Some(p) = &cfg.realtime.policy {
         if p != "enforce" && p != "warn" {
             return Err(cfg_err(path, format!("realtime.policy: '{p}' (expected \"enforce\" or \"warn\")")));
         }
     }
-    for (key, s) in [("operator.source", &cfg.operator.source), ("perception.source", &cfg.perception.source)] {
-        if let Some(v) = s {
-            let ok = matches!(
-                (key, v.as_str()),
-                (_, "none")
-                    | ("operator.source", "scripted")
-                    | ("operator.source", "live")
-                    | ("perception.source", "simulated")
-            );
-            if !ok {
-                return Err(cfg_err(path, format!("{key}: '{v}' is not supported here")));
-            }
-        }
-    }
+    cfg.operator_source().map_err(|e| cfg_err(path, e))?;
+    cfg.perception_source().map_err(|e| cfg_err(path, e))?;
+    cfg.scenario().map_err(|e| cfg_err(path, e))?;
     if let Some(p) = &cfg.calibration.path {
         // Relative to the configuration file.
         let full = if p.is_absolute() { p.clone() } else { path.parent().unwrap_or(Path::new(".")).join(p) };
         calibration::file::CalibrationFile::load(&full).map_err(|e| cfg_err(path, format!("calibration.path: {e}")))?;
     }
-    if cfg.operator.source.as_deref() == Some("live") {
+    if cfg.operator_source().ok() == Some(OperatorSourceKind::Live) {
         live_link_config(&cfg, path, cfg.robot.name.as_deref().unwrap_or("robot"))?;
     }
     if let Some(d) = cfg.duration_s {
@@ -467,9 +516,14 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     }
     let mut q0 = [0.0; MAX_JOINTS];
     q0[..model.dof().min(7)].copy_from_slice(&READY_Q[..model.dof().min(7)]);
-    let plant = match cfg.plant.kind.as_str() {
-        "udp" => PlantLink::Udp(cfg.plant.address.as_deref().unwrap_or_default().parse().expect("validated")),
-        _ => PlantLink::InProcess(PlantConfig {
+    let (operator_source, perception_source, scenario) = (
+        cfg.operator_source().map_err(CliError::usage)?,
+        cfg.perception_source().map_err(CliError::usage)?,
+        cfg.scenario().map_err(CliError::usage)?,
+    );
+    let plant = match cfg.plant_kind().map_err(CliError::usage)? {
+        PlantKind::Udp => PlantLink::Udp(cfg.plant.address.as_deref().unwrap_or_default().parse().expect("validated")),
+        PlantKind::InProcess => PlantLink::InProcess(PlantConfig {
             block_width_m: 0.05,
             dt_s: cfg.realtime.period_us.unwrap_or(DEFAULT_PERIOD_US) as f64 * 1e-6,
             ..Default::default()
@@ -498,7 +552,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     // The scripted operator sees the arm (it re-engages after a hold it did
     // not ask for, like a person: crate::demo::ScriptedOperator).
     let scripted_live =
-        (cfg.operator.source.as_deref() == Some("scripted")).then(|| Arc::new(LiveView::new(model.clone())));
+        (operator_source == OperatorSourceKind::Scripted).then(|| Arc::new(LiveView::new(model.clone())));
     let operator: OpScript = match &scripted_live {
         Some(live) => Box::new(crate::demo::demo_operator(
             OperatorScript::pick_and_place(start),
@@ -509,12 +563,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         )),
         None => Box::new(|_| None),
     };
-    let scenario = match cfg.perception.scenario.as_deref() {
-        Some("b") => Scenario::B,
-        Some("c") => Scenario::C,
-        _ => Scenario::A,
-    };
-    let perception_on = cfg.perception.source.as_deref() == Some("simulated");
+    let perception_on = perception_source == PerceptionSourceKind::Simulated;
     let obstacles: ObstacleScript = if perception_on {
         // Simulated cameras over the scenario's scene, through the real perception pipeline.
         crate::demo_perception::perception_script(scenario, &model).unwrap_or_else(|e| {
@@ -526,7 +575,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     };
     // The live operator link: its endpoints start before the core, so a
     // bind failure is reported before anything moves.
-    let live_endpoints = if cfg.operator.source.as_deref() == Some("live") {
+    let live_endpoints = if operator_source == OperatorSourceKind::Live {
         let (ep, link_cfg) = live_link_config(&cfg, &args.config, &loaded.robot_name)?;
         let live = Arc::new(LiveView::new(model.clone()));
         let e = teleop_operator::start(&ep, link_cfg, Some(live.clone()))
