@@ -57,3 +57,21 @@ impl From<&str> for SessionError {
         Self::Runtime(m.into())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rt_core::executor::ExecutorError;
+
+    #[test]
+    fn each_kind_has_its_exit_code() {
+        assert_eq!(SessionError::Config("x".into()).exit_code(), 2);
+        assert_eq!(SessionError::RealTime("x".into()).exit_code(), 3);
+        assert_eq!(SessionError::Robot("x".into()).exit_code(), 4);
+        assert_eq!(SessionError::Runtime("x".into()).exit_code(), 1);
+        assert_eq!(SessionError::from(ExecutorError::InvalidPeriod(5)).exit_code(), 2);
+        assert_eq!(SessionError::from(ExecutorError::Panicked).exit_code(), 1);
+        let e = SessionError::from(ExecutorError::InvalidPeriod(5));
+        assert!(e.to_string().contains("5 ns"), "{e}");
+    }
+}

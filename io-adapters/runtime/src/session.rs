@@ -614,3 +614,29 @@ pub fn run_session(
     rep.robot = cycle.robot.report();
     Ok(rep)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_period_is_one_period() {
+        let mut core = CoreConfig::default();
+        assert_eq!(check_period(1_000_000, &core), Ok(()));
+        let e = check_period(2_000_000, &core).unwrap_err();
+        assert!(e.contains("core.shaping.dt_s") && e.contains("2000000 ns"), "{e}");
+        core.shaping.dt_s = 0.002;
+        let e = check_period(2_000_000, &core).unwrap_err();
+        assert!(e.contains("core.solver.cycle_s"), "{e}");
+        core.solver.cycle_s = 0.002;
+        assert_eq!(check_period(2_000_000, &core), Ok(()));
+    }
+
+    #[test]
+    fn transitions_describe_themselves() {
+        let t = TransitionAt { cycle: 2083, from: 1, to: 2, reason: 3 };
+        assert_eq!(t.describe(1_000_000), "2.083s Tracking->Hold (SUP-02)");
+        let t = TransitionAt { cycle: 10, from: 9, to: 4, reason: 200 };
+        assert_eq!(t.describe(2_000_000), "0.020s ?->Fault (unknown)");
+    }
+}

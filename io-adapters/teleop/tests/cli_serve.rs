@@ -16,6 +16,15 @@ fn serve(cfg: &std::path::Path) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_teleop")).args(["serve", "--config", cfg.to_str().unwrap()]).output().unwrap()
 }
 
+/// `teleop serve --check` on a minimal in-process FR3 configuration plus `extra`.
+fn check(name: &str, extra: &str) -> std::process::Output {
+    let p = write(name, &format!("version = 1\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n{extra}"));
+    Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["serve", "--config", p.to_str().unwrap(), "--check"])
+        .output()
+        .unwrap()
+}
+
 #[test]
 fn bad_configurations_name_their_key_with_exit_code_2() {
     let base = "version = 1\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n";
@@ -32,6 +41,10 @@ fn bad_configurations_name_their_key_with_exit_code_2() {
         ("[realtime]\npolicy = \"sometimes\"\n", "realtime.policy"),
         ("[realtime]\nperiod_us = 5\n", "realtime.period_us"),
         ("[operator]\nsource = \"telepathy\"\n", "operator.source"),
+        ("[perception]\nsource = \"simulated\"\nscenario = \"d\"\n", "perception.scenario"),
+        // The period is given once: a second, different one is refused, naming both.
+        ("[core.shaping]\ndt_s = 0.002\n", "core.shaping.dt_s: 0.002 s disagrees with realtime.period_us = 1000"),
+        ("[realtime]\nperiod_us = 2000\n[core.solver]\ncycle_s = 0.001\n", "core.solver.cycle_s: 0.001 s disagrees"),
     ] {
         let p = write("bad.toml", &format!("{base}{extra}"));
         let o = serve(&p);
@@ -60,16 +73,21 @@ fn bad_configurations_name_their_key_with_exit_code_2() {
 }
 
 #[test]
+fn one_period_drives_the_shaper_and_the_solver() {
+    // A 2 ms period alone: the shaper and the solver follow it (the default
+    // 1 ms dt_s and cycle_s would disagree with it and be refused).
+    for extra in ["[realtime]\nperiod_us = 2000\n", "[realtime]\nperiod_us = 2000\n[core.shaping]\ndt_s = 0.002\n"] {
+        let o = check("period.toml", extra);
+        assert_eq!(o.status.code(), Some(0), "{extra}: {}", String::from_utf8_lossy(&o.stderr));
+    }
+}
+
+#[test]
 fn horizon_mode_configuration_passes_the_check() {
-    let p = write(
+    let o = check(
         "horizon.toml",
-        "version = 1\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n\
-         [core.solver]\nmode = \"horizon\"\n[core.solver.horizon]\nknots = 8\nknot_dt_s = 0.04\n",
+        "[core.solver]\nmode = \"horizon\"\n[core.solver.horizon]\nknots = 8\nknot_dt_s = 0.04\n",
     );
-    let o = Command::new(env!("CARGO_BIN_EXE_teleop"))
-        .args(["serve", "--config", p.to_str().unwrap(), "--check"])
-        .output()
-        .unwrap();
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
