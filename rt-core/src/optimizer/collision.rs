@@ -97,6 +97,7 @@ impl SphereLayout {
     /// How far each frame's points may have moved from `from` to `q` (a
     /// lower bound on a distance's change without computing it).
     /// Wait-free, O(dof^2).
+    #[inline(always)]
     pub(super) fn motion(&self, dof: usize, from: &JointVector, q: &JointVector) -> [f64; MAX_FRAMES] {
         let mut dq = [0.0f64; MAX_JOINTS];
         for i in 0..dof {
@@ -502,6 +503,7 @@ impl FrameWrenches {
     /// `H_ij += s_i . (sum over frames after joint max(i, j) of M_f) s_j`,
     /// `g_j -= s_j . (sum over frames after joint j of G_f)`.
     /// Wait-free, O(top^2), no allocation.
+    #[inline(always)]
     pub(super) fn fold(&self, twist: &Twists, h: &mut crate::qp::MatN, g: &mut VecN) {
         let mut c_sum = [0.0f64; 21];
         let mut g_sum = [0.0f64; 6];
@@ -600,6 +602,7 @@ impl DamperRows {
         }
     }
 
+    #[inline(always)]
     fn slot(&mut self, key: u16, d: f64) -> Option<usize> {
         for k in 0..self.n {
             if self.key[k] == key {
@@ -626,6 +629,7 @@ impl DamperRows {
 
     /// Each row's coefficients `c_j = w . s_j` for the joints before its
     /// frame (0 after). Wait-free, O(rows * dof).
+    #[inline(always)]
     pub(super) fn fill_coefficients(&mut self, twist: &Twists) {
         for k in 0..self.n {
             let w = &self.wrench[k];

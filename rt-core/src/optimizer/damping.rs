@@ -200,6 +200,7 @@ impl RowDuals {
     /// The warm start for a QP whose rows are keyed `keys[..n]`: the last
     /// box multipliers, and each row's last multiplier where its key had one.
     /// O(MAX_ROWS^2).
+    #[inline(always)]
     pub(super) fn warm_start(&self, keys: &[u16; MAX_ROWS], n: usize) -> Duals {
         let mut duals = Duals::ZERO;
         duals.boxes = self.duals.boxes;
