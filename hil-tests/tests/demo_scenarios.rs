@@ -36,7 +36,11 @@ fn run_via(sc: Scenario, dir: &str, link: Option<&str>, dropout: Option<(f64, f6
     let r = run_scenario(sc, &model, &cfg).unwrap();
     eprintln!("{}", serde_json::to_string(&r).unwrap());
     // Independent limit check of every recorded command.
-    let inp = replay_inputs(&read_file(std::path::Path::new(&r.recording)).unwrap()).unwrap();
+    let bytes = read_file(std::path::Path::new(&r.recording)).unwrap();
+    let inp = replay_inputs(&bytes).unwrap();
+    // The recording replays bit for bit, perception's fitted (rotated) boxes included.
+    let replayed = teleop_recording::replay(&bytes).unwrap();
+    assert_eq!(replayed.first_divergence, None, "{}: replay diverged", r.name);
     let cmds: Vec<Vec<f64>> = inp.cycles.iter().map(|c| c.q_cmd[..7].to_vec()).collect();
     check(&model, &cmds, 0.001, Some(&READY_Q)).unwrap_or_else(|v| panic!("{}: limit violated {v:?}", r.name));
     r

@@ -26,6 +26,7 @@
 
 use mcap::records::MessageHeader;
 use rt_core::control_core::{CoreConfig, OperatorSample, RobotState};
+use rt_core::geometry::Primitive;
 use rt_core::kinematics::{forward_kinematics, link_pose, sphere_centers, Kinematics};
 use rt_core::math::Vec3;
 use rt_core::model::{JointVector, RobotModel, MAX_SPHERES};
@@ -351,7 +352,6 @@ fn entity(stamp_ns: u64, id: &str) -> Value {
 
 /// Obstacles as a foxglove.SceneUpdate (a half-space as a large thin box).
 pub fn obstacles_scene(buf: &ObstacleBuffer, stamp_ns: u64) -> Value {
-    use rt_core::geometry::Primitive;
     let color = json!({"r": 1.0, "g": 0.4, "b": 0.1, "a": 0.6});
     let mut e = entity(stamp_ns, "obstacles");
     for o in buf.as_slice() {
@@ -444,6 +444,7 @@ impl Recorder {
             "joint_names": model.joints().iter().map(|j| j.name.as_str()).collect::<Vec<_>>(),
             "q0": q0,
             "core_config": serde_json::to_value(core).map_err(|e| e.to_string())?,
+            "recording_format": RECORDING_FORMAT,
         });
         r.put(0, 0, &meta)?;
         Ok(r)
@@ -467,6 +468,13 @@ impl Recorder {
     pub fn obstacles(&mut self, buf: &ObstacleBuffer) -> Result<(), String> {
         let t = buf.stamp_ns;
         let mut raw = obstacles_file::to_value(buf);
+        // The file format's quaternion does not give a box's rotation back
+        // bit for bit: replay reads the exact matrix (recording format 2).
+        for (i, o) in buf.as_slice().iter().enumerate() {
+            if let Primitive::Box(b) = &o.primitive {
+                raw["obstacles"][i][ROT_KEY] = json!(rot_row_major(&b.rot));
+            }
+        }
         raw["seq"] = json!(buf.seq);
         raw["stamp_ns"] = json!(buf.stamp_ns);
         self.put(8, t, &raw)?;
@@ -601,6 +609,44 @@ pub struct ReplayInputs {
     pub cycles: Vec<CycleRecord>,
 }
 
+/// The recording's format version in `/meta` (`recording_format`; absent: 1).
+/// 2: each box in `/obstacles/raw` also carries its exact rotation matrix
+/// (`rot_row_major`), so a rotated box replays bit for bit.
+pub const RECORDING_FORMAT: u32 = 2;
+
+/// The key of a box's exact rotation in `/obstacles/raw` (format 2).
+const ROT_KEY: &str = "rot_row_major";
+
+fn rot_row_major(r: &rt_core::math::Mat3) -> [f64; 9] {
+    let mut out = [0.0; 9];
+    for i in 0..3 {
+        for j in 0..3 {
+            out[3 * i + j] = r[(i, j)];
+        }
+    }
+    out
+}
+
+/// Format 2: each box's exact rotation (`rot_row_major`, nine finite numbers
+/// whose matrix the quaternion also names) replaces the one rebuilt from its
+/// quaternion. Format 1 recordings have none and keep the quaternion's.
+fn exact_rotations(b: &mut ObstacleBuffer, v: &Value) -> Result<(), String> {
+    for (i, o) in b.as_mut_slice().iter_mut().enumerate() {
+        let (Primitive::Box(bx), Some(m)) = (&mut o.primitive, v["obstacles"][i].get(ROT_KEY)) else { continue };
+        let m = m
+            .as_array()
+            .filter(|a| a.len() == 9)
+            .and_then(|a| a.iter().map(|x| x.as_f64().filter(|x| x.is_finite())).collect::<Option<Vec<f64>>>())
+            .ok_or_else(|| format!("obstacles[{i}].{ROT_KEY}: expected 9 finite numbers"))?;
+        let exact = rt_core::math::Mat3::from_row_slice(&m);
+        if (exact - bx.rot).abs().max() > 1e-6 {
+            return Err(format!("obstacles[{i}].{ROT_KEY}: disagrees with the quaternion"));
+        }
+        bx.rot = exact;
+    }
+    Ok(())
+}
+
 /// Load replay inputs from a recording.
 pub fn replay_inputs(bytes: &[u8]) -> Result<ReplayInputs, String> {
     let mut meta = None;
@@ -613,6 +659,7 @@ pub fn replay_inputs(bytes: &[u8]) -> Result<ReplayInputs, String> {
             "/obstacles/raw" => {
                 let v: Value = serde_json::from_slice(&m.data).map_err(|e| e.to_string())?;
                 let mut b = obstacles_file::from_value(&v).map_err(|e| format!("/obstacles/raw: {e}"))?;
+                exact_rotations(&mut b, &v).map_err(|e| format!("/obstacles/raw seq {}: {e}", v["seq"]))?;
                 b.seq = v["seq"].as_u64().unwrap_or(0);
                 b.stamp_ns = v["stamp_ns"].as_u64().unwrap_or(0);
                 obstacles.insert(b.seq, b);
@@ -745,5 +792,46 @@ impl teleop_runtime::TelemetrySink for RecordingSink {
     }
     fn finish(self: Box<Self>) -> Result<u64, String> {
         self.recorder.map_or(Ok(0), Recorder::finish)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rt_core::geometry::Box3;
+    use rt_core::math::{quaternion_from_rot, rot_from_axis_angle, rot_from_quaternion};
+    use rt_core::obstacles::Obstacle;
+    use teleop_description::robot_description::{load_builtin, BuiltinRobot, CollisionSource, LoadOptions};
+
+    #[test]
+    fn a_rotated_box_replays_with_its_exact_rotation() {
+        // A box rotation whose quaternion does not give the matrix back bit
+        // for bit (most do not; the first of these angles that does not).
+        let axis = Vec3::new(0.3, 0.5, 0.8).normalize();
+        let rot = (1..200)
+            .map(|k| rot_from_axis_angle(&axis, 0.01 * k as f64))
+            .find(|r| rot_from_quaternion(quaternion_from_rot(r)) != *r)
+            .expect("a rotation the quaternion loses");
+        let opts = LoadOptions {
+            base: None,
+            tip: "fr3_hand_tcp".into(),
+            collision: CollisionSource::None,
+            dynamic_limits: None,
+        };
+        let model = load_builtin(BuiltinRobot::Fr3, &opts).unwrap().model;
+        let path = std::env::temp_dir().join(format!("teleop-rec-rot-{}.mcap", std::process::id()));
+        let mut rec = Recorder::create(&path, &model, "fr3", &[0.0; 8], &CoreConfig::default()).unwrap();
+        let mut b = ObstacleBuffer::new();
+        let bx = Box3 { center: Vec3::new(0.5, 0.1, 0.2), half_extents: Vec3::new(0.05, 0.04, 0.03), rot };
+        b.push(Obstacle { id: 3, primitive: Primitive::Box(bx), velocity: Vec3::new(0.2, 0.0, 0.0) }).unwrap();
+        b.seq = 1;
+        b.stamp_ns = 5;
+        rec.obstacles(&b).unwrap();
+        rec.finish().unwrap();
+        let inp = replay_inputs(&std::fs::read(&path).unwrap()).unwrap();
+        let _ = std::fs::remove_file(&path);
+        let Primitive::Box(got) = inp.obstacles[&1].as_slice()[0].primitive else { panic!("not a box") };
+        let bits = |m: &rt_core::math::Mat3| m.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&got.rot), bits(&rot));
     }
 }
