@@ -37,6 +37,19 @@ pub enum SupervisorState {
 }
 
 impl SupervisorState {
+    /// The state of a wire code (`SupervisorState as u8`); `None` for any
+    /// other value. Wait-free, O(1).
+    pub const fn from_code(code: u8) -> Option<Self> {
+        match code {
+            0 => Some(Self::Idle),
+            1 => Some(Self::Tracking),
+            2 => Some(Self::Hold),
+            3 => Some(Self::SafePosture),
+            4 => Some(Self::Fault),
+            _ => None,
+        }
+    }
+
     /// Name for logs and recordings.
     pub const fn name(self) -> &'static str {
         match self {
@@ -406,6 +419,15 @@ impl Supervisor {
 mod tests {
     use super::*;
     use crate::math::Vec3;
+
+    #[test]
+    fn state_codes_round_trip() {
+        use SupervisorState::*;
+        for s in [Idle, Tracking, Hold, SafePosture, Fault] {
+            assert_eq!(SupervisorState::from_code(s as u8), Some(s));
+        }
+        assert_eq!(SupervisorState::from_code(5), None);
+    }
 
     const MS: u64 = 1_000_000;
 

@@ -43,16 +43,7 @@ use std::path::Path;
 use teleop_description::obstacles_file;
 
 fn state_name(s: u8) -> &'static str {
-    [
-        SupervisorState::Idle,
-        SupervisorState::Tracking,
-        SupervisorState::Hold,
-        SupervisorState::SafePosture,
-        SupervisorState::Fault,
-    ]
-    .get(s as usize)
-    .map(|s| s.name())
-    .unwrap_or("Unknown")
+    SupervisorState::from_code(s).map_or("Unknown", SupervisorState::name)
 }
 
 fn reason_name(r: u8) -> &'static str {

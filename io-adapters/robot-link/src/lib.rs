@@ -88,7 +88,8 @@ pub struct UdpRobot {
     dof: usize,
     q_start: JointVector,
     last: Option<RobotState>,
-    counters: (u64, u64, u8),
+    /// The counters of the newest state packet (the link's own are added at the end).
+    reported: RobotReport,
 }
 
 impl UdpRobot {
@@ -105,7 +106,7 @@ impl UdpRobot {
             first = link.poll();
         }
         let p = first.ok_or_else(|| format!("plant {addr}: no state within 3 s"))?;
-        Ok(Self { link, dof, q_start: p.q_rad, last: None, counters: (0, 0, 0) })
+        Ok(Self { link, dof, q_start: p.q_rad, last: None, reported: RobotReport::default() })
     }
 }
 
@@ -117,7 +118,8 @@ impl RobotInterface for UdpRobot {
     fn read(&mut self, now_ns: u64) -> Option<RobotState> {
         if let Some(p) = self.link.poll() {
             self.last = Some(to_robot_state(&p, now_ns));
-            self.counters = (p.received_total, p.missed_total, p.reflex);
+            self.reported =
+                RobotReport { received: p.received_total, missed: p.missed_total, reflex: p.reflex, link: None };
         }
         self.last
     }
@@ -126,11 +128,6 @@ impl RobotInterface for UdpRobot {
         self.link.send(now_ns, self.dof, q_cmd, gripper_closed);
     }
     fn report(&self) -> RobotReport {
-        RobotReport {
-            received: self.counters.0,
-            missed: self.counters.1,
-            reflex: self.counters.2,
-            link: Some(self.link.stats()),
-        }
+        RobotReport { link: Some(self.link.stats()), ..self.reported }
     }
 }

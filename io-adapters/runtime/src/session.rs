@@ -24,6 +24,7 @@ use crate::ports::{
     ObstacleScript, OperatorScript, OperatorSource, ReseedWorker, ReseedWorkerReport, RobotInterface, RobotReport,
     TelemetrySink,
 };
+use crate::timing::MonotonicClock;
 use rt_core::control_core::{ControlCore, CoreConfig, CycleInput, OperatorSample, RobotState};
 use rt_core::executor::{monotonic_ns, CycleInfo, Executor, ExecutorConfig, ExecutorStats};
 use rt_core::model::{JointVector, RobotModel};
@@ -124,12 +125,12 @@ pub struct TransitionAt {
 impl TransitionAt {
     /// `"{t}s From->To (SUP-xx)"` with the cycle time at `period_ns` per cycle.
     pub fn describe(&self, period_ns: u64) -> String {
-        const NAMES: [&str; 5] = ["Idle", "Tracking", "Hold", "SafePosture", "Fault"];
+        let name = |c: u8| SupervisorState::from_code(c).map_or("?", SupervisorState::name);
         format!(
             "{:.3}s {}->{} ({})",
             self.cycle as f64 * period_ns as f64 * 1e-9,
-            NAMES.get(self.from as usize).unwrap_or(&"?"),
-            NAMES.get(self.to as usize).unwrap_or(&"?"),
+            name(self.from),
+            name(self.to),
             rt_core::supervisor::Reason::requirement_of(self.reason)
         )
     }
@@ -238,13 +239,6 @@ pub struct RtCycle {
     reseed: Option<ReseedEnds>,
 }
 
-struct Mono;
-impl rt_core::clock::Clock for Mono {
-    fn now_ns(&self) -> u64 {
-        monotonic_ns()
-    }
-}
-
 impl rt_core::executor::Cycle for RtCycle {
     fn cycle(&mut self, info: &CycleInfo) -> bool {
         let now = info.woke_ns;
@@ -268,7 +262,7 @@ impl rt_core::executor::Cycle for RtCycle {
         // A fresh suggestion, if the worker offered one (wait-free; never waited for).
         let suggestion = self.reseed.as_mut().and_then(|(_, r)| r.read_fresh().map(|s| s.value));
         // Update.
-        let clock = RecordingClock::new(&Mono);
+        let clock = RecordingClock::new(&MonotonicClock);
         let input = CycleInput {
             now_ns: now,
             operator: op.as_ref(),
@@ -433,20 +427,21 @@ pub fn spawn_telemetry(
     })
 }
 
-/// The operator thread: a script polled at `hz` into the operator slot, or
-/// a live link handed the slot's writer (its own threads publish). Not real-time.
+/// The operator thread: a script polled at `hz` into the operator slot; a
+/// live link is handed the slot's writer instead (its own threads publish,
+/// so there is no thread: `None`). Not real-time.
 pub fn spawn_operator(
     source: OperatorSource,
     slot: &'static Slot<OperatorSample>,
     hz: f64,
     start_ns: u64,
     stop: Arc<AtomicBool>,
-) -> Result<JoinHandle<()>, SessionError> {
+) -> Result<Option<JoinHandle<()>>, SessionError> {
     let mut writer = slot.writer().ok_or("operator slot writer taken")?;
     let mut script: OperatorScript = match source {
         OperatorSource::Attached(link) => {
             link.attach(writer);
-            return spawn_named("operator", || {});
+            return Ok(None);
         }
         OperatorSource::Script(s) => s,
     };
@@ -472,6 +467,7 @@ pub fn spawn_operator(
             std::thread::sleep(period);
         }
     })
+    .map(Some)
 }
 
 /// The perception thread: the obstacle script polled at `hz` with the newest
@@ -597,7 +593,9 @@ pub fn run_session(
     watchdog.stop();
     let cycle = handle.join()?;
     stop_producers.store(true, Ordering::SeqCst);
-    let _ = op_thread.join();
+    if let Some(t) = op_thread {
+        let _ = t.join();
+    }
     let _ = obs_thread.join();
     stop_reseed.store(true, Ordering::SeqCst);
     let reseed_report = match reseed_thread {

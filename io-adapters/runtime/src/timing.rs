@@ -2,13 +2,8 @@
 //! tools. Not real-time itself (the statistics allocate); the real-time
 //! executor lives in rt-core's `std` feature.
 
-/// `CLOCK_MONOTONIC` in nanoseconds.
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: `ts` is a valid, writable timespec.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
+/// `CLOCK_MONOTONIC` in nanoseconds (the executor's own clock).
+pub use rt_core::executor::monotonic_ns;
 
 /// Sleep until the absolute `CLOCK_MONOTONIC` time `deadline_ns`
 /// (`clock_nanosleep` with `TIMER_ABSTIME`, restarted on EINTR).

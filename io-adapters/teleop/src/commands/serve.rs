@@ -418,12 +418,11 @@ pub fn load_config(path: &Path) -> Result<ServeConfig, CliError> {
     let raw: toml::Table = toml::from_str(&text).map_err(|e| cfg_err(path, e))?;
     let period_us = cfg.realtime.period_us.unwrap_or(DEFAULT_PERIOD_US);
     let period_s = period_us as f64 * 1e-6;
-    for (section, key) in [("shaping", "dt_s"), ("solver", "cycle_s")] {
+    let core = &mut cfg.core;
+    for (section, key, v) in
+        [("shaping", "dt_s", &mut core.shaping.dt_s), ("solver", "cycle_s", &mut core.solver.cycle_s)]
+    {
         let given = raw.get("core").and_then(|c| c.get(section)).and_then(|t| t.get(key)).is_some();
-        let v = match section {
-            "shaping" => &mut cfg.core.shaping.dt_s,
-            _ => &mut cfg.core.solver.cycle_s,
-        };
         if given && (*v - period_s).abs() > 1e-12 {
             return Err(cfg_err(
                 path,
