@@ -28,6 +28,8 @@ pub struct CoreSim {
     pub plant_publishes: bool,
     /// Watchdog fault input.
     pub watchdog_fault: bool,
+    /// Failed-recording input (SUP-10).
+    pub recording_failed: bool,
     /// Every command sent (when `record`).
     pub commands: Vec<Vec<f64>>,
     /// Record commands (the recording allocates; off for allocation tests).
@@ -50,6 +52,7 @@ impl CoreSim {
             obstacles: ObstacleBuffer::new(),
             plant_publishes: true,
             watchdog_fault: false,
+            recording_failed: false,
             commands: Vec::new(),
             record: true,
             suggestion: None,
@@ -93,6 +96,7 @@ impl CoreSim {
             robot: self.robot.as_ref(),
             obstacles: &self.obstacles,
             watchdog_fault: self.watchdog_fault,
+            recording_failed: self.recording_failed,
             suggestion: self.suggestion.as_ref(),
         };
         let out = self.core.cycle(&input, clock);
@@ -103,7 +107,7 @@ impl CoreSim {
         }
         self.cycle += 1;
         if self.plant_publishes {
-            self.robot = Some(RobotState::at_rest(self.now_ns(), out.q_cmd));
+            self.robot = Some(RobotState::at_rest(self.now_ns(), out.q_cmd).answering(out.command_seq));
         }
         out
     }

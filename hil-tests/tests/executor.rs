@@ -322,7 +322,7 @@ fn a_30_ms_stall_trips_the_watchdog_once_within_the_bound() {
     let fired_count = Arc::new(AtomicU64::new(0));
     let (fa, fc) = (fired_at.clone(), fired_count.clone());
     let cfg = WatchdogConfig { period_ns: MS, stall_periods: 10, rt: fifo(60) };
-    let wd = Watchdog::spawn(ex.heartbeat_counter(), &cfg, move || {
+    let wd = Watchdog::spawn(ex.heartbeat_time(), &cfg, move || {
         fa.store(monotonic_ns(), Ordering::SeqCst);
         fc.fetch_add(1, Ordering::SeqCst);
     })
@@ -334,8 +334,9 @@ fn a_30_ms_stall_trips_the_watchdog_once_within_the_bound() {
     assert!(flag.load(Ordering::SeqCst), "the fault stays latched");
     assert_eq!(fired_count.load(Ordering::SeqCst), 1, "the stop action runs exactly once");
     let latency = fired_at.load(Ordering::SeqCst) - stall_start.load(Ordering::SeqCst);
-    // Last beat ~1 ms before the stall began; fires after 10 < n <= 12 silent
-    // checks (plus wake-up jitter), and in any case before the stall ends.
+    // Last beat ~1 ms before the stall began; fires at the first check more
+    // than 10 ms after it (plus wake-up jitter), and in any case before the
+    // stall ends.
     assert!((9 * MS..25 * MS).contains(&latency), "watchdog fired {} us after the stall began", latency / 1000);
 }
 
@@ -351,7 +352,7 @@ fn a_healthy_loop_never_trips_the_watchdog_and_the_action_can_stop_the_executor(
     // 50 periods: shared CI VMs stall a single vCPU for 10-20 ms now and then
     // (cyclictest sees it too); a real deployment uses ~10.
     let cfg = WatchdogConfig { period_ns: MS, stall_periods: 50, rt: fifo(60) };
-    let wd = Watchdog::spawn(ex.heartbeat_counter(), &cfg, move || stop.stop()).unwrap();
+    let wd = Watchdog::spawn(ex.heartbeat_time(), &cfg, move || stop.stop()).unwrap();
     std::thread::sleep(std::time::Duration::from_millis(1500));
     assert!(!wd.faulted(), "a healthy loop tripped the watchdog");
     assert!(!ex.is_finished());
@@ -373,7 +374,7 @@ fn the_watchdog_stop_action_stops_a_hung_executor() {
     })
     .unwrap();
     let stop = ex.stop_signal();
-    let wd = Watchdog::spawn(ex.heartbeat_counter(), &WatchdogConfig::default(), move || stop.stop()).unwrap();
+    let wd = Watchdog::spawn(ex.heartbeat_time(), &WatchdogConfig::default(), move || stop.stop()).unwrap();
     let t0 = std::time::Instant::now();
     let _ = ex.join().unwrap(); // returns only because the watchdog stopped it
     assert!(t0.elapsed().as_millis() < 1000);

@@ -70,14 +70,41 @@ pub struct RobotState {
     pub qd: JointVector,
     /// Gripper opening, metres.
     pub gripper_width_m: f64,
+    /// The sequence number of the core's command this state answers (the
+    /// newest command the robot had applied: [`CycleOutput::command_seq`]);
+    /// 0: none yet (the robot is at its start position). SUP-06 judges the
+    /// measured position against that command, not against the newest one,
+    /// so a robot whose state lags by a few packets is not inconsistent.
+    pub command_seq: u64,
+    /// The robot's own reflex or error code (0: none). Anything else is a
+    /// Fault at once (SUP-06): the controller never drives a robot that has
+    /// stopped itself.
+    pub fault_code: u32,
 }
 
 impl RobotState {
-    /// A state at rest at `q`.
+    /// A state at rest at `q`, answering no command yet, without a fault.
     pub const fn at_rest(stamp_ns: u64, q: JointVector) -> Self {
-        Self { stamp_ns, q, qd: [0.0; MAX_JOINTS], gripper_width_m: 0.0 }
+        Self { stamp_ns, q, qd: [0.0; MAX_JOINTS], gripper_width_m: 0.0, command_seq: 0, fault_code: 0 }
+    }
+
+    /// The same state, answering the command numbered `command_seq`.
+    pub const fn answering(mut self, command_seq: u64) -> Self {
+        self.command_seq = command_seq;
+        self
     }
 }
+
+/// [`RobotState::command_seq`] of a link that cannot say which command a
+/// state answers (and of recordings of format 1 and 2): SUP-06 then judges
+/// the state against the newest command, as before command numbers.
+pub const COMMAND_SEQ_UNKNOWN: u64 = u64::MAX;
+
+/// Commands the core remembers for SUP-06 (a power of two; 16 KiB): a
+/// state that answers a command older than this many cycles (256 ms at
+/// 1 kHz; a robot that stopped applying commands) is inconsistent, as is
+/// one that claims to answer a command never sent.
+pub const COMMAND_HISTORY: usize = 256;
 
 /// Everything the core is configured with.
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -153,6 +180,8 @@ pub struct CycleInput<'a> {
     pub obstacles: &'a ObstacleBuffer,
     /// The watchdog has latched a fault.
     pub watchdog_fault: bool,
+    /// A required telemetry sink (the recording) has failed (SUP-10).
+    pub recording_failed: bool,
     /// Newest batched-IK suggestion (fresh values only; `None`: nothing new).
     /// A suggestion the core may blend in; it never waits for one.
     pub suggestion: Option<&'a IkSuggestion>,
@@ -163,6 +192,10 @@ pub struct CycleInput<'a> {
 pub struct CycleOutput {
     /// The joint command to send.
     pub q_cmd: JointVector,
+    /// Its sequence number (from 1, one per cycle): the robot link sends it
+    /// with the command and the robot's state reports it back
+    /// ([`RobotState::command_seq`]).
+    pub command_seq: u64,
     /// The supervisor's decision.
     pub decision: Decision,
     /// The solver's report, when it ran.
@@ -198,6 +231,12 @@ pub struct ControlCore {
     last_valid_operator: Option<OperatorInput>,
     last_operator_seq: u64,
     reseed: Reseeder,
+    /// Commands sent so far (the newest command's sequence number).
+    command_seq: u64,
+    /// The last [`COMMAND_HISTORY`] commands, by `seq % COMMAND_HISTORY`;
+    /// `start_q` answers sequence number 0.
+    sent: [JointVector; COMMAND_HISTORY],
+    start_q: JointVector,
 }
 
 fn within_limits(model: &RobotModel, q: &JointVector) -> bool {
@@ -237,6 +276,9 @@ impl ControlCore {
             last_valid_operator: None,
             last_operator_seq: 0,
             reseed,
+            command_seq: 0,
+            sent: [*q_measured; COMMAND_HISTORY],
+            start_q: *q_measured,
         })
     }
 
@@ -263,6 +305,30 @@ impl ControlCore {
     /// The last command sent.
     pub fn last_command(&self) -> &JointVector {
         &self.last_cmd
+    }
+
+    /// The sequence number of the last command (0: none yet). Wait-free.
+    pub fn command_seq(&self) -> u64 {
+        self.command_seq
+    }
+
+    /// The command a robot state answering `seq` must be near (SUP-06):
+    /// the start position for 0, the newest command for
+    /// [`COMMAND_SEQ_UNKNOWN`], `None` for a command never sent or older
+    /// than [`COMMAND_HISTORY`]. Wait-free, O(1).
+    pub fn answered_command(&self, seq: u64) -> Option<&JointVector> {
+        if seq == COMMAND_SEQ_UNKNOWN {
+            return Some(&self.last_cmd);
+        }
+        if seq == 0 {
+            // Nothing applied yet: still at the start, but only while the
+            // history reaches back to it.
+            return (self.command_seq < COMMAND_HISTORY as u64).then_some(&self.start_q);
+        }
+        if seq > self.command_seq || self.command_seq - seq >= COMMAND_HISTORY as u64 {
+            return None;
+        }
+        Some(&self.sent[(seq % COMMAND_HISTORY as u64) as usize])
     }
 
     /// The controller (e.g. to blend a batched-IK suggestion into the warm start).
@@ -303,14 +369,17 @@ impl ControlCore {
                 }
             }
         }
-        let (state_ok, state_stamp) = match input.robot {
-            None => (None, 0),
+        let (state_ok, state_stamp, robot_fault) = match input.robot {
+            None => (None, 0, false),
             Some(s) => {
+                // SUP-06: judged against the command this state answers.
+                let tol = self.cfg.supervisor.state_tolerance_rad;
                 let consistent = within_limits(&self.model, &s.q)
                     && s.qd.iter().all(|v| v.is_finite())
-                    && (0..self.model.dof())
-                        .all(|i| (s.q[i] - self.last_cmd[i]).abs() <= self.cfg.supervisor.state_tolerance_rad);
-                (Some(consistent), s.stamp_ns)
+                    && self
+                        .answered_command(s.command_seq)
+                        .is_some_and(|c| (0..self.model.dof()).all(|i| (s.q[i] - c[i]).abs() <= tol));
+                (Some(consistent), s.stamp_ns, s.fault_code != 0)
             }
         };
         let obstacles_rejected = input.obstacles.frame != FrameId::World;
@@ -327,6 +396,8 @@ impl ControlCore {
             obstacles_stamp_ns: obstacles_stamp,
             state_ok,
             state_stamp_ns: state_stamp,
+            robot_fault,
+            recording_failed: input.recording_failed,
             arm_pose: &arm_pose,
             watchdog_fault: input.watchdog_fault,
         };
@@ -376,8 +447,11 @@ impl ControlCore {
 
         // Write.
         self.last_cmd = out.q_cmd;
+        self.command_seq += 1;
+        self.sent[(self.command_seq % COMMAND_HISTORY as u64) as usize] = out.q_cmd;
         CycleOutput {
             q_cmd: out.q_cmd,
+            command_seq: self.command_seq,
             decision,
             report: out.report,
             solver_fallback,
@@ -422,7 +496,7 @@ mod tests {
     }
 
     fn run(core: &mut ControlCore, now_ns: u64, op: &OperatorSample) -> CycleOutput {
-        let robot = RobotState::at_rest(now_ns, *core.last_command());
+        let robot = RobotState::at_rest(now_ns, *core.last_command()).answering(core.command_seq());
         let obstacles = ObstacleBuffer::new();
         let input = CycleInput {
             now_ns,
@@ -430,6 +504,7 @@ mod tests {
             robot: Some(&robot),
             obstacles: &obstacles,
             watchdog_fault: false,
+            recording_failed: false,
             suggestion: None,
         };
         core.cycle(&input, &NoClock)
@@ -480,11 +555,117 @@ mod tests {
             robot: None,
             obstacles: &obstacles,
             watchdog_fault: false,
+            recording_failed: false,
             suggestion: None,
         };
         let out = c.cycle(&input, &NoClock);
         assert_eq!(out.decision.state, SupervisorState::Fault);
         assert!(out.report.is_none(), "no solve in Fault");
         assert_eq!(c.state(), SupervisorState::Fault);
+    }
+
+    fn cycle_with(core: &mut ControlCore, now_ns: u64, op: &OperatorSample, robot: &RobotState) -> CycleOutput {
+        let obstacles = ObstacleBuffer::new();
+        let input = CycleInput {
+            now_ns,
+            operator: Some(op),
+            robot: Some(robot),
+            obstacles: &obstacles,
+            watchdog_fault: false,
+            recording_failed: false,
+            suggestion: None,
+        };
+        core.cycle(&input, &NoClock)
+    }
+
+    /// Engage and move the target 5 cm along x over 200 cycles; returns the
+    /// commands (index = command number - 1).
+    fn moving(c: &mut ControlCore) -> ([JointVector; 201], u64) {
+        let released = at_arm(c, 1, 0, false);
+        run(c, 0, &released);
+        let start = at_arm(c, 2, MS, true);
+        let mut cmds = [*c.last_command(); 201];
+        let mut t = MS;
+        for k in 0..200u64 {
+            let mut op = start;
+            op.seq = 3 + k;
+            op.stamp_ns = t;
+            op.position[0] += 0.05 * (k as f64 / 200.0);
+            let out = run(c, t, &op);
+            assert_eq!(out.decision.state, SupervisorState::Tracking, "cycle {k}");
+            cmds[k as usize + 1] = out.q_cmd;
+            t += MS;
+        }
+        (cmds, t)
+    }
+
+    #[test]
+    fn sup06_a_lagging_state_is_judged_against_the_command_it_answers() {
+        let mut c = core();
+        let (cmds, t) = moving(&mut c);
+        let latest = c.command_seq();
+        assert_eq!(latest as usize, cmds.len());
+        // A state that answers a command 40 cycles old, at exactly that
+        // command's position: consistent (the robot lags, it did not move
+        // on its own), though it is far from the newest command.
+        let old = latest - 40;
+        let q_old = cmds[old as usize - 1];
+        let far = (0..7).map(|i| (q_old[i] - c.last_command()[i]).abs()).fold(0.0, f64::max);
+        let tol = c.config().supervisor.state_tolerance_rad;
+        assert!(far > 0.0);
+        let mut op = at_arm(&c, 500, t, true);
+        let state = RobotState::at_rest(t, q_old).answering(old);
+        let out = cycle_with(&mut c, t, &op, &state);
+        assert_ne!(out.decision.state, SupervisorState::Fault, "a lagging state was called inconsistent");
+        // The same position claimed as the answer to the newest command is
+        // judged against that one (here: moved away by more than the tolerance).
+        let mut c2 = core();
+        moving(&mut c2);
+        let mut q_off = *c2.last_command();
+        q_off[0] += 2.0 * tol;
+        let state = RobotState::at_rest(t, q_off).answering(c2.command_seq());
+        op.seq = 501;
+        let out = cycle_with(&mut c2, t, &op, &state);
+        assert_eq!(out.decision.transition.map(|t| t.reason), Some(crate::supervisor::Reason::StateInconsistent));
+        let _ = far;
+    }
+
+    #[test]
+    fn sup06_a_state_answering_a_command_never_sent_or_too_old_is_inconsistent() {
+        for which in ["future", "too_old"] {
+            let mut c = core();
+            let (_, mut t) = moving(&mut c);
+            // Then still at the last target long enough to outrun the history.
+            let still = at_arm(&c, 300, t, true);
+            for k in 0..COMMAND_HISTORY as u64 + 50 {
+                run(&mut c, t, &OperatorSample { seq: 301 + k, stamp_ns: t, ..still });
+                t += MS;
+            }
+            let latest = c.command_seq();
+            let (seq, q) = match which {
+                "future" => (latest + 1, *c.last_command()),
+                _ => (latest - COMMAND_HISTORY as u64, *c.last_command()),
+            };
+            let op = at_arm(&c, 1000, t, true);
+            let out = cycle_with(&mut c, t, &op, &RobotState::at_rest(t, q).answering(seq));
+            assert_eq!(
+                out.decision.transition.map(|t| t.reason),
+                Some(crate::supervisor::Reason::StateInconsistent),
+                "{which}"
+            );
+        }
+    }
+
+    #[test]
+    fn sup06_a_robot_state_with_a_reflex_is_a_fault_in_that_cycle() {
+        let mut c = core();
+        let (_, t) = moving(&mut c);
+        let op = at_arm(&c, 500, t, true);
+        let mut state = RobotState::at_rest(t, *c.last_command()).answering(c.command_seq());
+        state.fault_code = 3;
+        let out = cycle_with(&mut c, t, &op, &state);
+        assert_eq!(out.decision.state, SupervisorState::Fault);
+        assert_eq!(out.decision.transition.map(|t| t.reason), Some(crate::supervisor::Reason::RobotFault));
+        assert!(out.decision.stop);
     }
 }

@@ -339,10 +339,11 @@ impl Executor {
             compute: TimingHistogram::new(),
         });
         let heartbeat = Arc::new(AtomicU64::new(0));
+        let beat_ns = Arc::new(AtomicU64::new(0));
         let (tx, rx) = mpsc::sync_channel::<Result<RtReport, RtError>>(1);
         let rt = config.rt.clone();
         let mut boxed = Box::new(cycle);
-        let (sh, hb) = (shared.clone(), heartbeat.clone());
+        let (sh, hb, bt) = (shared.clone(), heartbeat.clone(), beat_ns.clone());
         let thread = std::thread::Builder::new()
             .name(config.thread_name.clone())
             .stack_size(config.stack_kib.max(64) * 1024)
@@ -352,14 +353,14 @@ impl Executor {
                 let _ = tx.send(report);
                 drop(tx);
                 if ok {
-                    run_loop(&mut *boxed, period, &sh, &hb);
+                    run_loop(&mut *boxed, period, &sh, &hb, &bt);
                 }
                 boxed
             })
             .map_err(ExecutorError::Spawn)?;
         match rx.recv() {
             Ok(Ok(rt_report)) => {
-                Ok(ExecutorHandle { thread: Some(thread), shared, heartbeat, rt_report, period_ns: period })
+                Ok(ExecutorHandle { thread: Some(thread), shared, heartbeat, beat_ns, rt_report, period_ns: period })
             }
             Ok(Err(e)) => {
                 let _ = thread.join();
@@ -374,7 +375,7 @@ impl Executor {
 }
 
 /// The loop. No allocation, no formatting, no lock.
-fn run_loop<C: Cycle + ?Sized>(cycle: &mut C, period: u64, sh: &Shared, heartbeat: &AtomicU64) {
+fn run_loop<C: Cycle + ?Sized>(cycle: &mut C, period: u64, sh: &Shared, heartbeat: &AtomicU64, beat_ns: &AtomicU64) {
     let mut next = monotonic_ns() + period;
     let mut index = 0u64;
     let mut missed_before = 0u64;
@@ -387,6 +388,7 @@ fn run_loop<C: Cycle + ?Sized>(cycle: &mut C, period: u64, sh: &Shared, heartbea
         sh.jitter.record(woke.saturating_sub(next));
         sh.compute.record(end.saturating_sub(woke));
         heartbeat.fetch_add(1, Ordering::Release);
+        beat_ns.store(end.max(1), Ordering::Release);
         index += 1;
         // The first deadline after this cycle's; every one already reached is skipped.
         let following = next + period;
@@ -408,6 +410,7 @@ pub struct ExecutorHandle<C: Cycle> {
     thread: Option<JoinHandle<Box<C>>>,
     shared: Arc<Shared>,
     heartbeat: Arc<AtomicU64>,
+    beat_ns: Arc<AtomicU64>,
     rt_report: RtReport,
     period_ns: u64,
 }
@@ -441,10 +444,17 @@ impl<C: Cycle> ExecutorHandle<C> {
         self.heartbeat.load(Ordering::Acquire)
     }
 
-    /// The heartbeat counter itself, for a [`crate::watchdog::Watchdog`].
-    /// Not real-time (clones an `Arc`).
+    /// The heartbeat counter itself. Not real-time (clones an `Arc`).
     pub fn heartbeat_counter(&self) -> Arc<AtomicU64> {
         self.heartbeat.clone()
+    }
+
+    /// When the last cycle ended, nanoseconds ([`monotonic_ns`]; 0: no cycle
+    /// yet), stored after every cycle: what a [`crate::watchdog::Watchdog`]
+    /// judges elapsed time against. Not real-time (clones an `Arc`);
+    /// reading it is wait-free.
+    pub fn heartbeat_time(&self) -> Arc<AtomicU64> {
+        self.beat_ns.clone()
     }
 
     /// What the real-time set-up applied, and its warnings.

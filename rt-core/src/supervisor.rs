@@ -13,6 +13,7 @@
 //! | SUP-07 | re-engaging from Idle, Hold or SafePosture | - | only with deadman held, clutch closed, fresh input and the target within `reengage_position_m` / `reengage_rotation_rad` of the arm's pose |
 //! | SUP-08 | watchdog: loop stalled for more than its bound | watchdog period | robot adapter stopped by the watchdog thread; Fault latched |
 //! | SUP-09 | Fault | - | latched; commands stop until an explicit reset |
+//! | SUP-10 | a required telemetry sink (the recording) fails | 1 cycle after the failure is seen | Hold; no engage for the rest of the session |
 //!
 //! The supervisor is pure: [`Supervisor::step`] maps the cycle's facts to a
 //! decision. Wait-free, O(1), no allocation.
@@ -86,9 +87,37 @@ pub enum Reason {
     Watchdog = 8,
     /// An explicit reset left Fault.
     Reset = 9,
+    /// SUP-06: the robot reports a reflex or error of its own (its state
+    /// carries a non-zero fault code): the controller never drives a robot
+    /// that has stopped itself.
+    RobotFault = 10,
+    /// SUP-10: a required telemetry sink (the recording) failed: the arm
+    /// holds and does not follow again in this session.
+    RecordingFailed = 11,
 }
 
 impl Reason {
+    /// The reason of a wire code (`Reason as u8`); `None` for any other
+    /// value. Wait-free, O(1).
+    pub const fn from_code(code: u8) -> Option<Self> {
+        use Reason::*;
+        match code {
+            0 => Some(Engaged),
+            1 => Some(DeadmanReleased),
+            2 => Some(ClutchOpen),
+            3 => Some(InputTimeout),
+            4 => Some(InputLost),
+            5 => Some(PerceptionStale),
+            6 => Some(StateMissing),
+            7 => Some(StateInconsistent),
+            8 => Some(Watchdog),
+            9 => Some(Reset),
+            10 => Some(RobotFault),
+            11 => Some(RecordingFailed),
+            _ => None,
+        }
+    }
+
     /// The requirement ID.
     pub const fn requirement(self) -> &'static str {
         match self {
@@ -97,23 +126,17 @@ impl Reason {
             Self::InputTimeout => "SUP-02",
             Self::InputLost => "SUP-03",
             Self::PerceptionStale => "SUP-04b",
-            Self::StateMissing | Self::StateInconsistent => "SUP-06",
+            Self::StateMissing | Self::StateInconsistent | Self::RobotFault => "SUP-06",
             Self::Watchdog => "SUP-08",
             Self::Reset => "SUP-09",
+            Self::RecordingFailed => "SUP-10",
         }
     }
     /// The requirement ID of a reason's wire code (`Reason as u8`).
     pub const fn requirement_of(code: u8) -> &'static str {
-        match code {
-            0 => "SUP-07",
-            1 | 2 => "SUP-01",
-            3 => "SUP-02",
-            4 => "SUP-03",
-            5 => "SUP-04b",
-            6 | 7 => "SUP-06",
-            8 => "SUP-08",
-            9 => "SUP-09",
-            _ => "unknown",
+        match Self::from_code(code) {
+            Some(r) => r.requirement(),
+            None => "unknown",
         }
     }
 
@@ -130,6 +153,8 @@ impl Reason {
             Self::StateInconsistent => "StateInconsistent",
             Self::Watchdog => "Watchdog",
             Self::Reset => "Reset",
+            Self::RobotFault => "RobotFault",
+            Self::RecordingFailed => "RecordingFailed",
         }
     }
 }
@@ -250,6 +275,10 @@ pub struct Facts<'a> {
     pub state_ok: Option<bool>,
     /// Stamp of the newest robot state.
     pub state_stamp_ns: u64,
+    /// The robot reports a reflex or error of its own (non-zero fault code).
+    pub robot_fault: bool,
+    /// A required telemetry sink (the recording) has failed (SUP-10).
+    pub recording_failed: bool,
     /// The arm's current tip pose (of the last command).
     pub arm_pose: &'a Transform,
     /// The watchdog has latched a fault.
@@ -278,7 +307,11 @@ pub struct Decision {
 pub struct Supervisor {
     cfg: SupervisorConfig,
     state: SupervisorState,
-    /// Deadman must be seen released before an engage counts (no engage on a held button at start).
+    /// SUP-07: the deadman has been seen released in fresh input since the
+    /// arm last stopped following for a reason that was not the operator's
+    /// own (start, input timeout or loss, stale perception, a fault). An
+    /// engage counts only while armed; input that resumes with the deadman
+    /// still held does not re-engage.
     armed: bool,
 }
 
@@ -328,6 +361,8 @@ impl Supervisor {
             let state_age = f.now_ns.saturating_sub(f.state_stamp_ns);
             let fault = if f.watchdog_fault {
                 Some(Reason::Watchdog)
+            } else if f.robot_fault {
+                Some(Reason::RobotFault)
             } else {
                 match f.state_ok {
                     None => Some(Reason::StateMissing),
@@ -338,6 +373,7 @@ impl Supervisor {
             };
             if let Some(r) = fault {
                 transition = self.go(Fault, r);
+                self.armed = false;
             }
         }
         if self.state == Fault {
@@ -362,7 +398,12 @@ impl Supervisor {
             Some(o) => (o.deadman, !o.clutch),
             None => (false, false),
         };
-        if !deadman {
+        let fresh_input = input_age.is_some_and(|a| a <= cfg.vr_hold_timeout_ns);
+        if !fresh_input {
+            // SUP-07: input that stopped (or never came) must show a release
+            // when it resumes, whatever state the arm is in.
+            self.armed = false;
+        } else if !deadman {
             self.armed = true;
         }
         match self.state {
@@ -378,9 +419,18 @@ impl Supervisor {
                     self.go(Hold, Reason::ClutchOpen)
                 } else if obstacles_hold {
                     self.go(Hold, Reason::PerceptionStale)
+                } else if f.recording_failed {
+                    self.go(Hold, Reason::RecordingFailed)
                 } else {
                     None
                 };
+                // SUP-07: a stop that was not the operator's own (input
+                // timeout or loss, stale perception) asks for a fresh release
+                // before the arm follows again; a released deadman or an open
+                // clutch (re-gripping) is the operator's own and does not.
+                if transition.is_some_and(|t| matches!(t.reason, Reason::InputTimeout | Reason::InputLost | Reason::PerceptionStale)) {
+                    self.armed = false;
+                }
             }
             Idle | Hold | SafePosture => {
                 let age = input_age.unwrap_or(u64::MAX);
@@ -390,7 +440,8 @@ impl Supervisor {
                     let fresh = age <= cfg.vr_hold_timeout_ns;
                     let (pe, re) = pose_error(f.arm_pose, target);
                     let close = pe <= cfg.reengage_position_m && re <= cfg.reengage_rotation_rad;
-                    if self.armed && deadman && clutch_closed && fresh && close && !obstacles_hold {
+                    if self.armed && deadman && clutch_closed && fresh && close && !obstacles_hold && !f.recording_failed
+                    {
                         transition = self.go(Tracking, Reason::Engaged);
                     }
                 }
@@ -421,6 +472,16 @@ mod tests {
     use crate::math::Vec3;
 
     #[test]
+    fn reason_codes_round_trip() {
+        for c in 0..=11u8 {
+            assert_eq!(Reason::from_code(c).map(|r| r as u8), Some(c));
+        }
+        assert_eq!(Reason::from_code(12), None);
+        assert_eq!(Reason::requirement_of(10), "SUP-06");
+        assert_eq!(Reason::requirement_of(200), "unknown");
+    }
+
+    #[test]
     fn state_codes_round_trip() {
         use SupervisorState::*;
         for s in [Idle, Tracking, Hold, SafePosture, Fault] {
@@ -445,6 +506,8 @@ mod tests {
             obstacles_stamp_ns: None,
             state_ok: Some(true),
             state_stamp_ns: now_ns,
+            robot_fault: false,
+            recording_failed: false,
             arm_pose: arm,
             watchdog_fault: false,
         }
@@ -509,5 +572,113 @@ mod tests {
         assert_eq!(s.step(&facts(MS, None, &arm)).state, SupervisorState::Fault);
         assert_eq!(s.reset().map(|t| t.to), Some(SupervisorState::Idle));
         assert_eq!(s.step(&facts(2 * MS, None, &arm)).state, SupervisorState::Idle);
+    }
+
+    /// Engage: a release, then a press at the arm.
+    fn engaged(s: &mut Supervisor, arm: &Transform, t: u64) {
+        s.step(&facts(t, Some((t, false, false, arm)), arm));
+        assert_eq!(s.step(&facts(t + MS, Some((t + MS, true, false, arm)), arm)).state, SupervisorState::Tracking);
+    }
+
+    #[test]
+    fn sup07_input_resuming_with_the_deadman_held_does_not_re_engage() {
+        let arm = Transform::IDENTITY;
+        let cfg = SupervisorConfig { perception_required: false, ..Default::default() };
+        for gap_ns in [cfg.vr_hold_timeout_ns + 2 * MS, cfg.vr_safe_timeout_ns + 2 * MS] {
+            let mut s = supervisor();
+            engaged(&mut s, &arm, 0);
+            // The input stops (the deadman was held) ...
+            let t_gap = MS + gap_ns;
+            let d = s.step(&facts(t_gap, Some((MS, true, false, &arm)), &arm));
+            assert!(matches!(d.state, SupervisorState::Hold | SupervisorState::SafePosture), "{d:?}");
+            // ... and resumes with the deadman still held, the hand at the arm.
+            for k in 1..=200u64 {
+                let now = t_gap + k * MS;
+                let d = s.step(&facts(now, Some((now, true, false, &arm)), &arm));
+                assert_ne!(d.state, SupervisorState::Tracking, "gap {gap_ns} ns: re-engaged at {k} ms without a release");
+            }
+            // A release, then a press, engages.
+            let now = t_gap + 201 * MS;
+            s.step(&facts(now, Some((now, false, false, &arm)), &arm));
+            let d = s.step(&facts(now + MS, Some((now + MS, true, false, &arm)), &arm));
+            assert_eq!(d.transition.map(|t| t.reason), Some(Reason::Engaged), "gap {gap_ns} ns");
+        }
+    }
+
+    #[test]
+    fn sup07_a_release_seen_only_in_stale_input_does_not_arm() {
+        // Released in a sample that is already stale, then fresh input with
+        // the deadman held: the release was never seen live.
+        let arm = Transform::IDENTITY;
+        let cfg = SupervisorConfig { perception_required: false, ..Default::default() };
+        let mut s = supervisor();
+        engaged(&mut s, &arm, 0);
+        let late = 2 * MS + cfg.vr_hold_timeout_ns + MS;
+        assert_eq!(s.step(&facts(late, Some((2 * MS, false, false, &arm)), &arm)).state, SupervisorState::Hold);
+        let d = s.step(&facts(late + MS, Some((late + MS, true, false, &arm)), &arm));
+        assert_eq!(d.state, SupervisorState::Hold);
+    }
+
+    #[test]
+    fn sup07_stale_perception_asks_for_a_release_but_a_clutch_regrip_does_not() {
+        let arm = Transform::IDENTITY;
+        let cfg = SupervisorConfig::default();
+        let mut s = Supervisor::new(cfg).unwrap();
+        let f = |now: u64, deadman: bool, clutch: bool, obs: u64| {
+            let mut x = facts(now, Some((now, deadman, clutch, &arm)), &arm);
+            x.obstacles_stamp_ns = Some(obs);
+            x
+        };
+        s.step(&f(0, false, false, 0));
+        assert_eq!(s.step(&f(MS, true, false, MS)).state, SupervisorState::Tracking);
+        // Clutch open and closed again with the deadman held: follows again (re-gripping).
+        assert_eq!(s.step(&f(2 * MS, true, true, 2 * MS)).state, SupervisorState::Hold);
+        assert_eq!(s.step(&f(3 * MS, true, false, 3 * MS)).state, SupervisorState::Tracking);
+        // Perception goes stale: Hold; it comes back with the deadman held: still Hold.
+        let late = 3 * MS + cfg.obstacle_hold_timeout_ns + MS;
+        assert_eq!(s.step(&f(late, true, false, 3 * MS)).transition.map(|t| t.reason), Some(Reason::PerceptionStale));
+        assert_eq!(s.step(&f(late + MS, true, false, late + MS)).state, SupervisorState::Hold);
+        s.step(&f(late + 2 * MS, false, false, late + 2 * MS));
+        assert_eq!(s.step(&f(late + 3 * MS, true, false, late + 3 * MS)).state, SupervisorState::Tracking);
+    }
+
+    #[test]
+    fn sup06_a_robot_reporting_a_reflex_is_a_fault_at_once() {
+        let arm = Transform::IDENTITY;
+        for engaged_first in [false, true] {
+            let mut s = supervisor();
+            if engaged_first {
+                engaged(&mut s, &arm, 0);
+            }
+            let mut f = facts(5 * MS, Some((5 * MS, true, false, &arm)), &arm);
+            f.robot_fault = true;
+            let d = s.step(&f);
+            assert_eq!((d.state, d.stop), (SupervisorState::Fault, true));
+            assert_eq!(d.transition.map(|t| (t.reason, t.reason.requirement())), Some((Reason::RobotFault, "SUP-06")));
+        }
+        // Idle with a plant already in reflex: the operator cannot engage it.
+        let mut s = supervisor();
+        let mut f = facts(0, Some((0, false, false, &arm)), &arm);
+        f.robot_fault = true;
+        assert_eq!(s.step(&f).state, SupervisorState::Fault);
+        let mut f = facts(MS, Some((MS, true, false, &arm)), &arm);
+        f.robot_fault = true;
+        assert_eq!(s.step(&f).state, SupervisorState::Fault);
+    }
+
+    #[test]
+    fn sup10_a_failed_recording_holds_and_blocks_engaging() {
+        let arm = Transform::IDENTITY;
+        let mut s = supervisor();
+        engaged(&mut s, &arm, 0);
+        let mut f = facts(5 * MS, Some((5 * MS, true, false, &arm)), &arm);
+        f.recording_failed = true;
+        let d = s.step(&f);
+        assert_eq!(d.transition.map(|t| (t.to, t.reason.requirement())), Some((SupervisorState::Hold, "SUP-10")));
+        for k in 6..10u64 {
+            let mut f = facts(k * MS, Some((k * MS, k % 2 == 1, false, &arm)), &arm);
+            f.recording_failed = true;
+            assert_eq!(s.step(&f).state, SupervisorState::Hold, "engaged with the recording failed");
+        }
     }
 }

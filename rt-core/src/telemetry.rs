@@ -30,6 +30,8 @@ pub struct CycleRecord {
     pub obstacles_seq: u64,
     /// The watchdog flag the cycle saw.
     pub watchdog_fault: bool,
+    /// The failed-recording flag the cycle saw (SUP-10; set by the glue).
+    pub recording_failed: bool,
     /// The command sent.
     pub q_cmd: JointVector,
     /// The target the controller used: position (m) and quaternion `[x, y, z, w]`.
@@ -156,6 +158,7 @@ impl CycleRecord {
             robot: robot.copied(),
             obstacles_seq,
             watchdog_fault,
+            recording_failed: false,
             q_cmd: out.q_cmd,
             target: [p.x, p.y, p.z, q[0], q[1], q[2], q[3]],
             state: out.decision.state as u8,
@@ -185,6 +188,7 @@ impl CycleRecord {
         robot: None,
         obstacles_seq: 0,
         watchdog_fault: false,
+        recording_failed: false,
         q_cmd: [0.0; MAX_JOINTS],
         target: [0.0; 7],
         state: 0,

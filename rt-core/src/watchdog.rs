@@ -1,7 +1,11 @@
 //! A heartbeat watchdog (feature `std`, Linux only): a separate thread that
-//! checks a heartbeat counter every period and, when it has not advanced for
-//! more than `stall_periods` checks in a row, calls a stop action exactly once
-//! and latches a fault flag.
+//! wakes every period and judges the **elapsed monotonic time** since the
+//! watched loop's last heartbeat (its time stamp,
+//! [`crate::executor::ExecutorHandle::heartbeat_time`]); when that exceeds
+//! `stall_periods` periods it calls a stop action exactly once and latches
+//! a fault flag. Judging time, not its own wake-ups, means a stall of the
+//! whole process (the watchdog stalled too) is seen at the first check
+//! after it resumes.
 //!
 //! # Real-time contract
 //!
@@ -13,11 +17,14 @@
 //!   robot adapter to stop, or [`crate::executor::StopSignal::stop`]).
 //! * The fault flag is readable from any thread, wait-free.
 //! * Detection latency: the stop action fires between `stall_periods` and
-//!   `stall_periods + 2` watchdog periods after the last heartbeat (plus the
-//!   watchdog's own wake-up jitter). Counting starts when the watchdog starts,
-//!   so spawn it after the executor (whose first beat comes one period after
-//!   its set-up). Give the watchdog a higher SCHED_FIFO priority than the loop
-//!   it watches, or another core, so a runaway loop cannot starve it.
+//!   `stall_periods + 1` watchdog periods after the last heartbeat (plus the
+//!   watchdog's own wake-up jitter). Before the first heartbeat, time counts
+//!   from the watchdog's start, so spawn it after the executor (whose first
+//!   beat comes one period after its set-up). Give the watchdog a higher
+//!   SCHED_FIFO priority than the loop it watches, or another core, so a
+//!   runaway loop cannot starve it. A stall of the whole process cannot be
+//!   caught while it lasts (nothing runs); the loop itself should also check
+//!   its own gap between cycles when it resumes (the runtime's cycle does).
 
 use crate::executor::{monotonic_ns, sleep_until_ns};
 use crate::rt_setup::{self, RtError, RtSettings};
@@ -32,7 +39,8 @@ use std::thread::JoinHandle;
 pub struct WatchdogConfig {
     /// Time between checks, ns (default 1 ms; at least 10 us).
     pub period_ns: u64,
-    /// Checks in a row without progress that are tolerated; one more is a
+    /// The longest time without a heartbeat that is tolerated, in periods:
+    /// more than `stall_periods * period_ns` since the last heartbeat is a
     /// stall (default 10).
     pub stall_periods: u32,
     /// Real-time settings of the watchdog thread (default: none). Give it a
@@ -73,11 +81,13 @@ impl std::error::Error for WatchdogError {}
 pub struct Watchdog;
 
 impl Watchdog {
-    /// Start watching `heartbeat`. `on_stall` is called once, on the watchdog
-    /// thread, at the first stall; the thread then latches the fault and
-    /// exits. **Not real-time.**
+    /// Start watching `heartbeat_ns`: the [`monotonic_ns`] time of the
+    /// watched loop's last heartbeat (0: none yet), e.g.
+    /// [`crate::executor::ExecutorHandle::heartbeat_time`]. `on_stall` is
+    /// called once, on the watchdog thread, at the first stall, after the
+    /// fault is latched; the thread then exits. **Not real-time.**
     pub fn spawn<F: FnMut() + Send + 'static>(
-        heartbeat: Arc<AtomicU64>,
+        heartbeat_ns: Arc<AtomicU64>,
         config: &WatchdogConfig,
         on_stall: F,
     ) -> Result<WatchdogHandle, WatchdogError> {
@@ -101,7 +111,7 @@ impl Watchdog {
                 let _ = tx.send(r);
                 drop(tx);
                 if ok {
-                    watch(&heartbeat, period, stall_periods, &f2, &s2, &mut *action);
+                    watch(&heartbeat_ns, period, stall_periods, &f2, &s2, &mut *action);
                 }
             })
             .map_err(WatchdogError::Spawn)?;
@@ -121,16 +131,16 @@ impl Watchdog {
 
 /// The loop: no allocation, no lock.
 fn watch(
-    heartbeat: &AtomicU64,
+    heartbeat_ns: &AtomicU64,
     period: u64,
     stall_periods: u32,
     fault: &AtomicBool,
     stop: &AtomicBool,
     action: &mut dyn FnMut(),
 ) {
-    let mut last = heartbeat.load(Ordering::Acquire);
-    let mut still = 0u32;
-    let mut next = monotonic_ns() + period;
+    let start = monotonic_ns();
+    let bound = period.saturating_mul(stall_periods as u64);
+    let mut next = start + period;
     while !stop.load(Ordering::Acquire) {
         sleep_until_ns(next);
         next += period;
@@ -139,14 +149,9 @@ fn watch(
             // The watchdog itself was late: skip to the next future deadline.
             next += (now - next) / period * period + period;
         }
-        let hb = heartbeat.load(Ordering::Acquire);
-        if hb != last {
-            last = hb;
-            still = 0;
-            continue;
-        }
-        still += 1;
-        if still > stall_periods {
+        // Elapsed time since the last beat (or since the start, before one).
+        let beat = heartbeat_ns.load(Ordering::Acquire).max(start);
+        if now.saturating_sub(beat) > bound {
             fault.store(true, Ordering::Release);
             action();
             return;

@@ -171,6 +171,10 @@ impl teleop_runtime::TelemetrySink for LiveSink {
     fn start(&mut self, _q_start: &JointVector) -> Result<(), String> {
         Ok(())
     }
+    /// A view: the session runs without it.
+    fn required(&self) -> bool {
+        false
+    }
     fn obstacles(&mut self, buffer: &ObstacleBuffer) -> Result<(), String> {
         self.0.update_obstacles(buffer);
         Ok(())

@@ -47,22 +47,7 @@ fn state_name(s: u8) -> &'static str {
 }
 
 fn reason_name(r: u8) -> &'static str {
-    use Reason::*;
-    [
-        Engaged,
-        DeadmanReleased,
-        ClutchOpen,
-        InputTimeout,
-        InputLost,
-        PerceptionStale,
-        StateMissing,
-        StateInconsistent,
-        Watchdog,
-        Reset,
-    ]
-    .get(r as usize)
-    .map(|r| r.name())
-    .unwrap_or("Unknown")
+    Reason::from_code(r).map_or("Unknown", Reason::name)
 }
 
 fn status_name(s: Option<SolveStatus>) -> Value {
@@ -194,17 +179,33 @@ fn jv(v: &Value) -> Option<JointVector> {
 
 /// Robot state as JSON.
 pub fn state_json(s: &RobotState) -> Value {
-    json!({"stamp_ns": s.stamp_ns, "q_rad": s.q, "qd_rad_s": s.qd, "gripper_width_m": s.gripper_width_m})
+    json!({"stamp_ns": s.stamp_ns, "q_rad": s.q, "qd_rad_s": s.qd, "gripper_width_m": s.gripper_width_m,
+        "command_seq": s.command_seq, "fault_code": s.fault_code})
 }
 
+/// Format 3 added `command_seq` and `fault_code`; older recordings have
+/// neither (their states answered the newest command and carried no fault).
 fn state_from(v: &Value) -> Option<RobotState> {
     Some(RobotState {
         stamp_ns: v.get("stamp_ns")?.as_u64()?,
         q: jv(v.get("q_rad")?)?,
         qd: jv(v.get("qd_rad_s")?)?,
         gripper_width_m: v.get("gripper_width_m")?.as_f64()?,
+        command_seq: match v.get("command_seq") {
+            None => LEGACY_COMMAND_SEQ,
+            Some(x) => x.as_u64()?,
+        },
+        fault_code: match v.get("fault_code") {
+            None => 0,
+            Some(x) => u32::try_from(x.as_u64()?).ok()?,
+        },
     })
 }
+
+/// The `command_seq` of a state read from a recording of format 1 or 2
+/// (which judged every state against the newest command): replay then
+/// judges it that way too.
+pub const LEGACY_COMMAND_SEQ: u64 = rt_core::control_core::COMMAND_SEQ_UNKNOWN;
 
 /// A batched-IK request as JSON.
 pub fn request_json(r: &IkRequest) -> Value {
@@ -256,7 +257,7 @@ pub fn cycle_json(r: &CycleRecord) -> Value {
         "cycle": r.cycle, "now_ns": r.now_ns,
         "operator": r.operator.as_ref().map(operator_json),
         "robot": r.robot.as_ref().map(state_json),
-        "obstacles_seq": r.obstacles_seq, "watchdog_fault": r.watchdog_fault,
+        "obstacles_seq": r.obstacles_seq, "watchdog_fault": r.watchdog_fault, "recording_failed": r.recording_failed,
         "q_cmd": r.q_cmd, "target": r.target,
         "state": state_name(r.state),
         "state_code": r.state,
@@ -292,6 +293,10 @@ pub fn cycle_from(v: &Value) -> Option<CycleRecord> {
         },
         obstacles_seq: v.get("obstacles_seq")?.as_u64()?,
         watchdog_fault: v.get("watchdog_fault")?.as_bool()?,
+        recording_failed: match v.get("recording_failed") {
+            None => false,
+            Some(x) => x.as_bool()?,
+        },
         q_cmd: jv(v.get("q_cmd")?)?,
         target,
         state: v.get("state_code")?.as_u64()? as u8,
@@ -602,8 +607,11 @@ pub struct ReplayInputs {
 
 /// The recording's format version in `/meta` (`recording_format`; absent: 1).
 /// 2: each box in `/obstacles/raw` also carries its exact rotation matrix
-/// (`rot_row_major`), so a rotated box replays bit for bit.
-pub const RECORDING_FORMAT: u32 = 2;
+/// (`rot_row_major`), so a rotated box replays bit for bit. 3: each robot
+/// state carries `command_seq` (the command it answers, which SUP-06 judges
+/// it against) and `fault_code` (the robot's reflex), and each cycle the
+/// `recording_failed` flag it saw (SUP-10).
+pub const RECORDING_FORMAT: u32 = 3;
 
 /// The key of a box's exact rotation in `/obstacles/raw` (format 2).
 const ROT_KEY: &str = "rot_row_major";
@@ -730,6 +738,7 @@ pub fn replay(bytes: &[u8]) -> Result<ReplayResult, String> {
             robot: r.robot.as_ref(),
             obstacles,
             watchdog_fault: r.watchdog_fault,
+            recording_failed: r.recording_failed,
             // The recorded suggestion: replay needs no GPU.
             suggestion: r.suggestion.as_ref(),
         };

@@ -18,8 +18,11 @@ use rt_core::executor::monotonic_ns;
 use rt_core::model::{JointVector, RobotModel};
 use std::net::SocketAddr;
 use std::time::Duration;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use teleop_runtime::ports::RobotStop;
 use teleop_runtime::{RobotInterface, RobotReport, SessionError};
-use udp_link::{to_robot_state, UdpRobotLink};
+use udp_link::{to_robot_state, UdpRobotLink, UdpStopper};
 
 /// Where the robot is.
 #[derive(Clone, Debug)]
@@ -47,13 +50,25 @@ impl PlantLink {
 pub struct SimRobot {
     plant: Box<SimPlant>,
     q0: JointVector,
-    last_cmd: Option<JointVector>,
+    last_cmd: Option<(u64, JointVector)>,
+    /// The number of the last command the plant applied (0: none).
+    applied: u64,
+    /// Set by the watchdog's [`RobotStop`]; the plant stops at its next step.
+    stop: Arc<AtomicBool>,
 }
 
 impl SimRobot {
     /// A plant at rest at `q0`. Not real-time.
     pub fn new(model: &RobotModel, cfg: PlantConfig, q0: &JointVector) -> Self {
-        Self { plant: Box::new(SimPlant::new(model, cfg, q0)), q0: *q0, last_cmd: None }
+        Self { plant: Box::new(SimPlant::new(model, cfg, q0)), q0: *q0, last_cmd: None, applied: 0, stop: Arc::default() }
+    }
+}
+
+struct SimStop(Arc<AtomicBool>);
+
+impl RobotStop for SimStop {
+    fn stop(&self) {
+        self.0.store(true, Ordering::SeqCst);
     }
 }
 
@@ -63,13 +78,24 @@ impl RobotInterface for SimRobot {
     }
     /// Steps the plant with the last command. Real-time: O(dof), no allocation.
     fn read(&mut self, now_ns: u64) -> Option<RobotState> {
-        let mut s = self.plant.step(self.last_cmd.as_ref());
+        if self.stop.load(Ordering::Relaxed) {
+            self.plant.stop();
+        }
+        let applied_before = self.plant.received();
+        let mut s = self.plant.step(self.last_cmd.as_ref().map(|(_, q)| q));
         s.stamp_ns = now_ns;
+        // The plant answers the command it applied (none after a reflex).
+        if let Some((seq, _)) = self.last_cmd {
+            if self.plant.received() > applied_before {
+                self.applied = seq;
+            }
+        }
+        s.command_seq = self.applied;
         Some(s)
     }
     /// Real-time: stores the command for the next step.
-    fn write(&mut self, _now_ns: u64, q_cmd: &JointVector, gripper_closed: bool) {
-        self.last_cmd = Some(*q_cmd);
+    fn write(&mut self, _now_ns: u64, command_seq: u64, q_cmd: &JointVector, gripper_closed: bool) {
+        self.last_cmd = Some((command_seq, *q_cmd));
         self.plant.set_gripper(gripper_closed);
     }
     fn report(&self) -> RobotReport {
@@ -79,6 +105,9 @@ impl RobotInterface for SimRobot {
             reflex: udp_link::reflex_code(self.plant.reflex()),
             link: None,
         }
+    }
+    fn stop_handle(&self) -> Box<dyn RobotStop> {
+        Box::new(SimStop(self.stop.clone()))
     }
 }
 
@@ -90,6 +119,10 @@ pub struct UdpRobot {
     last: Option<RobotState>,
     /// The counters of the newest state packet (the link's own are added at the end).
     reported: RobotReport,
+    /// Wire numbers up to this one were the hand-shake's (all at the start
+    /// position); the core's command `n` goes out as `seq_base + n`.
+    seq_base: u64,
+    stopper: Arc<UdpStopper>,
 }
 
 impl UdpRobot {
@@ -106,7 +139,17 @@ impl UdpRobot {
             first = link.poll();
         }
         let p = first.ok_or_else(|| format!("plant {addr}: no state within 3 s"))?;
-        Ok(Self { link, dof, q_start: p.q_rad, last: None, reported: RobotReport::default() })
+        let stopper = Arc::new(link.stopper().map_err(|e| format!("plant {addr}: the watchdog's socket: {e}"))?);
+        let seq_base = link.next_seq() - 1;
+        Ok(Self { link, dof, q_start: p.q_rad, last: None, reported: RobotReport::default(), seq_base, stopper })
+    }
+}
+
+struct UdpStop(Arc<UdpStopper>);
+
+impl RobotStop for UdpStop {
+    fn stop(&self) {
+        self.0.stop();
     }
 }
 
@@ -117,17 +160,22 @@ impl RobotInterface for UdpRobot {
     /// The newest state packet, else the last one. Real-time: non-blocking receive.
     fn read(&mut self, now_ns: u64) -> Option<RobotState> {
         if let Some(p) = self.link.poll() {
-            self.last = Some(to_robot_state(&p, now_ns));
+            // A hand-shake number answers the start position (the core's 0).
+            let answered = p.seq.saturating_sub(self.seq_base);
+            self.last = Some(to_robot_state(&p, now_ns, answered));
             self.reported =
                 RobotReport { received: p.received_total, missed: p.missed_total, reflex: p.reflex, link: None };
         }
         self.last
     }
     /// Real-time: one non-blocking send.
-    fn write(&mut self, now_ns: u64, q_cmd: &JointVector, gripper_closed: bool) {
-        self.link.send(now_ns, self.dof, q_cmd, gripper_closed);
+    fn write(&mut self, now_ns: u64, command_seq: u64, q_cmd: &JointVector, gripper_closed: bool) {
+        self.link.send_numbered(self.seq_base + command_seq, now_ns, self.dof, q_cmd, gripper_closed);
     }
     fn report(&self) -> RobotReport {
         RobotReport { link: Some(self.link.stats()), ..self.reported }
+    }
+    fn stop_handle(&self) -> Box<dyn RobotStop> {
+        Box::new(UdpStop(self.stopper.clone()))
     }
 }

@@ -90,6 +90,26 @@ pub enum Reflex {
     },
     /// 20 consecutive commands missing (`communication_constraints_violation`).
     CommunicationConstraints,
+    /// The controller's watchdog stopped the robot (SUP-08): it brakes and
+    /// follows no further command.
+    Stopped,
+}
+
+impl Reflex {
+    /// The reflex's code on the wire and in [`RobotState::fault_code`]
+    /// (never 0, which means none).
+    pub const fn code(self) -> u8 {
+        match self {
+            Self::StartPoseInvalid { .. } => 1,
+            Self::PositionLimit { .. } => 2,
+            Self::VelocityLimit { .. } => 3,
+            Self::AccelerationLimit { .. } => 4,
+            Self::JerkLimit { .. } => 5,
+            Self::NonFinite { .. } => 6,
+            Self::CommunicationConstraints => 7,
+            Self::Stopped => 8,
+        }
+    }
 }
 
 impl std::fmt::Display for Reflex {
@@ -112,6 +132,7 @@ impl std::fmt::Display for Reflex {
             }
             Self::NonFinite { joint } => write!(f, "non-finite command on joint {}", joint + 1),
             Self::CommunicationConstraints => write!(f, "communication_constraints_violation: 20 commands missed"),
+            Self::Stopped => write!(f, "stopped: the controller's watchdog stopped the robot (SUP-08)"),
         }
     }
 }
@@ -180,6 +201,12 @@ impl SimPlant {
     /// The reflex that stopped the plant, if any.
     pub fn reflex(&self) -> Option<Reflex> {
         self.reflex
+    }
+
+    /// Stop (the watchdog's request, SUP-08): the plant brakes and follows
+    /// no further command, as after a reflex. Keeps an earlier reflex.
+    pub fn stop(&mut self) {
+        self.reflex.get_or_insert(Reflex::Stopped);
     }
 
     /// Commands missed so far.
@@ -331,7 +358,15 @@ impl SimPlant {
                 *m += u * self.cfg.noise_rad;
             }
         }
-        RobotState { stamp_ns: self.time_ns, q: measured, qd: self.qd, gripper_width_m: self.gripper_width_m }
+        RobotState {
+            stamp_ns: self.time_ns,
+            q: measured,
+            qd: self.qd,
+            gripper_width_m: self.gripper_width_m,
+            // The link that carries the commands knows their numbers.
+            command_seq: 0,
+            fault_code: self.reflex.map_or(0, |r| r.code() as u32),
+        }
     }
 }
 

@@ -2,8 +2,9 @@
 //! packets, documented in `docs/message-formats.md`.
 //!
 //! * Command (controller -> plant), 96 bytes: magic `TPC1`, `seq: u64`,
-//!   `stamp_ns: u64`, `dof: u8`, `gripper: u8`, 2 pad bytes, `q_rad: [f64; 8]`,
-//!   4 pad bytes.
+//!   `stamp_ns: u64`, `dof: u8`, `gripper: u8`, `stop: u8` (1: the
+//!   watchdog's stop, SUP-08: the plant brakes and follows no further
+//!   command), 1 pad byte, `q_rad: [f64; 8]`, 4 pad bytes.
 //! * State (plant -> controller), 176 bytes: magic `TPS1`, `seq: u64` (the
 //!   last command applied), `stamp_ns: u64`, `dof: u8`, `reflex: u8` (0 none),
 //!   2 pad bytes, `q_rad: [f64; 8]`, `qd_rad_s: [f64; 8]`,
@@ -37,6 +38,8 @@ pub struct CommandPacket {
     pub dof: u8,
     /// Gripper closed.
     pub gripper: bool,
+    /// The watchdog's stop (SUP-08): brake, follow nothing more.
+    pub stop: bool,
     /// Positions.
     pub q_rad: JointVector,
 }
@@ -94,13 +97,14 @@ impl CommandPacket {
         b[12..20].copy_from_slice(&self.stamp_ns.to_le_bytes());
         b[20] = self.dof;
         b[21] = self.gripper as u8;
+        b[22] = self.stop as u8;
         put_f64s(&mut b, 24, &self.q_rad);
         b
     }
 
     /// Decode and validate; `None` for anything malformed.
     pub fn decode(b: &[u8]) -> Option<Self> {
-        if b.len() != COMMAND_LEN || &b[0..4] != CMD_MAGIC || b[20] as usize > MAX_JOINTS || b[21] > 1 {
+        if b.len() != COMMAND_LEN || &b[0..4] != CMD_MAGIC || b[20] as usize > MAX_JOINTS || b[21] > 1 || b[22] > 1 {
             return None;
         }
         Some(Self {
@@ -108,6 +112,7 @@ impl CommandPacket {
             stamp_ns: get_u64(b, 12),
             dof: b[20],
             gripper: b[21] == 1,
+            stop: b[22] == 1,
             q_rad: get_f64s(b, 24)?,
         })
     }
@@ -153,19 +158,9 @@ impl StatePacket {
     }
 }
 
-/// Reflex codes on the wire.
+/// Reflex codes on the wire (0: none; [`crate::plant::Reflex::code`]).
 pub fn reflex_code(r: Option<crate::plant::Reflex>) -> u8 {
-    use crate::plant::Reflex::*;
-    match r {
-        None => 0,
-        Some(StartPoseInvalid { .. }) => 1,
-        Some(PositionLimit { .. }) => 2,
-        Some(VelocityLimit { .. }) => 3,
-        Some(AccelerationLimit { .. }) => 4,
-        Some(JerkLimit { .. }) => 5,
-        Some(NonFinite { .. }) => 6,
-        Some(CommunicationConstraints) => 7,
-    }
+    r.map_or(0, |r| r.code())
 }
 
 pub use teleop_runtime::LinkStats;
@@ -189,15 +184,34 @@ impl UdpRobotLink {
         Ok(Self { sock, stats: LinkStats::default(), last_seq_seen: 0, next_seq: 1 })
     }
 
-    /// Send one command; never blocks (a full socket buffer drops the packet).
+    /// Send one command numbered after the last; never blocks (a full
+    /// socket buffer drops the packet). Returns its sequence number.
     pub fn send(&mut self, stamp_ns: u64, dof: usize, q: &JointVector, gripper: bool) -> u64 {
         let seq = self.next_seq;
-        self.next_seq += 1;
-        let p = CommandPacket { seq, stamp_ns, dof: dof as u8, gripper, q_rad: *q };
+        self.send_numbered(seq, stamp_ns, dof, q, gripper);
+        seq
+    }
+
+    /// Send one command with the sequence number `seq` (the numbers must
+    /// increase: the plant drops any not above the last it applied); never
+    /// blocks.
+    pub fn send_numbered(&mut self, seq: u64, stamp_ns: u64, dof: usize, q: &JointVector, gripper: bool) {
+        self.next_seq = self.next_seq.max(seq.saturating_add(1));
+        let p = CommandPacket { seq, stamp_ns, dof: dof as u8, gripper, stop: false, q_rad: *q };
         if self.sock.send(&p.encode()).is_ok() {
             self.stats.sent += 1;
         }
-        seq
+    }
+
+    /// The number the next [`send`](Self::send) will use.
+    pub fn next_seq(&self) -> u64 {
+        self.next_seq
+    }
+
+    /// A stopper with its own handle on the socket (for the watchdog
+    /// thread). Not real-time.
+    pub fn stopper(&self) -> io::Result<UdpStopper> {
+        Ok(UdpStopper { sock: self.sock.try_clone()? })
     }
 
     /// Drain the socket; the newest valid state, if any arrived. Never blocks.
@@ -228,17 +242,46 @@ impl UdpRobotLink {
     }
 }
 
-/// A state packet as the core's robot state, stamped with the local receive time.
-pub fn to_robot_state(p: &StatePacket, local_stamp_ns: u64) -> RobotState {
-    RobotState { stamp_ns: local_stamp_ns, q: p.q_rad, qd: p.qd_rad_s, gripper_width_m: p.gripper_width_m }
+/// Sends the watchdog's stop packet on its own clone of the controller's
+/// socket (so it works while the control thread is hung).
+pub struct UdpStopper {
+    sock: UdpSocket,
+}
+
+impl UdpStopper {
+    /// Send one stop packet; never blocks. Bounded.
+    pub fn stop(&self) {
+        let p = CommandPacket { seq: 0, stamp_ns: 0, dof: 0, gripper: false, stop: true, q_rad: [0.0; MAX_JOINTS] };
+        let _ = self.sock.send(&p.encode());
+    }
+}
+
+/// A state packet as the core's robot state, stamped with the local receive
+/// time; `command_seq` is the core's number of the command it answers and
+/// its reflex code becomes the fault code.
+pub fn to_robot_state(p: &StatePacket, local_stamp_ns: u64, command_seq: u64) -> RobotState {
+    RobotState {
+        stamp_ns: local_stamp_ns,
+        q: p.q_rad,
+        qd: p.qd_rad_s,
+        gripper_width_m: p.gripper_width_m,
+        command_seq,
+        fault_code: p.reflex as u32,
+    }
 }
 
 /// The plant's end: a socket that answers each period with the state.
+///
+/// It follows one controller: the sender of the first valid command becomes
+/// its peer for the plant's life, and valid packets from any other address
+/// are dropped and counted (`foreign`), so another local process cannot
+/// drive the arm (or stop it) by guessing the port.
 pub struct UdpPlantServer {
     sock: UdpSocket,
     peer: Option<SocketAddr>,
     stats: LinkStats,
     last_seq: u64,
+    stop_requested: bool,
 }
 
 impl UdpPlantServer {
@@ -246,7 +289,40 @@ impl UdpPlantServer {
     pub fn bind(addr: SocketAddr) -> io::Result<Self> {
         let sock = UdpSocket::bind(addr)?;
         sock.set_nonblocking(true)?;
-        Ok(Self { sock, peer: None, stats: LinkStats::default(), last_seq: 0 })
+        Ok(Self { sock, peer: None, stats: LinkStats::default(), last_seq: 0, stop_requested: false })
+    }
+
+    /// Whether the peer's watchdog sent a stop (latched).
+    pub fn stop_requested(&self) -> bool {
+        self.stop_requested
+    }
+
+    /// The controller this plant follows, once one has spoken.
+    pub fn peer(&self) -> Option<SocketAddr> {
+        self.peer
+    }
+
+    /// Judge one valid packet from `from`: `true` if it is the peer's (the
+    /// first sender becomes the peer); a stop is latched, not returned.
+    fn accept(&mut self, c: &CommandPacket, from: SocketAddr) -> bool {
+        match self.peer {
+            Some(p) if p != from => {
+                self.stats.foreign += 1;
+                return false;
+            }
+            None if c.stop => {
+                // A stop from nobody we follow.
+                self.stats.foreign += 1;
+                return false;
+            }
+            None => self.peer = Some(from),
+            Some(_) => {}
+        }
+        if c.stop {
+            self.stop_requested = true;
+            return false;
+        }
+        true
     }
 
     /// The bound address.
@@ -261,9 +337,9 @@ impl UdpPlantServer {
         loop {
             match self.sock.recv_from(&mut buf) {
                 Ok((n, from)) => match CommandPacket::decode(&buf[..n]) {
+                    Some(c) if !self.accept(&c, from) => {}
                     Some(c) if c.seq > self.last_seq => {
                         self.last_seq = c.seq;
-                        self.peer = Some(from);
                         self.stats.received += 1;
                         newest = Some(c);
                     }
@@ -285,8 +361,8 @@ impl UdpPlantServer {
         loop {
             match self.sock.recv_from(&mut buf) {
                 Ok((n, from)) => match CommandPacket::decode(&buf[..n]) {
+                    Some(c) if !self.accept(&c, from) => {}
                     Some(c) if c.seq > self.last_seq => {
-                        self.peer = Some(from);
                         self.stats.received += 1;
                         out.push(c);
                     }
@@ -337,6 +413,7 @@ mod tests {
             stamp_ns: 99,
             dof: 7,
             gripper: true,
+            stop: false,
             q_rad: [0.1, -0.2, 0.3, -2.0, 0.0, 1.5, 0.7, 0.0],
         };
         assert_eq!(CommandPacket::decode(&c.encode()), Some(c));
@@ -363,6 +440,50 @@ mod tests {
         dof[20] = 9;
         assert_eq!(CommandPacket::decode(&dof), None);
         assert_eq!(StatePacket::decode(b"garbage"), None);
+        let stop = CommandPacket { stop: true, ..c };
+        assert_eq!(CommandPacket::decode(&stop.encode()), Some(stop));
+        let mut flag = c.encode();
+        flag[22] = 2;
+        assert_eq!(CommandPacket::decode(&flag), None);
+    }
+
+    fn poll_for(server: &mut UdpPlantServer) -> Option<CommandPacket> {
+        for _ in 0..200 {
+            if let Some(c) = server.poll() {
+                return Some(c);
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        None
+    }
+
+    #[test]
+    fn the_plant_follows_only_its_controller_and_its_watchdog_stop() {
+        let mut server = UdpPlantServer::bind("127.0.0.1:0".parse().unwrap()).unwrap();
+        let addr = server.local_addr().unwrap();
+        let mut link = UdpRobotLink::connect(addr).unwrap();
+        link.send(1, 7, &[0.5; MAX_JOINTS], false);
+        assert!(poll_for(&mut server).is_some());
+        let controller = server.peer().unwrap();
+        // Another local process sends a valid command with a higher number, and a stop.
+        let mut intruder = UdpRobotLink::connect(addr).unwrap();
+        intruder.send_numbered(1000, 2, 7, &[0.9; MAX_JOINTS], false);
+        intruder.stopper().unwrap().stop();
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        assert_eq!(server.poll(), None, "a stranger's command was followed");
+        assert_eq!(server.stats().foreign, 2);
+        assert!(!server.stop_requested(), "a stranger stopped the plant");
+        assert_eq!(server.peer(), Some(controller));
+        // The controller's own stopper (a clone of its socket) is obeyed.
+        link.stopper().unwrap().stop();
+        for _ in 0..200 {
+            server.poll();
+            if server.stop_requested() {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        assert!(server.stop_requested());
     }
 
     #[test]

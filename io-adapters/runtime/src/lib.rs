@@ -22,6 +22,6 @@ pub mod timing;
 pub use error::SessionError;
 pub use ports::{
     AttachOperator, LinkStats, ObstacleScript, OperatorCommand, OperatorScript, OperatorSource, ReseedWorker,
-    ReseedWorkerReport, RobotInterface, RobotReport, TelemetrySink,
+    ReseedWorkerReport, RobotInterface, RobotReport, RobotStop, TelemetrySink,
 };
 pub use session::{run_session, ReseedCounts, SessionConfig, SessionReport, TransitionAt};

@@ -29,6 +29,9 @@ pub struct LinkStats {
     pub malformed: u64,
     /// Valid but stale (out-of-order) packets dropped.
     pub stale: u64,
+    /// Valid packets from a sender other than the link's peer, dropped
+    /// (a plant follows only the controller it first heard from).
+    pub foreign: u64,
 }
 
 /// What the robot reported by the end of a session.
@@ -58,11 +61,24 @@ pub trait RobotInterface: Send {
     /// The newest robot state at cycle time `now_ns`, or `None` when none has
     /// arrived yet. **Real-time**: non-blocking, no allocation.
     fn read(&mut self, now_ns: u64) -> Option<RobotState>;
-    /// Send this cycle's joint command and gripper request. **Real-time**:
-    /// non-blocking, no allocation.
-    fn write(&mut self, now_ns: u64, q_cmd: &JointVector, gripper_closed: bool);
+    /// Send this cycle's joint command (the core's `command_seq`, which the
+    /// robot's states report back as [`RobotState::command_seq`]) and
+    /// gripper request. **Real-time**: non-blocking, no allocation.
+    fn write(&mut self, now_ns: u64, command_seq: u64, q_cmd: &JointVector, gripper_closed: bool);
     /// What the robot reported. Not real-time (tear-down).
     fn report(&self) -> RobotReport;
+    /// A handle of its own on the link that stops the robot from another
+    /// thread (SUP-08: the watchdog's). Not real-time (set-up).
+    fn stop_handle(&self) -> Box<dyn RobotStop>;
+}
+
+/// Stops the robot without the control thread: the watchdog holds one
+/// (SUP-08), with its own handle on the socket or plant, so a hung or
+/// stalled control loop cannot keep the robot moving.
+pub trait RobotStop: Send {
+    /// Ask the robot to stop (brake and latch: it follows no further
+    /// command). Bounded and non-blocking; may be called more than once.
+    fn stop(&self);
 }
 
 /// One operator sample from a script: the target pose and the three buttons.
@@ -108,9 +124,17 @@ pub trait AttachOperator: Send + Sync {
 /// thread in cycle order. Not real-time: it may block and allocate, and the
 /// core never waits for it (the queue counts what it drops).
 pub trait TelemetrySink: Send {
-    /// Called once, on the telemetry thread, before the first record, with
-    /// the configuration the session starts from.
+    /// Called once, before the control loop starts (on the thread that
+    /// starts the session, so a sink that cannot start, e.g. an unwritable
+    /// recording path, is a start-up error), with the configuration the
+    /// session starts from.
     fn start(&mut self, q_start: &JointVector) -> Result<(), String>;
+    /// Whether the session may not run without it (SUP-10): a required sink
+    /// that fails during the run holds the arm for the rest of the session.
+    /// The recording is required; a live view is not.
+    fn required(&self) -> bool {
+        true
+    }
     /// Each obstacle buffer published to the core, before any cycle that can see it.
     fn obstacles(&mut self, buffer: &ObstacleBuffer) -> Result<(), String>;
     /// Each cycle's record, in order.

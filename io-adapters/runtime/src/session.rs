@@ -22,7 +22,7 @@
 use crate::error::SessionError;
 use crate::ports::{
     ObstacleScript, OperatorScript, OperatorSource, ReseedWorker, ReseedWorkerReport, RobotInterface, RobotReport,
-    TelemetrySink,
+    RobotStop, TelemetrySink,
 };
 use crate::timing::MonotonicClock;
 use rt_core::control_core::{ControlCore, CoreConfig, CycleInput, OperatorSample, RobotState};
@@ -55,7 +55,11 @@ pub struct SessionConfig {
     pub rt: RtSettings,
     /// Period, ns.
     pub period_ns: u64,
-    /// Watchdog: checks without a heartbeat before it trips.
+    /// SUP-08: the longest time without a cycle, in periods. More than this
+    /// since the last cycle and the watchdog thread stops the robot through
+    /// its own handle on the link and latches Fault; a loop that resumes
+    /// after a longer gap (the whole process was stalled) latches Fault
+    /// itself in its first cycle back.
     pub watchdog_stall_periods: u32,
     /// Operator script rate, Hz (a live link publishes at its own rate).
     pub operator_hz: f64,
@@ -68,6 +72,10 @@ pub struct SessionConfig {
     pub telemetry: Vec<Box<dyn TelemetrySink>>,
     /// The re-seeding worker (batched IK off the deadline path); `None`: off.
     pub reseed: Option<Box<dyn ReseedWorker>>,
+    /// Keep every command in [`SessionReport::commands`] (for tests and
+    /// short runs that check them afterwards). Off by default: a service
+    /// that runs for days keeps only bounded statistics.
+    pub keep_commands: bool,
 }
 
 impl SessionConfig {
@@ -89,9 +97,15 @@ impl SessionConfig {
             stop: None,
             telemetry: Vec::new(),
             reseed: None,
+            keep_commands: false,
         }
     }
 }
+
+/// Transitions kept in [`SessionReport::transitions`]; later ones are only
+/// counted ([`SessionReport::transitions_total`]), so a session that runs
+/// for days with an operator who engages and releases all day stays bounded.
+pub const MAX_TRANSITIONS_KEPT: usize = 10_000;
 
 /// The one control period: the core's shaper and solver are discretised
 /// with it, so each must equal the executor's `period_ns`. Errors name both.
@@ -149,18 +163,26 @@ pub struct SessionReport {
     pub mcap_messages: u64,
     /// Cycles per supervisor state (Idle, Tracking, Hold, SafePosture, Fault).
     pub cycles_per_state: [u64; 5],
-    /// Every supervisor transition.
+    /// The supervisor's transitions, the first [`MAX_TRANSITIONS_KEPT`].
     pub transitions: Vec<TransitionAt>,
+    /// Every transition, counted.
+    pub transitions_total: u64,
     /// Smallest solver clearance seen (m).
     pub min_clearance_m: f64,
     /// What the robot reported (its link's counters, commands received and missed, reflex).
     pub robot: RobotReport,
     /// Whether the watchdog tripped.
     pub watchdog_tripped: bool,
-    /// Commands sent, for limit checks (first `dof` values each).
+    /// Commands sent, for limit checks (first `dof` values each); only with
+    /// [`SessionConfig::keep_commands`].
     pub commands: Vec<Vec<f64>>,
-    /// The cycle time of each command, nanoseconds (monotonic).
+    /// The cycle time of each command, nanoseconds (monotonic); only with
+    /// [`SessionConfig::keep_commands`].
     pub command_stamps_ns: Vec<u64>,
+    /// The real-time settings the control thread asked for and obtained.
+    pub rt: Option<rt_core::rt_setup::RtReport>,
+    /// The longest gap between two cycles, nanoseconds.
+    pub max_cycle_gap_ns: u64,
     /// The first error of a telemetry sink, if any.
     pub recorder_error: Option<String>,
     /// Re-seeding, as the core saw it: requests, suggestions, accepted and ignored (from the records).
@@ -237,11 +259,28 @@ pub struct RtCycle {
     prev_cmd: JointVector,
     over: Arc<AtomicBool>,
     reseed: Option<ReseedEnds>,
+    /// SUP-08 from inside: the longest gap between two cycles.
+    stall_bound_ns: u64,
+    last_woke_ns: u64,
+    max_gap_ns: u64,
+    /// SUP-10: a required sink failed (set by the telemetry thread).
+    recording_failed: Arc<AtomicBool>,
 }
 
 impl rt_core::executor::Cycle for RtCycle {
     fn cycle(&mut self, info: &CycleInfo) -> bool {
         let now = info.woke_ns;
+        // SUP-08: a loop that resumes after a gap longer than the bound (the
+        // whole process was stalled, so its watchdog could not run either)
+        // latches the fault itself, before anything is sent.
+        if self.last_woke_ns != 0 {
+            let gap = now.saturating_sub(self.last_woke_ns);
+            self.max_gap_ns = self.max_gap_ns.max(gap);
+            if gap > self.stall_bound_ns && !self.over.load(Ordering::Relaxed) {
+                self.watchdog_fault.store(true, Ordering::SeqCst);
+            }
+        }
+        self.last_woke_ns = now;
         // Read.
         let state = self.robot.read(now);
         let (op, _) = self.operator.latest();
@@ -259,6 +298,7 @@ impl rt_core::executor::Cycle for RtCycle {
         let (obs, _) = self.obstacles.latest();
         let obstacles = &obs.value;
         let wd = self.watchdog_fault.load(Ordering::Relaxed);
+        let recording_failed = self.recording_failed.load(Ordering::Relaxed);
         // A fresh suggestion, if the worker offered one (wait-free; never waited for).
         let suggestion = self.reseed.as_mut().and_then(|(_, r)| r.read_fresh().map(|s| s.value));
         // Update.
@@ -269,6 +309,7 @@ impl rt_core::executor::Cycle for RtCycle {
             robot: state.as_ref(),
             obstacles,
             watchdog_fault: wd,
+            recording_failed,
             suggestion: suggestion.as_ref(),
         };
         let out = self.core.cycle(&input, &clock);
@@ -279,8 +320,9 @@ impl rt_core::executor::Cycle for RtCycle {
         if let Some(s) = &state {
             self.state_out.publish(now, *s);
         }
-        self.robot.write(now, &out.q_cmd, op.map(|o| o.gripper).unwrap_or(false));
+        self.robot.write(now, out.command_seq, &out.q_cmd, op.map(|o| o.gripper).unwrap_or(false));
         let mut rec = CycleRecord::new(info.index, now, op.as_ref(), state.as_ref(), obstacles.seq, wd, &out);
+        rec.recording_failed = recording_failed;
         let (reads, n) = clock.take();
         rec.clock_reads = reads;
         rec.n_clock_reads = n;
@@ -354,57 +396,89 @@ pub fn spawn_reseed(
     Ok((ends, handle))
 }
 
-/// The statistics the telemetry thread keeps of every record. Not real-time.
-fn count_record(rep: &mut SessionReport, c: &CycleRecord, dof: usize) {
+/// The statistics the telemetry thread keeps of every record: bounded
+/// (counters, the first [`MAX_TRANSITIONS_KEPT`] transitions) unless
+/// `keep_commands`. Not real-time.
+fn count_record(rep: &mut SessionReport, c: &CycleRecord, dof: usize, keep_commands: bool) {
     rep.records_written += 1;
     rep.cycles_per_state[(c.state as usize).min(4)] += 1;
     if let Some((from, to, reason)) = c.transition {
-        rep.transitions.push(TransitionAt { cycle: c.cycle, from, to, reason });
+        rep.transitions_total += 1;
+        if rep.transitions.len() < MAX_TRANSITIONS_KEPT {
+            rep.transitions.push(TransitionAt { cycle: c.cycle, from, to, reason });
+        }
     }
     if c.min_clearance_m < rep.min_clearance_m {
         rep.min_clearance_m = c.min_clearance_m;
     }
-    rep.commands.push(c.q_cmd[..dof].to_vec());
-    rep.command_stamps_ns.push(c.now_ns);
+    if keep_commands {
+        rep.commands.push(c.q_cmd[..dof].to_vec());
+        rep.command_stamps_ns.push(c.now_ns);
+    }
     rep.reseed.add(c);
 }
 
+/// Start every sink, in order, before the control loop (so a sink that
+/// cannot start is a start-up error naming it). Not real-time.
+pub fn start_sinks(sinks: &mut [Box<dyn TelemetrySink>], q_start: &JointVector) -> Result<(), SessionError> {
+    for s in sinks.iter_mut() {
+        s.start(q_start).map_err(|e| SessionError::Config(format!("telemetry sink failed to start: {e}")))?;
+    }
+    Ok(())
+}
+
 /// The telemetry thread: drains the core's queue and the obstacle channel
-/// into the sinks, in order, until `stop` and the queue is empty. Returns the
-/// statistics and the first sink error. Not real-time.
+/// into the (started) sinks, in order, until `stop` and the queue is empty.
+/// The first failure of a required sink sets `failed` (SUP-10: the core
+/// holds) and is logged at once; the thread goes on draining the queue and
+/// feeding the other sinks. Returns the statistics and the first sink
+/// error. Not real-time.
+#[allow(clippy::too_many_arguments)]
 pub fn spawn_telemetry(
     queue: &'static Spsc<CycleRecord, TELEMETRY_QUEUE_LEN>,
     obstacles: crossbeam_channel::Receiver<ObstacleBuffer>,
-    mut sinks: Vec<Box<dyn TelemetrySink>>,
-    q_start: JointVector,
+    sinks: Vec<Box<dyn TelemetrySink>>,
     dof: usize,
+    keep_commands: bool,
+    failed: Arc<AtomicBool>,
     stop: Arc<AtomicBool>,
 ) -> Result<JoinHandle<(SessionReport, Option<String>)>, SessionError> {
     let mut consumer = queue.consumer().ok_or("telemetry consumer taken")?;
     spawn_named("recorder", move || {
         let mut rep = SessionReport { min_clearance_m: f64::INFINITY, ..Default::default() };
-        for s in sinks.iter_mut() {
-            if let Err(e) = s.start(&q_start) {
-                return (rep, Some(e));
+        // A sink that failed is not fed again (its error is reported once).
+        let mut sinks: Vec<(Box<dyn TelemetrySink>, bool)> = sinks.into_iter().map(|s| (s, true)).collect();
+        let mut err: Option<String> = None;
+        let fail = |ok: &mut bool, required: bool, e: String, cycle: u64, err: &mut Option<String>| {
+            *ok = false;
+            if required {
+                failed.store(true, Ordering::SeqCst);
+                eprintln!("teleop: error: the recording failed at cycle {cycle}: {e}; the arm holds (SUP-10)");
+            } else {
+                eprintln!("teleop: warning: a telemetry view failed at cycle {cycle}: {e}");
             }
-        }
-        let mut err = None;
+            err.get_or_insert(e);
+        };
+        let mut last_cycle = 0u64;
         loop {
             let done = stop.load(Ordering::Acquire);
             while let Ok(b) = obstacles.try_recv() {
-                for s in sinks.iter_mut() {
+                for (s, ok) in sinks.iter_mut().filter(|(_, ok)| *ok) {
                     if let Err(e) = s.obstacles(&b) {
-                        err.get_or_insert(e);
+                        let r = s.required();
+                        fail(ok, r, e, last_cycle, &mut err);
                     }
                 }
             }
             let mut any = false;
             while let Some(c) = consumer.pop() {
                 any = true;
-                count_record(&mut rep, &c, dof);
-                for s in sinks.iter_mut() {
+                last_cycle = c.cycle;
+                count_record(&mut rep, &c, dof, keep_commands);
+                for (s, ok) in sinks.iter_mut().filter(|(_, ok)| *ok) {
                     if let Err(e) = s.cycle(&c) {
-                        err.get_or_insert(e);
+                        let r = s.required();
+                        fail(ok, r, e, c.cycle, &mut err);
                     }
                 }
             }
@@ -415,7 +489,10 @@ pub fn spawn_telemetry(
                 std::thread::sleep(Duration::from_millis(2));
             }
         }
-        for s in sinks {
+        for (s, ok) in sinks {
+            if !ok {
+                continue;
+            }
             match s.finish() {
                 Ok(n) => rep.mcap_messages += n,
                 Err(e) => {
@@ -503,21 +580,25 @@ pub fn spawn_perception(
     })
 }
 
-/// The watchdog thread over the control thread's heartbeat (SUP-08): it
-/// latches `fault` (the core stops the arm on its next cycle; a robot that
-/// stops hearing commands stops itself) unless the loop ended on purpose
-/// (`over`). Not real-time.
+/// The watchdog thread over the control thread's heartbeat time (SUP-08):
+/// when more than `stall_periods` periods pass without a cycle it stops the
+/// robot through `robot_stop` (its own handle on the link: the robot brakes
+/// whatever the control thread does) and latches `fault` (the core stays in
+/// Fault if it ever runs again), unless the loop ended on purpose (`over`).
+/// Not real-time.
 pub fn spawn_watchdog(
-    heartbeat: Arc<AtomicU64>,
+    heartbeat_ns: Arc<AtomicU64>,
     period_ns: u64,
     stall_periods: u32,
+    robot_stop: Box<dyn RobotStop>,
     fault: Arc<AtomicBool>,
     over: Arc<AtomicBool>,
 ) -> Result<WatchdogHandle, SessionError> {
     let cfg = WatchdogConfig { period_ns, stall_periods, ..WatchdogConfig::default() };
-    Watchdog::spawn(heartbeat, &cfg, move || {
+    Watchdog::spawn(heartbeat_ns, &cfg, move || {
         if !over.load(Ordering::SeqCst) {
             fault.store(true, Ordering::SeqCst);
+            robot_stop.stop();
         }
     })
     .map_err(|e| SessionError::Runtime(format!("watchdog: {e}")))
@@ -530,8 +611,14 @@ pub fn run_session(
     obstacles: ObstacleScript,
 ) -> Result<SessionReport, SessionError> {
     check_period(cfg.period_ns, &cfg.core).map_err(SessionError::Config)?;
+    if cfg.watchdog_stall_periods == 0 {
+        return Err(SessionError::Config("watchdog_stall_periods must be at least 1".into()));
+    }
     let dof = cfg.model.dof();
     let q_start = cfg.robot.initial_q();
+    let mut sinks = cfg.telemetry;
+    start_sinks(&mut sinks, &q_start)?;
+    let robot_stop = cfg.robot.stop_handle();
     let op_slot = leak_slot(OperatorSample::EMPTY);
     let obs_slot = leak_slot(ObstacleBuffer::new());
     let state_slot = leak_slot(RobotState::at_rest(0, q_start));
@@ -547,6 +634,7 @@ pub fn run_session(
         None => (None, None),
     };
     let watchdog_fault = Arc::new(AtomicBool::new(false));
+    let recording_failed = Arc::new(AtomicBool::new(false));
     let over = Arc::new(AtomicBool::new(false));
     let start = monotonic_ns();
     let end_ns = if cfg.duration_s.is_finite() { start + (cfg.duration_s * 1e9) as u64 } else { u64::MAX };
@@ -566,11 +654,23 @@ pub fn run_session(
         prev_cmd: q_start,
         over: over.clone(),
         reseed: reseed_ends,
+        stall_bound_ns: cfg.period_ns.saturating_mul(cfg.watchdog_stall_periods as u64),
+        last_woke_ns: 0,
+        max_gap_ns: 0,
+        recording_failed: recording_failed.clone(),
     };
 
     let (obs_tx, obs_rx) = crossbeam_channel::bounded::<ObstacleBuffer>(256);
     let stop_telemetry = Arc::new(AtomicBool::new(false));
-    let telemetry = spawn_telemetry(queue, obs_rx, cfg.telemetry, q_start, dof, stop_telemetry.clone())?;
+    let telemetry = spawn_telemetry(
+        queue,
+        obs_rx,
+        sinks,
+        dof,
+        cfg.keep_commands,
+        recording_failed.clone(),
+        stop_telemetry.clone(),
+    )?;
     let stop_producers = Arc::new(AtomicBool::new(false));
     let op_thread = spawn_operator(operator, op_slot, cfg.operator_hz, start, stop_producers.clone())?;
     let obs_thread =
@@ -579,10 +679,13 @@ pub fn run_session(
     // The control thread and its watchdog.
     let exec_cfg = ExecutorConfig { period_ns: cfg.period_ns, rt: cfg.rt.clone(), ..ExecutorConfig::default() };
     let handle = Executor::spawn(&exec_cfg, cycle)?;
+    let rt_report = handle.rt_report().clone();
+    report_rt(&cfg.rt, &rt_report);
     let watchdog = spawn_watchdog(
-        handle.heartbeat_counter(),
+        handle.heartbeat_time(),
         cfg.period_ns,
         cfg.watchdog_stall_periods,
+        robot_stop,
         watchdog_fault.clone(),
         over,
     )?;
@@ -610,7 +713,70 @@ pub fn run_session(
     rep.recorder_error = err;
     rep.reseed_worker = reseed_report;
     rep.robot = cycle.robot.report();
+    rep.rt = Some(rt_report);
+    rep.max_cycle_gap_ns = cycle.max_gap_ns;
     Ok(rep)
+}
+
+/// Every real-time setting of the control thread that was refused, on
+/// stderr at start-up, with what was asked and what was obtained (under
+/// `policy = "warn"` the loop runs without it, with more jitter). Not
+/// real-time.
+pub fn report_rt(asked: &RtSettings, got: &rt_core::rt_setup::RtReport) {
+    for line in rt_refusals(asked, got) {
+        eprintln!("teleop: warning: real-time setting refused: {line}");
+    }
+}
+
+/// The refused settings, one line each: `"<setting>: asked <x>, obtained
+/// <y> (<why>)"`. Not real-time.
+pub fn rt_refusals(asked: &RtSettings, got: &rt_core::rt_setup::RtReport) -> Vec<String> {
+    let why = |key: &str| {
+        got.warnings.iter().find(|w| w.to_lowercase().contains(key)).cloned().unwrap_or_else(|| "refused".into())
+    };
+    let mut out = Vec::new();
+    if let Some(p) = asked.fifo_priority {
+        if got.fifo_priority != Some(p) {
+            out.push(format!(
+                "fifo_priority: asked SCHED_FIFO {p}, obtained {} ({})",
+                got.fifo_priority.map_or("SCHED_OTHER".to_string(), |g| format!("SCHED_FIFO {g}")),
+                why("fifo")
+            ));
+        }
+    }
+    if let Some(c) = &asked.cpus {
+        if got.cpus.as_ref() != Some(c) {
+            out.push(format!(
+                "cpus: asked {:?}, obtained {} ({})",
+                c.as_slice(),
+                got.cpus.as_ref().map_or("no pinning".to_string(), |g| format!("{:?}", g.as_slice())),
+                why("affinity")
+            ));
+        }
+    }
+    if asked.lock_memory && !got.memory_locked {
+        out.push(format!("lock_memory: asked mlockall, obtained unlocked memory ({})", why("mlock")));
+    }
+    if asked.prefault_stack_kib > 0 && got.stack_prefaulted_kib < asked.prefault_stack_kib {
+        out.push(format!(
+            "prefault_stack_kib: asked {}, obtained {} ({})",
+            asked.prefault_stack_kib,
+            got.stack_prefaulted_kib,
+            why("stack")
+        ));
+    }
+    if let Some(l) = asked.cpu_latency_us {
+        if got.cpu_latency_us != Some(l) {
+            out.push(format!("cpu_latency_us: asked {l}, obtained none ({})", why("latency")));
+        }
+    }
+    // Anything else the set-up warned about.
+    for w in &got.warnings {
+        if !out.iter().any(|o| o.contains(w.as_str())) {
+            out.push(w.clone());
+        }
+    }
+    out
 }
 
 #[cfg(test)]

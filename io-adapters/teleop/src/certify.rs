@@ -100,13 +100,14 @@ impl Sim {
             robot: self.robot.as_ref(),
             obstacles: &self.obstacles,
             watchdog_fault: self.watchdog,
+            recording_failed: false,
             suggestion: None,
         };
         let out = self.core.cycle(&input, clock);
         self.cmds.push(out.q_cmd[..self.model.dof()].to_vec());
         self.cycle += 1;
         if self.publish_state {
-            self.robot = Some(RobotState::at_rest(self.now(), out.q_cmd));
+            self.robot = Some(RobotState::at_rest(self.now(), out.q_cmd).answering(out.command_seq));
         }
         out
     }
@@ -404,7 +405,7 @@ fn watchdog_trials(n: u32) -> (f64, u32) {
         let tripped_at = Arc::new(AtomicU64::new(0));
         let ta = tripped_at.clone();
         let wd = Watchdog::spawn(
-            h.heartbeat_counter(),
+            h.heartbeat_time(),
             &WatchdogConfig { period_ns: PERIOD_NS, stall_periods: 10, ..Default::default() },
             move || {
                 ta.store(monotonic_ns(), Ordering::SeqCst);

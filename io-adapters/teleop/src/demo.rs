@@ -579,6 +579,7 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
         perception_hz: 30.0,
         stop: stop.clone(),
         telemetry: Vec::new(),
+        keep_commands: false,
         reseed: cfg.reseed.map(|b| {
             Box::new(teleop_gpu_ik::reseed::Worker::new(model, teleop_gpu_ik::reseed::ReseedWorkerConfig::new(b)))
                 as Box<dyn teleop_runtime::ReseedWorker>

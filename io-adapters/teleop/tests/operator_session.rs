@@ -58,7 +58,12 @@ fn clutch_regrip_does_not_move_the_arm() {
     let duration = 5.5;
     let robot = PlantLink::InProcess(PlantConfig::default()).open(&model, &q0).unwrap();
     let mut cfg =
-        SessionConfig { duration_s: duration, watchdog_stall_periods: 1000, ..SessionConfig::new(&model, core, robot) };
+        SessionConfig {
+        duration_s: duration,
+        watchdog_stall_periods: 1000,
+        keep_commands: true,
+        ..SessionConfig::new(&model, core, robot)
+    };
     cfg.telemetry.push(Box::new(LiveSink(live.clone())));
     // The publisher: 100 Hz, timed from the session's start.
     let publisher = std::thread::spawn(move || {

@@ -53,14 +53,12 @@ fn udp_plant_session_records_every_channel_and_replays_bit_identically() {
     let mut core = CoreConfig::default();
     // This shared VM stalls threads for tens of ms now and then (CI once saw
     // a 173 ms stall of the loop itself); the real robot's 3 ms state timeout
-    // would turn each stall into a Fault. The plant is a separate process, so
-    // a stall of its own leaves its last state answering a command tens of
-    // commands old while the arm evades the sphere at up to ~2 rad/s: the
-    // 0.05 rad consistency check (SUP-06, meant for an interface that answers
-    // every command within its cycle) would fault on that too. This test is
-    // about recording and replay; SUP-06 has its own tests.
+    // would turn each stall of the plant process into a Fault. That is the
+    // only allowance: SUP-06's consistency check keeps its 0.05 rad, since it
+    // judges each state against the command it answers (a stalled plant's
+    // last state answers an older command, and matches it), up to
+    // COMMAND_HISTORY (256 ms) behind.
     core.supervisor.state_timeout_ns = 1_000_000_000;
-    core.supervisor.state_tolerance_rad = 0.5;
     let dir = std::env::temp_dir().join(format!("teleop-session-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("session.mcap");

@@ -118,6 +118,10 @@ pub fn run(args: &PlantArgs) -> Result<(), CliError> {
         // Every command that arrived, in order: the plant steps once per
         // command (the link's timing jitter is not the robot's motion).
         server.poll_all(&mut cmds);
+        if server.stop_requested() {
+            // The controller's watchdog (SUP-08): brake, follow nothing more.
+            plant.stop();
+        }
         for c in &cmds {
             if started {
                 plant.note_gap(c.seq.saturating_sub(server.last_seq() + 1));
@@ -156,6 +160,7 @@ pub fn run(args: &PlantArgs) -> Result<(), CliError> {
             "missed": plant.missed_total(),
             "malformed_packets": s.malformed,
             "stale_packets": s.stale,
+            "foreign_packets": s.foreign,
             "reflex": plant.reflex().map(|r| r.to_string()),
         })
     );

@@ -614,6 +614,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             perception_hz: 30.0,
             stop: Some(stop),
             telemetry,
+            keep_commands: false,
             reseed: cfg.reseed.worker().map_err(CliError::usage)?.map(|w| {
                 Box::new(teleop_gpu_ik::reseed::Worker::new(&model, w)) as Box<dyn teleop_runtime::ReseedWorker>
             }),
