@@ -141,7 +141,10 @@ impl UdpRobot {
         let p = first.ok_or_else(|| format!("plant {addr}: no state within 3 s"))?;
         let stopper = Arc::new(link.stopper().map_err(|e| format!("plant {addr}: the watchdog's socket: {e}"))?);
         let seq_base = link.next_seq() - 1;
-        Ok(Self { link, dof, q_start: p.q_rad, last: None, reported: RobotReport::default(), seq_base, stopper })
+        // The hand-shake's state is the first the core sees (it answers the
+        // start position, the core's command 0), until a newer one arrives.
+        let last = Some(to_robot_state(&p, monotonic_ns(), 0));
+        Ok(Self { link, dof, q_start: p.q_rad, last, reported: RobotReport::default(), seq_base, stopper })
     }
 }
 

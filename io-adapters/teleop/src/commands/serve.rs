@@ -398,6 +398,27 @@ fn cfg_err(path: &Path, msg: impl std::fmt::Display) -> CliError {
     CliError::usage(format!("{}: {msg}", path.display()))
 }
 
+/// Whether a file can be written at `file` (its directory exists and takes a
+/// new file), without touching `file` itself: a probe file beside it is
+/// created and removed. Not real-time.
+pub fn check_writable(file: &Path) -> Result<(), String> {
+    if file.is_dir() {
+        return Err(format!("{} is a directory", file.display()));
+    }
+    let dir = file.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    if !dir.is_dir() {
+        return Err(format!("{}: the directory {} does not exist", file.display(), dir.display()));
+    }
+    let probe = dir.join(format!(".teleop-write-probe-{}", std::process::id()));
+    match std::fs::File::create(&probe) {
+        Ok(_) => {
+            let _ = std::fs::remove_file(&probe);
+            Ok(())
+        }
+        Err(e) => Err(format!("{}: cannot write in {}: {e}", file.display(), dir.display())),
+    }
+}
+
 /// The control period when `realtime.period_us` is not given, microseconds.
 pub const DEFAULT_PERIOD_US: u64 = 1000;
 
@@ -449,6 +470,28 @@ pub fn load_config(path: &Path) -> Result<ServeConfig, CliError> {
                 format!("plant.address: {addr} is not loopback; set plant.allow_remote = true to use it"),
             ));
         }
+    }
+    if let Some(w) = cfg.realtime.watchdog_stall_periods {
+        if !(1..=100_000).contains(&w) {
+            return Err(cfg_err(
+                path,
+                format!("realtime.watchdog_stall_periods: {w} is outside 1..=100000 (periods without a cycle before SUP-08)"),
+            ));
+        }
+    }
+    if let Some(p) = cfg.realtime.fifo_priority {
+        if !(1..=99).contains(&p) {
+            return Err(cfg_err(path, format!("realtime.fifo_priority: {p} is outside 1..=99 (SCHED_FIFO)")));
+        }
+    }
+    if let Some(c) = &cfg.realtime.cpus {
+        if c.is_empty() {
+            return Err(cfg_err(path, "realtime.cpus: empty (leave it out for no pinning)"));
+        }
+    }
+    if let Some(rec) = &cfg.recording.path {
+        let full = if rec.is_absolute() { rec.clone() } else { std::env::current_dir().unwrap_or_default().join(rec) };
+        check_writable(&full).map_err(|e| cfg_err(path, format!("recording.path: {e}")))?;
     }
     if let Some(p) = &cfg.realtime.policy {
         if p != "enforce" && p != "warn" {
@@ -528,6 +571,14 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             ..Default::default()
         }),
     };
+    // Every validation the service runs, before --check answers: the core
+    // (safe_q within the limits and finite, the start state) with this model.
+    let mut core_checked = cfg.core;
+    if cfg.perception_source().ok() != Some(PerceptionSourceKind::Simulated) {
+        core_checked.supervisor.perception_required = false;
+    }
+    rt_core::control_core::ControlCore::new(&model, core_checked, &q0)
+        .map_err(|e| cfg_err(&args.config, format!("core: {e}")))?;
     if args.check {
         println!(
             "{}",
@@ -601,6 +652,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     if let Some(path) = &cfg.recording.path {
         telemetry.push(Box::new(teleop_recording::RecordingSink::new(path, &model, &loaded.robot_name, &core)));
     }
+    let rt_asked = rt.clone();
     let session =
         SessionConfig {
             model: model.clone(),
@@ -641,6 +693,14 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         "cycles_per_state": rep.cycles_per_state,
         "telemetry_dropped": rep.telemetry_dropped,
         "watchdog_tripped": rep.watchdog_tripped,
+        "max_cycle_gap_us": rep.max_cycle_gap_ns as f64 / 1e3,
+        "transitions": rep.transitions_total,
+        "realtime": rep.rt.as_ref().map(|r| serde_json::json!({
+            "fifo_priority": r.fifo_priority,
+            "cpus": r.cpus.as_ref().map(|c| c.to_vec()),
+            "memory_locked": r.memory_locked,
+            "refused": teleop_runtime::session::rt_refusals(&rt_asked, r),
+        })),
         "plant_reflex": rep.robot.reflex,
         "recording": cfg.recording.path.as_ref().map(|p| p.display().to_string()),
         "calibration": cfg.calibration.path.as_ref().map(|p| p.display().to_string()),
