@@ -160,8 +160,10 @@ fn offset(trial: u32) -> Vec3 {
     Vec3::new(0.06 * a.cos(), 0.06 * a.sin(), 0.03 * (a * 0.7).sin())
 }
 
-/// Run the suite with `trials` trials per requirement.
-pub fn run_suite(model: &RobotModel, trials: u32) -> Vec<RequirementResult> {
+/// Run the suite with `trials` trials per requirement. `teleop`: the
+/// `teleop` executable, for the trial that stalls a whole `teleop serve`
+/// process (`None`: that trial is not run).
+pub fn run_suite(model: &RobotModel, trials: u32, teleop: Option<&std::path::Path>) -> Vec<RequirementResult> {
     let mut cfg = CoreConfig::default();
     cfg.safe_q[0] = 0.3;
     let trials = trials.max(1);
@@ -310,7 +312,7 @@ pub fn run_suite(model: &RobotModel, trials: u32) -> Vec<RequirementResult> {
         let mut q = *s.core.last_command();
         q[(k % 7) as usize] += 0.1;
         s.publish_state = false;
-        s.robot = Some(RobotState::at_rest(s.now(), q));
+        s.robot = Some(RobotState::at_rest(s.now(), q).answering(s.core.command_seq()));
         let o = s.step();
         wi = wi.max(if o.decision.state == S::Fault { 1.0 } else { f64::INFINITY });
         s.publish_state = true;
@@ -332,6 +334,121 @@ pub fn run_suite(model: &RobotModel, trials: u32) -> Vec<RequirementResult> {
         0.0,
         latch_fail,
         0,
+    );
+
+    // SUP-06 judged against the command a state answers; a robot in reflex.
+    let (mut lag_bad, mut wr, mut idle_bad) = (0.0f64, 0.0f64, 0.0f64);
+    for k in 0..trials {
+        // A robot whose state lags 5 + k commands behind (and matches the
+        // command it answers) while the arm moves: consistent, no Fault.
+        let (mut s, target) = Sim::engaged_moving(model, cfg, 200, offset(k) * 2.0);
+        let lag = 5 + k as usize;
+        let mut sent: Vec<(u64, JointVector)> = Vec::new();
+        s.publish_state = false;
+        for c in 0..300 {
+            let t = Transform::new(target.rot, target.pos + offset(k + 1) * (c as f64 / 300.0));
+            s.send(&t, true, false);
+            s.perceive();
+            let o = s.step();
+            sent.push((o.command_seq, o.q_cmd));
+            if sent.len() > lag {
+                let (seq, q) = sent[sent.len() - 1 - lag];
+                s.robot = Some(RobotState::at_rest(s.now(), q).answering(seq));
+            }
+            if o.decision.state == S::Fault {
+                lag_bad = f64::INFINITY;
+            }
+        }
+        // The robot reports a reflex of its own: Fault in the cycle that sees it.
+        let (mut s, target) = Sim::engaged_moving(model, cfg, 40 + 19 * k, offset(k));
+        let mut st = RobotState::at_rest(s.now(), *s.core.last_command()).answering(s.core.command_seq());
+        st.fault_code = 1 + k % 7;
+        s.publish_state = false;
+        s.robot = Some(st);
+        s.send(&target, true, false);
+        s.perceive();
+        let o = s.step();
+        let ok = o.decision.state == S::Fault && o.decision.transition.map(|t| t.reason) == Some(Reason::RobotFault);
+        wr = wr.max(if ok { 1.0 } else { f64::INFINITY });
+        // Idle with a plant already in reflex: the operator never engages it.
+        let mut s = Sim::new(model, cfg);
+        let p = s.pose();
+        s.publish_state = false;
+        for c in 0..100u64 {
+            let mut st = RobotState::at_rest(s.now(), *s.core.last_command()).answering(s.core.command_seq());
+            st.fault_code = 2;
+            s.robot = Some(st);
+            s.send(&p, c > 2, false);
+            s.perceive();
+            if s.step().decision.state == S::Tracking {
+                idle_bad = f64::INFINITY;
+            }
+        }
+    }
+    push(
+        "SUP-06",
+        "robot state lagging 5 to 5+N commands behind, matching the command it answers",
+        "no Fault (0 = as required)",
+        0.0,
+        lag_bad,
+        0,
+    );
+    push("SUP-06", "robot state reports a reflex while tracking", "Fault, stop", 1.0, wr, 0);
+    push(
+        "SUP-06",
+        "plant already in reflex, operator engaging at the arm",
+        "never Tracking (0 = as required)",
+        0.0,
+        idle_bad,
+        0,
+    );
+
+    // SUP-07 after an input timeout: input resumes with the deadman held.
+    let (mut resumed_bad, mut viol) = (0.0f64, 0);
+    for k in 0..trials {
+        for gap in [150u64 + 7 * k as u64, 1100 + 13 * k as u64] {
+            let (mut s, _) = Sim::engaged_moving(model, cfg, 40 + 11 * k, offset(k));
+            for _ in 0..gap {
+                s.perceive();
+                s.step();
+            }
+            let stopped = s.core.state();
+            if !matches!(stopped, S::Hold | S::SafePosture) {
+                resumed_bad = f64::INFINITY;
+            }
+            // The hand at the arm, the deadman still held: must not engage.
+            for _ in 0..300 {
+                let p = s.pose();
+                s.send(&p, true, false);
+                s.perceive();
+                if s.step().decision.state == S::Tracking {
+                    resumed_bad = f64::INFINITY;
+                }
+            }
+            // Release, press: engages (SUP-07 as required).
+            let p = s.pose();
+            s.send(&p, false, false);
+            s.perceive();
+            s.step();
+            s.send(&p, true, false);
+            s.perceive();
+            if s.step().decision.state != S::Tracking {
+                resumed_bad = f64::INFINITY;
+            }
+            for _ in 0..200 {
+                s.perceive();
+                s.step();
+            }
+            viol += (!s.limits_ok()) as u32;
+        }
+    }
+    push(
+        "SUP-07",
+        "input resumes after a 150 ms / 1.1 s dropout with the deadman held, hand at the arm",
+        "no engage until released and pressed again (0 = as required)",
+        0.0,
+        resumed_bad,
+        viol,
     );
 
     // SUP-07 re-engage only when close.
@@ -365,9 +482,11 @@ pub fn run_suite(model: &RobotModel, trials: u32) -> Vec<RequirementResult> {
         0,
     );
 
-    // SUP-08 watchdog on a real executor.
+    // SUP-08 watchdog on a real executor, and a whole stalled process.
     let wd_trials = trials.min(5);
     let (w, viol) = watchdog_trials(wd_trials);
+    let stall_trials = trials.min(2);
+    let stall = teleop.map(|exe| process_stall_trials(exe, stall_trials));
     push(
         "SUP-08",
         "control loop stalled 30 ms",
@@ -376,10 +495,76 @@ pub fn run_suite(model: &RobotModel, trials: u32) -> Vec<RequirementResult> {
         w,
         viol,
     );
-    if let Some(last) = out.last_mut() {
-        last.trials = wd_trials;
+    if let Some((w, viol)) = stall {
+        push(
+            "SUP-08",
+            "the whole teleop serve process stopped for 1 s (SIGSTOP) while tracking, then resumed",
+            "Fault in the first cycle after the stall, never Tracking again (cycles after the resume)",
+            0.0,
+            w,
+            viol,
+        );
+    }
+    let n = out.len();
+    out[n - 1 - stall.is_some() as usize].trials = wd_trials;
+    if stall.is_some() {
+        out[n - 1].trials = stall_trials;
     }
     out
+}
+
+/// Stall a whole `teleop serve` process (SIGSTOP for 1 s while it tracks,
+/// then SIGCONT) `n` times; per trial, the cycles from the first cycle
+/// after the stall to Fault (0: that very cycle), infinite if it tracked
+/// again or never faulted. The watchdog bound is 400 periods here (not the
+/// PREEMPT_RT default of 10): a shared machine stalls processes for tens of
+/// ms by itself (173 ms seen in CI), which is not the stimulus. Not
+/// real-time.
+fn process_stall_trials(exe: &std::path::Path, n: u32) -> (f64, u32) {
+    let mut worst = 0.0f64;
+    for k in 0..n {
+        let dir = std::env::temp_dir().join(format!("teleop-certify-stall-{}-{k}", std::process::id()));
+        let _ = std::fs::create_dir_all(&dir);
+        let (cfg, rec) = (dir.join("serve.toml"), dir.join("stall.mcap"));
+        let text = format!(
+            "version = 1\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n[operator]\nsource = \"scripted\"\n\
+             [recording]\npath = \"{}\"\n[realtime]\nwatchdog_stall_periods = 400\n[core.supervisor]\nstate_timeout_ns = 1000000000\n",
+            rec.display()
+        );
+        let result = (|| -> Option<f64> {
+            std::fs::write(&cfg, text).ok()?;
+            let child = std::process::Command::new(exe)
+                .args(["serve", "--config"])
+                .arg(&cfg)
+                .stdout(std::process::Stdio::null())
+                .stderr(std::process::Stdio::null())
+                .spawn()
+                .ok()?;
+            let pid = child.id() as libc::pid_t;
+            std::thread::sleep(std::time::Duration::from_millis(2500 + 200 * k as u64));
+            // SAFETY: signals to our own child process.
+            unsafe { libc::kill(pid, libc::SIGSTOP) };
+            std::thread::sleep(std::time::Duration::from_millis(1000));
+            unsafe { libc::kill(pid, libc::SIGCONT) };
+            std::thread::sleep(std::time::Duration::from_millis(300));
+            unsafe { libc::kill(pid, libc::SIGINT) };
+            let _ = child.wait_with_output();
+            let bytes = std::fs::read(&rec).ok()?;
+            let c = teleop_recording::replay_inputs(&bytes).ok()?.cycles;
+            let gap = (1..c.len()).max_by_key(|&i| c[i].now_ns - c[i - 1].now_ns)?;
+            if c[gap].now_ns - c[gap - 1].now_ns < 900_000_000 || c[gap - 1].state != S::Tracking as u8 {
+                return None; // the stall did not land while tracking
+            }
+            if c[gap..].iter().any(|r| r.state == S::Tracking as u8) {
+                return Some(f64::INFINITY);
+            }
+            let first = c[gap..].iter().position(|r| r.state == S::Fault as u8)?;
+            Some(first as f64)
+        })();
+        let _ = std::fs::remove_dir_all(&dir);
+        worst = worst.max(result.unwrap_or(f64::INFINITY));
+    }
+    (worst, 0)
 }
 
 fn watchdog_trials(n: u32) -> (f64, u32) {

@@ -25,7 +25,9 @@ pub fn run(args: &CertifyArgs) -> Result<(), CliError> {
         return Err(CliError::usage("--trials: between 1 and 10000"));
     }
     let model = demo_model().map_err(CliError::runtime)?;
-    let results = run_suite(&model, args.trials);
+    // The whole-process stall trial runs this executable as `teleop serve`.
+    let exe = std::env::current_exe().ok();
+    let results = run_suite(&model, args.trials, exe.as_deref());
     std::fs::create_dir_all(&args.out).map_err(|e| CliError::runtime(format!("{}: {e}", args.out.display())))?;
     let md = markdown(&results);
     let json = serde_json::json!({"requirements": results, "all_pass": results.iter().all(|r| r.pass)});
