@@ -308,10 +308,10 @@ pub struct Supervisor {
     cfg: SupervisorConfig,
     state: SupervisorState,
     /// SUP-07: the deadman has been seen released in fresh input since the
-    /// arm last stopped following for a reason that was not the operator's
-    /// own (start, input timeout or loss, stale perception, a fault). An
-    /// engage counts only while armed; input that resumes with the deadman
-    /// still held does not re-engage.
+    /// start, since the operator's input last stopped (timeout or loss, in
+    /// any state) and since the last fault. An engage counts only while
+    /// armed; input that resumes with the deadman still held does not
+    /// re-engage.
     armed: bool,
 }
 
@@ -424,11 +424,13 @@ impl Supervisor {
                 } else {
                     None
                 };
-                // SUP-07: a stop that was not the operator's own (input
-                // timeout or loss, stale perception) asks for a fresh release
-                // before the arm follows again; a released deadman or an open
-                // clutch (re-gripping) is the operator's own and does not.
-                if transition.is_some_and(|t| matches!(t.reason, Reason::InputTimeout | Reason::InputLost | Reason::PerceptionStale)) {
+                // SUP-07: a stop because the operator's input stopped asks
+                // for a fresh release before the arm follows again (a
+                // released deadman or an open clutch is the operator's own
+                // stop; stale perception leaves the operator's live input
+                // and hold untouched, so the arm resumes when perception is
+                // fresh again and the hand is still at the arm).
+                if transition.is_some_and(|t| matches!(t.reason, Reason::InputTimeout | Reason::InputLost)) {
                     self.armed = false;
                 }
             }
@@ -620,7 +622,10 @@ mod tests {
     }
 
     #[test]
-    fn sup07_stale_perception_asks_for_a_release_but_a_clutch_regrip_does_not() {
+    fn sup07_a_clutch_regrip_and_stale_perception_keep_a_live_hold() {
+        // The operator's input stays live and the deadman held throughout:
+        // an open clutch (re-gripping) and stale perception resume at the
+        // arm without a release; an input timeout does not.
         let arm = Transform::IDENTITY;
         let cfg = SupervisorConfig::default();
         let mut s = Supervisor::new(cfg).unwrap();
@@ -631,15 +636,11 @@ mod tests {
         };
         s.step(&f(0, false, false, 0));
         assert_eq!(s.step(&f(MS, true, false, MS)).state, SupervisorState::Tracking);
-        // Clutch open and closed again with the deadman held: follows again (re-gripping).
         assert_eq!(s.step(&f(2 * MS, true, true, 2 * MS)).state, SupervisorState::Hold);
         assert_eq!(s.step(&f(3 * MS, true, false, 3 * MS)).state, SupervisorState::Tracking);
-        // Perception goes stale: Hold; it comes back with the deadman held: still Hold.
         let late = 3 * MS + cfg.obstacle_hold_timeout_ns + MS;
         assert_eq!(s.step(&f(late, true, false, 3 * MS)).transition.map(|t| t.reason), Some(Reason::PerceptionStale));
-        assert_eq!(s.step(&f(late + MS, true, false, late + MS)).state, SupervisorState::Hold);
-        s.step(&f(late + 2 * MS, false, false, late + 2 * MS));
-        assert_eq!(s.step(&f(late + 3 * MS, true, false, late + 3 * MS)).state, SupervisorState::Tracking);
+        assert_eq!(s.step(&f(late + MS, true, false, late + MS)).state, SupervisorState::Tracking);
     }
 
     #[test]
