@@ -3,7 +3,9 @@
 operator link (docs/message-formats.md).
 
 It connects a PUB socket to the link's SUB endpoint and sends the right
-controller moving on a small circle with the deadman held. With --bad it also
+controller moving on a small circle, the deadman released for the first
+--release-s seconds, then held (SUP-07: a deadman held from the first
+message never engages, as a person picks up the controller, then presses). With --bad it also
 sends one message of each of three bad kinds (NaN position, non-unit
 quaternion, a repeated sequence number). Prints a JSON report on stdout.
 
@@ -36,6 +38,7 @@ def main():
     ap.add_argument("--center", type=float, nargs=3, default=[0.1, 0.2, 0.3])
     ap.add_argument("--radius-m", type=float, default=0.05)
     ap.add_argument("--period-s", type=float, default=4.0)
+    ap.add_argument("--release-s", type=float, default=0.25, help="deadman released for this long first")
     ap.add_argument("--bad", action="store_true", help="also send three bad messages")
     a = ap.parse_args()
 
@@ -52,7 +55,8 @@ def main():
         t = time.monotonic() - t0
         w = 2 * math.pi * t / a.period_s
         p = [a.center[0] + a.radius_m * math.cos(w), a.center[1] + a.radius_m * math.sin(w), a.center[2]]
-        sock.send_string(json.dumps(message(seq, time.monotonic_ns(), p, [0.0, 0.0, 0.0, 1.0])))
+        held = t >= a.release_s
+        sock.send_string(json.dumps(message(seq, time.monotonic_ns(), p, [0.0, 0.0, 0.0, 1.0], deadman=held)))
         valid += 1
         last = p
         if a.bad and i == a.messages // 2:

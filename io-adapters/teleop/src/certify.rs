@@ -342,20 +342,17 @@ pub fn run_suite(model: &RobotModel, trials: u32, teleop: Option<&std::path::Pat
         // A robot whose state lags 5 + k commands behind (and matches the
         // command it answers) while the arm moves: consistent, no Fault.
         let (mut s, target) = Sim::engaged_moving(model, cfg, 200, offset(k) * 2.0);
-        let lag = 5 + k as usize;
-        let mut sent: Vec<(u64, JointVector)> = Vec::new();
+        let lag = 5 + k as u64;
         s.publish_state = false;
         for c in 0..300 {
+            // The state answers the command `lag` cycles back, at its position, stamped now.
+            let seq = s.core.command_seq().saturating_sub(lag);
+            let q = *s.core.answered_command(seq).expect("within the history");
+            s.robot = Some(RobotState::at_rest(s.now(), q).answering(seq));
             let t = Transform::new(target.rot, target.pos + offset(k + 1) * (c as f64 / 300.0));
             s.send(&t, true, false);
             s.perceive();
-            let o = s.step();
-            sent.push((o.command_seq, o.q_cmd));
-            if sent.len() > lag {
-                let (seq, q) = sent[sent.len() - 1 - lag];
-                s.robot = Some(RobotState::at_rest(s.now(), q).answering(seq));
-            }
-            if o.decision.state == S::Fault {
+            if s.step().decision.state == S::Fault {
                 lag_bad = f64::INFINITY;
             }
         }

@@ -108,7 +108,10 @@ fn sigint_stops_cleanly_with_the_arm_at_rest() {
     let p = write(
         "run.toml",
         &format!(
-            "version = 1\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n[operator]\nsource = \"scripted\"\n[recording]\npath = \"{}\"\n[core.supervisor]\nstate_timeout_ns = 200000000\n",
+            // The watchdog bound: this shared VM stalls whole processes for tens of
+            // ms (173 ms seen in CI); the PREEMPT_RT default of 10 periods would
+            // call that a stall (SUP-08 judges elapsed time).
+            "version = 1\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n[operator]\nsource = \"scripted\"\n[recording]\npath = \"{}\"\n[realtime]\nwatchdog_stall_periods = 1000\n[core.supervisor]\nstate_timeout_ns = 200000000\n",
             rec.display()
         ),
     );
@@ -182,7 +185,7 @@ fn serve_follows_a_live_zmq_operator() {
         "live.toml",
         &format!(
             "version = 1\nduration_s = 6.0\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n\
-             [realtime]\npolicy = \"warn\"\nfifo_priority = 80\n\
+             [realtime]\npolicy = \"warn\"\nfifo_priority = 80\nwatchdog_stall_periods = 1000\n\
              [operator]\nsource = \"live\"\nzmq = \"tcp://127.0.0.1:{zport}\"\nhttp = \"127.0.0.1:{hport}\"\n\
              [calibration]\npath = \"{cal}\"\n\
              [core.supervisor]\nstate_timeout_ns = 200000000\nvr_hold_timeout_ns = 300000000\n"
