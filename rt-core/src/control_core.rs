@@ -17,11 +17,14 @@ use crate::model::{JointVector, RobotModel, MAX_JOINTS};
 use crate::obstacles::{FrameId, ObstacleBuffer};
 use crate::optimizer::{SolveReport, SolveStatus, SolverConfig};
 use crate::reseed::{IkRequest, IkSuggestion, ReseedConfig, ReseedInput, ReseedStats, Reseeder, SuggestionVerdict};
+use crate::safe_path::{SafePath, SafePathConfig, SafePathStatus};
 use crate::shaping::ShapingConfig;
 use crate::supervisor::{Decision, Facts, OperatorInput, Supervisor, SupervisorConfig, SupervisorState, Transition};
 use crate::target::validate_pose;
 
-/// Posture weight used while moving to the safe posture.
+/// Least posture weight used while moving to the safe posture: the posture
+/// term is pinned to the safe path's waypoint at the larger of this and
+/// `safe_path.posture_weight` (`crate::safe_path`).
 pub const SAFE_POSTURE_WEIGHT: f64 = 10.0;
 
 /// A raw operator sample as the VR adapter publishes it (validated here).
@@ -96,6 +99,8 @@ pub struct CoreConfig {
     pub stop_on_overrun: bool,
     /// Re-seeding from batched IK (requests and suggestions, `crate::reseed`).
     pub reseed: ReseedConfig,
+    /// The joint-space path to `safe_q` (SUP-03, `crate::safe_path`).
+    pub safe_path: SafePathConfig,
 }
 
 impl Default for CoreConfig {
@@ -109,6 +114,7 @@ impl Default for CoreConfig {
             safe_q,
             stop_on_overrun: true,
             reseed: ReseedConfig::default(),
+            safe_path: SafePathConfig::default(),
         }
     }
 }
@@ -126,6 +132,8 @@ pub enum CoreError {
     StartState,
     /// Re-seeding configuration (names the key).
     Reseed(&'static str),
+    /// Safe-posture path configuration (names the key).
+    SafePath(&'static str),
 }
 
 impl core::fmt::Display for CoreError {
@@ -134,6 +142,7 @@ impl core::fmt::Display for CoreError {
             Self::Controller(e) => write!(f, "{e}"),
             Self::Supervisor(e) => write!(f, "{e}"),
             Self::Reseed(e) => write!(f, "{e}"),
+            Self::SafePath(e) => write!(f, "{e}"),
             Self::SafePosture => write!(f, "safe_q: outside the joint limits or not finite"),
             Self::StartState => write!(f, "the measured start position is not finite or outside the joint limits"),
         }
@@ -181,6 +190,10 @@ pub struct CycleOutput {
     pub suggestion: Option<IkSuggestion>,
     /// What the core did with it.
     pub suggestion_verdict: Option<SuggestionVerdict>,
+    /// In SafePosture: what the joint-space path to `safe_q` did this cycle
+    /// (`Blocked` / `NoProgress`: it holds, and this says why); `None` in
+    /// every other state.
+    pub safe_path: Option<SafePathStatus>,
 }
 
 /// The control core.
@@ -198,6 +211,7 @@ pub struct ControlCore {
     last_valid_operator: Option<OperatorInput>,
     last_operator_seq: u64,
     reseed: Reseeder,
+    safe_path: SafePath,
 }
 
 fn within_limits(model: &RobotModel, q: &JointVector) -> bool {
@@ -219,6 +233,7 @@ impl ControlCore {
         controller.set_stop_on_overrun(cfg.stop_on_overrun);
         let supervisor = Supervisor::new(cfg.supervisor).map_err(CoreError::Supervisor)?;
         let reseed = Reseeder::new(cfg.reseed).map_err(CoreError::Reseed)?;
+        cfg.safe_path.validate().map_err(CoreError::SafePath)?;
         let mut kin = Kinematics::new();
         forward_kinematics(model, &cfg.safe_q, &mut kin);
         let safe_target = kin.world_t_tip;
@@ -237,6 +252,7 @@ impl ControlCore {
             last_valid_operator: None,
             last_operator_seq: 0,
             reseed,
+            safe_path: SafePath::new(cfg.safe_path),
         })
     }
 
@@ -277,6 +293,7 @@ impl ControlCore {
         self.controller.reset(q_measured);
         self.reseed.reset();
         self.controller.set_posture(&self.cfg.solver.rest_q, self.cfg.solver.w_posture);
+        self.controller.set_manipulability_weight(self.cfg.solver.w_manipulability);
         self.last_cmd = *q_measured;
         forward_kinematics(&self.model, q_measured, &mut self.kin);
         self.hold_target = self.kin.world_t_tip;
@@ -336,20 +353,40 @@ impl ControlCore {
                 // Freeze the target at the arm's pose (SUP-01/02/04b).
                 self.hold_target = arm_pose;
             }
-            // In SafePosture the posture term pulls the redundant arm to `safe_q`
-            // (the pose target alone would leave the elbow anywhere).
+            // SafePosture follows a joint-space path from the command to `safe_q`
+            // (crate::safe_path): planned here, stepped below.
             if t.to == SupervisorState::SafePosture {
-                let w = self.cfg.solver.w_posture.max(SAFE_POSTURE_WEIGHT);
-                self.controller.set_posture(&self.cfg.safe_q, w);
+                let vf = self.cfg.solver.velocity_fraction;
+                self.safe_path.start(&self.model, vf, &self.last_cmd, &self.cfg.safe_q, input.now_ns);
+                // The manipulability barrier would stop the joint line where it
+                // passes near a singularity (the path is joint-space, not an
+                // inversion of a Cartesian motion): off while on the path.
+                self.controller.set_manipulability_weight(0.0);
             } else if t.from == SupervisorState::SafePosture {
                 self.controller.set_posture(&self.cfg.solver.rest_q, self.cfg.solver.w_posture);
+                self.controller.set_manipulability_weight(self.cfg.solver.w_manipulability);
             }
         }
+        // In SafePosture: the path's waypoint is the target (its tip pose) and
+        // the posture term is pinned to it, so the redundant arm follows the
+        // joint line while the collision rows still push it off obstacles.
+        let mut safe_path = None;
         let target = match decision.state {
             SupervisorState::Tracking => op.map(|o| o.world_t_target).unwrap_or(self.hold_target),
-            SupervisorState::SafePosture => self.safe_target,
+            SupervisorState::SafePosture => {
+                let dt = self.cfg.shaping.dt_s;
+                let step = self.safe_path.step(&self.last_cmd, decision.speed_scale, dt, input.now_ns);
+                let w = self.cfg.solver.w_posture.max(SAFE_POSTURE_WEIGHT).max(self.cfg.safe_path.posture_weight);
+                self.controller.set_posture(&step.q_wp, w);
+                safe_path = Some(step.status);
+                forward_kinematics(&self.model, &step.q_wp, &mut self.kin);
+                self.kin.world_t_tip
+            }
             _ => self.hold_target,
         };
+        // The re-seeder asks for (and judges suggestions at) the safe pose
+        // itself, not the moving waypoint.
+        let reseed_target = if decision.state == SupervisorState::SafePosture { self.safe_target } else { target };
 
         // Re-seeding: judge and blend the suggestion into the warm start, maybe request.
         let reseed = self.reseed.step(
@@ -358,7 +395,7 @@ impl ControlCore {
                 now_ns: input.now_ns,
                 state: decision.state,
                 entered_safe_posture: decision.transition.is_some_and(|t| t.to == SupervisorState::SafePosture),
-                target: &target,
+                target: &reseed_target,
                 tip: &arm_pose,
                 q_cmd: &self.last_cmd,
                 suggestion: input.suggestion,
@@ -387,6 +424,7 @@ impl ControlCore {
             ik_request: reseed.request,
             suggestion: input.suggestion.copied(),
             suggestion_verdict: reseed.verdict,
+            safe_path,
         }
     }
 }

@@ -152,6 +152,13 @@ impl Controller {
         self.horizon.set_posture(rest_q, w_posture);
     }
 
+    /// Change the manipulability weight in both optimizers (finite and >= 0,
+    /// else ignored). Wait-free, O(1).
+    pub fn set_manipulability_weight(&mut self, w: f64) {
+        self.solver.set_manipulability_weight(w);
+        self.horizon.set_manipulability_weight(w);
+    }
+
     /// The shaper.
     pub fn shaper(&self) -> &CommandShaper {
         &self.shaper

@@ -25,6 +25,7 @@ pub mod obstacles;
 pub mod optimizer;
 pub mod qp;
 pub mod reseed;
+pub mod safe_path;
 pub mod shaping;
 pub mod slot;
 pub mod spsc;

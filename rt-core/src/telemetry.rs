@@ -66,6 +66,8 @@ pub struct CycleRecord {
     pub suggestion_verdict: Option<SuggestionVerdict>,
     /// The batched-IK request the cycle emitted.
     pub ik_request: Option<IkRequest>,
+    /// In SafePosture: the safe path's status (`SafePathStatus as u8`).
+    pub safe_path: Option<u8>,
 }
 
 /// Most clock readings one cycle records.
@@ -174,6 +176,7 @@ impl CycleRecord {
             suggestion: out.suggestion,
             suggestion_verdict: out.suggestion_verdict,
             ik_request: out.ik_request,
+            safe_path: out.safe_path.map(|s| s as u8),
         }
     }
 
@@ -203,5 +206,6 @@ impl CycleRecord {
         suggestion: None,
         suggestion_verdict: None,
         ik_request: None,
+        safe_path: None,
     };
 }

@@ -33,6 +33,7 @@ use rt_core::model::{JointVector, RobotModel, MAX_SPHERES};
 use rt_core::obstacles::ObstacleBuffer;
 use rt_core::optimizer::SolveStatus;
 use rt_core::reseed::{IkRequest, IkSuggestion, RequestReason, SuggestionSource, SuggestionVerdict};
+use rt_core::safe_path::SafePathStatus;
 use rt_core::supervisor::{Reason, SupervisorState};
 use rt_core::telemetry::CycleRecord;
 use serde_json::{json, Value};
@@ -269,6 +270,7 @@ pub fn cycle_json(r: &CycleRecord) -> Value {
         "suggestion": r.suggestion.as_ref().map(suggestion_json),
         "suggestion_verdict": r.suggestion_verdict.map(|v| v.name()),
         "ik_request": r.ik_request.as_ref().map(request_json),
+        "safe_path": r.safe_path.map(|c| SafePathStatus::from_code(c).map_or("unknown", |s| s.name())),
     })
 }
 
@@ -327,6 +329,11 @@ pub fn cycle_from(v: &Value) -> Option<CycleRecord> {
         ik_request: match v.get("ik_request") {
             None | Some(Value::Null) => None,
             Some(r) => Some(request_from(r)?),
+        },
+        // Absent in recordings made before the safe path existed: none.
+        safe_path: match v.get("safe_path") {
+            None | Some(Value::Null) => None,
+            Some(s) => Some(SafePathStatus::from_name(s.as_str()?)? as u8),
         },
     })
 }

@@ -163,6 +163,14 @@ impl SolverConfig {
         }
     }
 
+    /// Change the manipulability weight (finite and >= 0; anything else is
+    /// ignored). Wait-free, O(1).
+    pub(super) fn set_manipulability_weight(&mut self, w: f64) {
+        if w.is_finite() && w >= 0.0 {
+            self.w_manipulability = w;
+        }
+    }
+
     /// Check every field. Not real-time (called when configuration loads).
     pub fn validate(&self) -> Result<(), ConfigError> {
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;

@@ -256,6 +256,12 @@ impl HorizonSolver {
         self.cfg.set_posture(rest_q, w_posture);
     }
 
+    /// Change the manipulability weight (finite and >= 0, else ignored).
+    /// Wait-free, O(1).
+    pub fn set_manipulability_weight(&mut self, w: f64) {
+        self.cfg.set_manipulability_weight(w);
+    }
+
     /// The target extrapolated `tau_s` ahead from the operator's recent
     /// motion (held when it paused or jumped). Wait-free, O(1).
     pub fn target_at(&self, tau_s: f64) -> Transform {

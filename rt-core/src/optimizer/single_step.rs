@@ -200,6 +200,12 @@ impl Solver {
         self.cfg.set_posture(rest_q, w_posture);
     }
 
+    /// Change the manipulability weight (finite and >= 0, else ignored).
+    /// Wait-free, O(1).
+    pub fn set_manipulability_weight(&mut self, w: f64) {
+        self.cfg.set_manipulability_weight(w);
+    }
+
     /// Restart the warm start at `q` (e.g. the measured position). Wait-free.
     pub fn reset(&mut self, q: &JointVector) {
         self.q_sol = *q;
