@@ -248,6 +248,16 @@ pub enum DescriptionError {
         /// The link.
         link: String,
     },
+    /// The XML nests elements deeper than [`MAX_XML_DEPTH`] (refused before
+    /// the parser recurses, so a hostile file cannot overflow the stack).
+    TooDeep {
+        /// The source.
+        source: String,
+        /// 1-based line of the first element past the bound.
+        line: usize,
+        /// The bound.
+        limit: usize,
+    },
     /// A collision primitive with bad dimensions.
     BadGeometry {
         /// The source.
@@ -301,6 +311,10 @@ impl fmt::Display for DescriptionError {
                 f,
                 "{source}: link '{link}' has only mesh collision geometry, so no collision spheres can be generated; \
                  supply spheres with a sphere file (--spheres FILE, one 'LINK X Y Z RADIUS' per line, metres, link frame)"
+            ),
+            Self::TooDeep { source, line, limit } => write!(
+                f,
+                "{source}:{line}: XML elements nested more than {limit} deep (a URDF needs about 5); refused before parsing"
             ),
             Self::BadGeometry { source, link, message } => write!(f, "{source}: link '{link}': {message}"),
             Self::Model { source, error } => write!(f, "{source}: {error}"),
@@ -368,9 +382,78 @@ fn find_unknown_joint_type(xml: &str) -> Option<(String, String)> {
     None
 }
 
-/// Load a chain from URDF text. `source` names it in errors.
+/// Deepest element nesting a URDF may have. The robots in `robots/` nest 5
+/// deep (robot > link > collision > geometry > cylinder); 64 leaves room for
+/// any real description and keeps the parser's recursion far from the stack
+/// limit (a 20,000-deep file overflowed it: exit 134).
+pub const MAX_XML_DEPTH: usize = 64;
+
+/// The 1-based line of the first element nested deeper than `limit`, if
+/// any: a linear scan of the tags (comments, CDATA, processing instructions
+/// and declarations skipped; quoted attribute values may hold `>`), no
+/// recursion. Not real-time.
+pub fn xml_too_deep(xml: &str, limit: usize) -> Option<usize> {
+    let b = xml.as_bytes();
+    let (mut i, mut depth) = (0usize, 0usize);
+    let line = |at: usize| 1 + b[..at].iter().filter(|c| **c == b'\n').count();
+    let skip_to = |from: usize, end: &[u8]| -> usize {
+        b[from..].windows(end.len()).position(|w| w == end).map_or(b.len(), |p| from + p + end.len())
+    };
+    while i < b.len() {
+        if b[i] != b'<' {
+            i += 1;
+            continue;
+        }
+        let rest = &b[i..];
+        if rest.starts_with(b"<!--") {
+            i = skip_to(i + 4, b"-->");
+        } else if rest.starts_with(b"<![CDATA[") {
+            i = skip_to(i + 9, b"]]>");
+        } else if rest.starts_with(b"<?") {
+            i = skip_to(i + 2, b"?>");
+        } else if rest.starts_with(b"<!") {
+            i = skip_to(i + 2, b">");
+        } else if rest.starts_with(b"</") {
+            depth = depth.saturating_sub(1);
+            i = skip_to(i + 2, b">");
+        } else {
+            // A start tag: find its end outside quotes; `/>` closes it at once.
+            let start = i;
+            let mut j = i + 1;
+            let mut quote = 0u8;
+            while j < b.len() {
+                let c = b[j];
+                if quote != 0 {
+                    if c == quote {
+                        quote = 0;
+                    }
+                } else if c == b'"' || c == b'\'' {
+                    quote = c;
+                } else if c == b'>' {
+                    break;
+                }
+                j += 1;
+            }
+            let self_closing = j > 0 && j < b.len() && b[j - 1] == b'/';
+            if depth + 1 > limit {
+                return Some(line(start));
+            }
+            if !self_closing {
+                depth += 1;
+            }
+            i = j + 1;
+        }
+    }
+    None
+}
+
+/// Load a chain from URDF text. `source` names it in errors (and XML nested
+/// deeper than [`MAX_XML_DEPTH`] is refused before parsing).
 pub fn load_urdf_str(xml: &str, source: &str, opts: &LoadOptions) -> Result<LoadedRobot, DescriptionError> {
     let src = source.to_string();
+    if let Some(line) = xml_too_deep(xml, MAX_XML_DEPTH) {
+        return Err(DescriptionError::TooDeep { source: src, line, limit: MAX_XML_DEPTH });
+    }
     let urdf = urdf_rs::read_from_string(xml).map_err(|e| {
         if let Some((joint, kind)) = find_unknown_joint_type(xml) {
             DescriptionError::UnsupportedJoint { source: src.clone(), joint, kind }
