@@ -10,9 +10,13 @@ if ! python3 -c "import sysconfig,os,sys; sys.exit(0 if os.path.exists(os.path.j
   python3 -m pip install --quiet --disable-pip-version-check --no-deps example-robot-data==6.0.0
 fi
 
-# The independent MCAP reader used by the recording test.
+# The independent MCAP reader used by the recording tests, with the
+# decompressors of its zstd and lz4 chunks (recordings are zstd by default).
 if ! python3 -c "import mcap.reader" 2>/dev/null; then
   python3 -m pip install --quiet --disable-pip-version-check mcap==1.6.0
+fi
+if ! python3 -c "import zstandard, lz4.frame" 2>/dev/null; then
+  python3 -m pip install --quiet --disable-pip-version-check zstandard==0.26.0 lz4==4.4.5
 fi
 
 # pyzmq: the second, independent ZMQ client of the operator-link test.

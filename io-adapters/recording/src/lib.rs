@@ -21,6 +21,14 @@
 //! | `/supervisor/state` | `teleop.SupervisorState` | on change and every 100th cycle |
 //! | `/supervisor/transition` | `teleop.Transition` | on each transition |
 //! | `/timing` | `teleop.CycleTiming` | every cycle |
+//!
+//! Chunks are zstd-compressed by default (`Compression`). A long session can
+//! be split into part files by size and/or recorded time
+//! (`RecordingOptions`): `session.mcap`, `session.0001.mcap`, ...
+//! (`part_path`), each a complete recording (its own `/meta` with its `part`
+//! index, schemas, channels, and the obstacle buffers its cycles use), the
+//! cycle records consecutive across them; `replay_files`/`replay_parts`
+//! replay all parts through one core.
 #![deny(missing_docs)]
 #![allow(clippy::needless_range_loop)]
 
@@ -38,8 +46,10 @@ use rt_core::telemetry::CycleRecord;
 use serde_json::{json, Value};
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
-use std::io::BufWriter;
-use std::path::Path;
+use std::io::{BufWriter, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 use teleop_description::obstacles_file;
 
 fn state_name(s: u8) -> &'static str {
@@ -132,16 +142,193 @@ pub const CHANNELS: [(&str, &str); 13] = [
     ("/timing", "teleop.CycleTiming"),
 ];
 
-/// Writes a session to an MCAP file. Not real-time.
-pub struct Recorder {
-    w: mcap::Writer<BufWriter<File>>,
+/// Chunk compression of a recording (`none`, `lz4`, `zstd`; default zstd).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Compression {
+    /// Uncompressed chunks.
+    None,
+    /// LZ4 chunks (fast, larger).
+    Lz4,
+    /// Zstandard chunks (the default).
+    #[default]
+    Zstd,
+}
+
+impl Compression {
+    /// Parse `none`, `lz4` or `zstd`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "none" => Some(Self::None),
+            "lz4" => Some(Self::Lz4),
+            "zstd" => Some(Self::Zstd),
+            _ => None,
+        }
+    }
+    /// The name `parse` reads.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::Lz4 => "lz4",
+            Self::Zstd => "zstd",
+        }
+    }
+    fn mcap(self) -> Option<mcap::Compression> {
+        match self {
+            Self::None => None,
+            Self::Lz4 => Some(mcap::Compression::Lz4),
+            Self::Zstd => Some(mcap::Compression::Zstd),
+        }
+    }
+}
+
+/// How a recording is written: chunk compression and when a part is closed
+/// and the next one started (rotation). Without a limit the session is one file.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RecordingOptions {
+    /// Chunk compression.
+    pub compression: Compression,
+    /// Start a new part at the first cycle boundary after the part reached this many bytes.
+    pub max_file_bytes: Option<u64>,
+    /// Start a new part at the first cycle whose recorded time is this far past the part's first cycle.
+    pub max_file_ns: Option<u64>,
+}
+
+/// The file of part `part` of a recording configured at `path`: part 0 is
+/// `path` itself; part `k` inserts `.kkkk` (four digits, more past 9999)
+/// before the extension (`session.mcap` -> `session.0001.mcap`,
+/// `session.0002.mcap`, ...; a path without extension gets the suffix).
+pub fn part_path(path: &Path, part: u32) -> PathBuf {
+    if part == 0 {
+        return path.to_path_buf();
+    }
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = match path.extension() {
+        Some(ext) => format!("{stem}.{part:04}.{}", ext.to_string_lossy()),
+        None => format!("{stem}.{part:04}"),
+    };
+    path.with_file_name(name)
+}
+
+/// The files of the recording whose first part is `first`: `first` and each
+/// following part file that exists (`part_path`), in order.
+pub fn recording_parts(first: &Path) -> Vec<PathBuf> {
+    let mut out = vec![first.to_path_buf()];
+    for k in 1.. {
+        let p = part_path(first, k);
+        if !p.exists() {
+            break;
+        }
+        out.push(p);
+    }
+    out
+}
+
+/// Counts the bytes written (the file's size so far) for the size limit.
+struct Counted<W> {
+    inner: W,
+    pos: u64,
+    size: Arc<AtomicU64>,
+}
+
+impl<W: Write> Write for Counted<W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.pos += n as u64;
+        self.size.fetch_max(self.pos, Ordering::Relaxed);
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+impl<W: Seek> Seek for Counted<W> {
+    fn seek(&mut self, to: SeekFrom) -> std::io::Result<u64> {
+        self.pos = self.inner.seek(to)?;
+        Ok(self.pos)
+    }
+}
+
+/// Upper bound on an MCAP chunk (uncompressed); smaller for small parts so
+/// a part's size is known to within a chunk.
+const MAX_CHUNK_BYTES: u64 = 1 << 20;
+
+/// Obstacle buffers kept for the next part while no cycle uses one yet.
+const MAX_LIVE_OBSTACLES: usize = 64;
+
+/// One part file being written: its writer, channel ids and per-channel
+/// sequence numbers (each part's run from 0).
+struct Part {
+    w: mcap::Writer<Counted<BufWriter<File>>>,
+    path: PathBuf,
     ids: Vec<u16>,
     seq: Vec<u32>,
+    /// Bytes written to the file so far (shared with its `Counted` stream).
+    size: Arc<AtomicU64>,
+    /// Recorded time of the part's first cycle.
+    first_ns: Option<u64>,
+}
+
+impl Part {
+    fn create(path: &Path, opts: &RecordingOptions) -> Result<Self, String> {
+        let file = File::create(path).map_err(|e| format!("{}: cannot create: {e}", path.display()))?;
+        let size = Arc::new(AtomicU64::new(0));
+        let chunk = opts.max_file_bytes.map_or(MAX_CHUNK_BYTES, |b| (b / 4).clamp(4096, MAX_CHUNK_BYTES));
+        let mut w = mcap::WriteOptions::new()
+            .compression(opts.compression.mcap())
+            // On the recorder's thread alone: no compression worker threads beside the core.
+            .compression_threads(0)
+            .chunk_size(Some(chunk))
+            .profile("")
+            .create(Counted { inner: BufWriter::with_capacity(1 << 20, file), pos: 0, size: size.clone() })
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        let mut schema_ids: HashMap<&str, u16> = HashMap::new();
+        let mut ids = Vec::new();
+        for (topic, schema) in CHANNELS {
+            let sid = match schema_ids.get(schema) {
+                Some(id) => *id,
+                None => {
+                    let text = foxglove_schema(schema);
+                    let id = w.add_schema(schema, "jsonschema", text.as_bytes()).map_err(|e| e.to_string())?;
+                    schema_ids.insert(schema, id);
+                    id
+                }
+            };
+            ids.push(w.add_channel(sid, topic, "json", &BTreeMap::new()).map_err(|e| e.to_string())?);
+        }
+        Ok(Self { w, path: path.to_path_buf(), ids, seq: vec![0; CHANNELS.len()], size, first_ns: None })
+    }
+
+    fn bytes(&self) -> u64 {
+        self.size.load(Ordering::Relaxed)
+    }
+
+    fn finish(mut self) -> Result<(), String> {
+        self.w.finish().map_err(|e| format!("{}: {e}", self.path.display()))?;
+        Ok(())
+    }
+}
+
+/// Writes a session to an MCAP file, or to a series of part files
+/// (`RecordingOptions`, `part_path`), each a complete recording with its own
+/// `/meta`, schemas and channels. Not real-time.
+pub struct Recorder {
+    part: Option<Part>,
+    path: PathBuf,
+    opts: RecordingOptions,
+    /// The session's `/meta`, repeated in each part with its `part` index.
+    meta: Value,
+    part_index: u32,
     model: RobotModel,
     kin: Kinematics,
     last_op_seq: u64,
     last_state: Option<u8>,
     messages: u64,
+    /// The obstacle buffer the last cycle used and every newer one: what the
+    /// cycles still to come can reference, written again at the top of a new part.
+    live_obstacles: BTreeMap<u64, ObstacleBuffer>,
+    /// Part files written, in order.
+    files: Vec<PathBuf>,
 }
 
 /// Operator sample as JSON.
@@ -396,7 +583,8 @@ pub fn obstacles_scene(buf: &ObstacleBuffer, stamp_ns: u64) -> Value {
 }
 
 impl Recorder {
-    /// Create `path` and write the schemas, channels and the session meta.
+    /// Create `path` and write the schemas, channels and the session meta:
+    /// one file, zstd chunks (`RecordingOptions::default()`).
     pub fn create(
         path: &Path,
         model: &RobotModel,
@@ -404,36 +592,30 @@ impl Recorder {
         q0: &JointVector,
         core: &CoreConfig,
     ) -> Result<Self, String> {
-        let file = File::create(path).map_err(|e| format!("{}: cannot create: {e}", path.display()))?;
-        let mut w = mcap::WriteOptions::new()
-            .compression(None)
-            .profile("")
-            .create(BufWriter::with_capacity(1 << 20, file))
-            .map_err(|e| format!("{}: {e}", path.display()))?;
-        let mut schema_ids: HashMap<&str, u16> = HashMap::new();
-        let mut ids = Vec::new();
-        for (topic, schema) in CHANNELS {
-            let sid = match schema_ids.get(schema) {
-                Some(id) => *id,
-                None => {
-                    let text = foxglove_schema(schema);
-                    let id = w.add_schema(schema, "jsonschema", text.as_bytes()).map_err(|e| e.to_string())?;
-                    schema_ids.insert(schema, id);
-                    id
-                }
-            };
-            ids.push(w.add_channel(sid, topic, "json", &BTreeMap::new()).map_err(|e| e.to_string())?);
+        Self::create_with(path, model, robot, q0, core, &RecordingOptions::default())
+    }
+
+    /// Create the recording's first part at `path` with `opts`. Part files a
+    /// previous recording at `path` left (`part_path(path, 1..)`) are
+    /// removed: without their part 0, which this overwrites, they cannot be
+    /// replayed, and they would be taken for this session's parts.
+    pub fn create_with(
+        path: &Path,
+        model: &RobotModel,
+        robot: &str,
+        q0: &JointVector,
+        core: &CoreConfig,
+        opts: &RecordingOptions,
+    ) -> Result<Self, String> {
+        let part = Part::create(path, opts)?;
+        for k in 1.. {
+            let stale = part_path(path, k);
+            if std::fs::remove_file(&stale).is_err() {
+                break;
+            }
         }
-        let mut r = Self {
-            w,
-            ids,
-            seq: vec![0; CHANNELS.len()],
-            model: model.clone(),
-            kin: Kinematics::new(),
-            last_op_seq: 0,
-            last_state: None,
-            messages: 0,
-        };
+        let unix_ns =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
         let meta = json!({
             "robot": robot,
             "tip": model.tip_link().name.as_str(),
@@ -441,27 +623,78 @@ impl Recorder {
             "q0": q0,
             "core_config": serde_json::to_value(core).map_err(|e| e.to_string())?,
             "recording_format": RECORDING_FORMAT,
+            "session_id": format!("{unix_ns}-{}", std::process::id()),
+            "started_unix_ns": unix_ns,
+            "part": 0,
         });
+        let mut r = Self {
+            part: Some(part),
+            path: path.to_path_buf(),
+            opts: *opts,
+            meta,
+            part_index: 0,
+            model: model.clone(),
+            kin: Kinematics::new(),
+            last_op_seq: 0,
+            last_state: None,
+            messages: 0,
+            live_obstacles: BTreeMap::new(),
+            files: vec![path.to_path_buf()],
+        };
+        let meta = r.meta.clone();
         r.put(0, 0, &meta)?;
         Ok(r)
     }
 
     fn put(&mut self, ch: usize, t_ns: u64, v: &Value) -> Result<(), String> {
         let data = serde_json::to_vec(v).map_err(|e| e.to_string())?;
-        let header =
-            MessageHeader { channel_id: self.ids[ch], sequence: self.seq[ch], log_time: t_ns, publish_time: t_ns };
-        self.seq[ch] += 1;
+        let p = self.part.as_mut().ok_or("the recording's part could not be created")?;
+        let header = MessageHeader { channel_id: p.ids[ch], sequence: p.seq[ch], log_time: t_ns, publish_time: t_ns };
+        p.seq[ch] += 1;
         self.messages += 1;
-        self.w.write_to_known_channel(&header, &data).map_err(|e| e.to_string())
+        p.w.write_to_known_channel(&header, &data).map_err(|e| e.to_string())
     }
 
-    /// Messages written so far.
+    /// Close the current part and start the next, before the cycle at
+    /// `t_ns`: its `/meta` (with its `part` index) and the obstacle buffers
+    /// the cycles to come can reference.
+    fn rotate(&mut self, t_ns: u64) -> Result<(), String> {
+        if let Some(p) = self.part.take() {
+            p.finish()?;
+        }
+        self.part_index += 1;
+        let path = part_path(&self.path, self.part_index);
+        self.part = Some(Part::create(&path, &self.opts)?);
+        self.files.push(path);
+        self.last_op_seq = 0;
+        self.last_state = None;
+        self.meta["part"] = json!(self.part_index);
+        let meta = self.meta.clone();
+        self.put(0, t_ns, &meta)?;
+        let live: Vec<ObstacleBuffer> = self.live_obstacles.values().cloned().collect();
+        for b in &live {
+            self.write_obstacles(b)?;
+        }
+        Ok(())
+    }
+
+    /// Messages written so far (all parts).
     pub fn messages(&self) -> u64 {
         self.messages
     }
 
+    /// The part files written so far, in order (the first is the configured path).
+    pub fn files(&self) -> &[PathBuf] {
+        &self.files
+    }
+
     /// Record a new obstacle buffer (by its `seq`).
     pub fn obstacles(&mut self, buf: &ObstacleBuffer) -> Result<(), String> {
+        self.live_obstacles.insert(buf.seq, buf.clone());
+        self.write_obstacles(buf)
+    }
+
+    fn write_obstacles(&mut self, buf: &ObstacleBuffer) -> Result<(), String> {
         let t = buf.stamp_ns;
         let mut raw = obstacles_file::to_value(buf);
         // The file format's quaternion does not give a box's rotation back
@@ -477,9 +710,30 @@ impl Recorder {
         self.put(7, t, &obstacles_scene(buf, t))
     }
 
-    /// Record one cycle.
+    /// Record one cycle (first starting a new part when the current one
+    /// reached a limit: parts split at cycle boundaries).
     pub fn cycle(&mut self, r: &CycleRecord) -> Result<(), String> {
         let t = r.now_ns;
+        let p = self.part.as_mut().ok_or("the recording's part could not be created")?;
+        match p.first_ns {
+            None => p.first_ns = Some(t),
+            Some(first) => {
+                let full = self.opts.max_file_bytes.is_some_and(|m| p.bytes() >= m)
+                    || self.opts.max_file_ns.is_some_and(|m| t.saturating_sub(first) >= m);
+                if full {
+                    self.rotate(t)?;
+                    self.part.as_mut().expect("created").first_ns = Some(t);
+                }
+            }
+        }
+        // Buffers older than this cycle's are never referenced again.
+        if r.obstacles_seq != 0 {
+            self.live_obstacles.retain(|seq, _| *seq >= r.obstacles_seq);
+        }
+        // Cycles that use no buffer yet: only the newest ones can be used later.
+        while self.live_obstacles.len() > MAX_LIVE_OBSTACLES {
+            self.live_obstacles.pop_first();
+        }
         self.put(1, t, &cycle_json(r))?;
         self.put(2, t, &json!({"cycle": r.cycle, "stamp_ns": t, "q_rad": &r.q_cmd[..self.model.dof()]}))?;
         if let Some(s) = &r.robot {
@@ -533,9 +787,11 @@ impl Recorder {
         )
     }
 
-    /// Finish the file (writes the summary). Returns the message count.
+    /// Finish the file (writes the summary). Returns the message count (all parts).
     pub fn finish(mut self) -> Result<u64, String> {
-        self.w.finish().map_err(|e| e.to_string())?;
+        if let Some(p) = self.part.take() {
+            p.finish()?;
+        }
         Ok(self.messages)
     }
 }
@@ -549,8 +805,10 @@ pub struct RecordingSummary {
     pub schemas: BTreeMap<String, String>,
     /// Topics whose MCAP sequence numbers have a gap (topic, expected, found).
     pub sequence_gaps: Vec<(String, u32, u32)>,
-    /// Gaps in the cycle index of `/teleop/cycle`.
+    /// Gaps in the cycle index of `/teleop/cycle` (across parts too).
     pub cycle_gaps: u64,
+    /// Part files read.
+    pub parts: u64,
 }
 
 /// Read an MCAP file whole. Not real-time.
@@ -560,31 +818,42 @@ pub fn read_file(path: &Path) -> Result<Vec<u8>, String> {
 
 /// Summarise a recording: channels, counts, sequence gaps.
 pub fn summarize(bytes: &[u8]) -> Result<RecordingSummary, String> {
+    summarize_parts(&[bytes])
+}
+
+/// Summarise a recording split into parts, given in order: counts summed
+/// over the parts, each part's sequence numbers checked from 0 (each part is
+/// a complete MCAP file), the cycle index checked across the boundaries.
+pub fn summarize_parts<B: AsRef<[u8]>>(parts: &[B]) -> Result<RecordingSummary, String> {
     let mut s = RecordingSummary::default();
-    let mut next_seq: HashMap<String, u32> = HashMap::new();
     let mut last_cycle: Option<u64> = None;
-    for m in mcap::MessageStream::new(bytes).map_err(|e| e.to_string())? {
-        let m = m.map_err(|e| format!("corrupt MCAP: {e}"))?;
-        let topic = m.channel.topic.clone();
-        *s.counts.entry(topic.clone()).or_default() += 1;
-        if let Some(sc) = &m.channel.schema {
-            s.schemas.insert(topic.clone(), sc.name.clone());
-        }
-        let want = next_seq.entry(topic.clone()).or_insert(0);
-        if m.sequence != *want {
-            s.sequence_gaps.push((topic.clone(), *want, m.sequence));
-        }
-        *want = m.sequence + 1;
-        if topic == "/teleop/cycle" {
-            let v: Value = serde_json::from_slice(&m.data).map_err(|e| e.to_string())?;
-            let c = v["cycle"].as_u64().unwrap_or(0);
-            if let Some(l) = last_cycle {
-                if c != l + 1 {
-                    s.cycle_gaps += 1;
-                }
+    for (k, bytes) in parts.iter().enumerate() {
+        let at = |e: String| if parts.len() > 1 { format!("part {k}: {e}") } else { e };
+        let mut next_seq: HashMap<String, u32> = HashMap::new();
+        for m in mcap::MessageStream::new(bytes.as_ref()).map_err(|e| at(e.to_string()))? {
+            let m = m.map_err(|e| at(format!("corrupt MCAP: {e}")))?;
+            let topic = m.channel.topic.clone();
+            *s.counts.entry(topic.clone()).or_default() += 1;
+            if let Some(sc) = &m.channel.schema {
+                s.schemas.insert(topic.clone(), sc.name.clone());
             }
-            last_cycle = Some(c);
+            let want = next_seq.entry(topic.clone()).or_insert(0);
+            if m.sequence != *want {
+                s.sequence_gaps.push((topic.clone(), *want, m.sequence));
+            }
+            *want = m.sequence + 1;
+            if topic == "/teleop/cycle" {
+                let v: Value = serde_json::from_slice(&m.data).map_err(|e| at(e.to_string()))?;
+                let c = v["cycle"].as_u64().unwrap_or(0);
+                if let Some(l) = last_cycle {
+                    if c != l + 1 {
+                        s.cycle_gaps += 1;
+                    }
+                }
+                last_cycle = Some(c);
+            }
         }
+        s.parts += 1;
     }
     Ok(s)
 }
@@ -603,6 +872,10 @@ pub struct ReplayInputs {
     pub obstacles: HashMap<u64, ObstacleBuffer>,
     /// Cycle records in order.
     pub cycles: Vec<CycleRecord>,
+    /// The part this file is of a recording split into parts (`/meta` `part`; 0 when absent).
+    pub part: u32,
+    /// The session the part belongs to (`/meta` `session_id`, format 4; absent before).
+    pub session_id: Option<String>,
 }
 
 /// The recording's format version in `/meta` (`recording_format`; absent: 1).
@@ -610,8 +883,11 @@ pub struct ReplayInputs {
 /// (`rot_row_major`), so a rotated box replays bit for bit. 3: each robot
 /// state carries `command_seq` (the command it answers, which SUP-06 judges
 /// it against) and `fault_code` (the robot's reflex), and each cycle the
-/// `recording_failed` flag it saw (SUP-10).
-pub const RECORDING_FORMAT: u32 = 3;
+/// `recording_failed` flag it saw (SUP-10). 4: a recording may be split into
+/// parts (`part_path`), each a complete MCAP file whose `/meta` adds `part`
+/// (0, 1, ...), `session_id` (the same in every part of a session) and
+/// `started_unix_ns`; chunks may be compressed (zstd by default, lz4).
+pub const RECORDING_FORMAT: u32 = 4;
 
 /// The key of a box's exact rotation in `/obstacles/raw` (format 2).
 const ROT_KEY: &str = "rot_row_major";
@@ -680,6 +956,11 @@ pub fn replay_inputs(bytes: &[u8]) -> Result<ReplayInputs, String> {
         core,
         obstacles,
         cycles,
+        part: match meta.get("part") {
+            None => 0,
+            Some(p) => p.as_u64().and_then(|p| u32::try_from(p).ok()).ok_or("/meta part: not a part index")?,
+        },
+        session_id: meta.get("session_id").and_then(Value::as_str).map(str::to_string),
     })
 }
 
@@ -706,59 +987,155 @@ pub struct ReplayResult {
 }
 
 /// Feed a recording's inputs back through a fresh core with the recorded
-/// clock and compare the commands bit for bit. Not real-time.
+/// clock and compare the commands bit for bit. Not real-time. A part past
+/// the first of a recording split into parts is refused (its core state
+/// comes from the parts before it): see `replay_parts`.
 pub fn replay(bytes: &[u8]) -> Result<ReplayResult, String> {
-    use rt_core::control_core::{ControlCore, CycleInput};
-    use rt_core::telemetry::ReplayClock;
-    use teleop_description::robot_description::{load_builtin, BuiltinRobot, CollisionSource, LoadOptions};
-    let inp = replay_inputs(bytes)?;
-    let robot =
-        BuiltinRobot::parse(&inp.robot).ok_or_else(|| format!("/meta robot '{}' is not built in", inp.robot))?;
-    let tip = if inp.tip.is_empty() { robot.default_tip() } else { inp.tip.clone() };
-    let opts = LoadOptions {
-        base: None,
-        tip,
-        collision: CollisionSource::Urdf { tolerance_m: teleop_description::DEFAULT_SPHERE_TOLERANCE_M },
-        dynamic_limits: None,
+    replay_parts([Ok::<&[u8], String>(bytes)])
+}
+
+/// Replay a recording split into parts (`part_path`), given in order from
+/// part 0: one core runs the cycles of all parts in sequence, so its state
+/// carries over the boundaries. Each part must be the next of the same
+/// session (`/meta` `part` and `session_id`) and continue the cycle index.
+/// One part is read at a time. Not real-time.
+pub fn replay_parts<B: AsRef<[u8]>>(
+    parts: impl IntoIterator<Item = Result<B, String>>,
+) -> Result<ReplayResult, String> {
+    let mut rp: Option<Replayer> = None;
+    for (n, bytes) in (0u32..).zip(parts) {
+        let at = |e: String| if n > 0 { format!("part {n}: {e}") } else { e };
+        let inp = replay_inputs(bytes?.as_ref()).map_err(at)?;
+        if let Some(d) = Replayer::step(&mut rp, n, &inp).map_err(at)? {
+            return Ok(ReplayResult { cycles: d.cycle + 1, first_divergence: Some(d) });
+        }
+    }
+    Ok(ReplayResult { cycles: rp.ok_or("no recording given")?.cycles, first_divergence: None })
+}
+
+/// Replay the recording at `paths`: one path is the first part (the parts
+/// after it, `recording_parts`, are found next to it); several are the
+/// parts, in order. Errors name the file. Not real-time.
+pub fn replay_files(paths: &[PathBuf]) -> Result<ReplayResult, String> {
+    let files = match paths {
+        [one] => recording_parts(one),
+        many => many.to_vec(),
     };
-    let model = load_builtin(robot, &opts).map_err(|e| e.to_string())?.model;
-    let mut core = ControlCore::new(&model, inp.core, &inp.q0).map_err(|e| e.to_string())?;
-    let empty = ObstacleBuffer::new();
-    for r in &inp.cycles {
-        let obstacles = if r.obstacles_seq == 0 {
-            &empty
-        } else {
-            inp.obstacles
-                .get(&r.obstacles_seq)
-                .ok_or_else(|| format!("cycle {}: obstacle buffer {} not recorded", r.cycle, r.obstacles_seq))?
+    let mut rp: Option<Replayer> = None;
+    for (n, p) in (0u32..).zip(&files) {
+        let bytes = read_file(p)?;
+        let at = |e: String| format!("{}: {e}", p.display());
+        let inp = replay_inputs(&bytes).map_err(at)?;
+        if let Some(d) = Replayer::step(&mut rp, n, &inp).map_err(at)? {
+            return Ok(ReplayResult { cycles: d.cycle + 1, first_divergence: Some(d) });
+        }
+    }
+    Ok(ReplayResult { cycles: rp.ok_or("no recording given")?.cycles, first_divergence: None })
+}
+
+/// One core replaying the cycles of a session's parts in sequence.
+struct Replayer {
+    model: RobotModel,
+    core: rt_core::control_core::ControlCore,
+    session_id: Option<String>,
+    last_cycle: Option<u64>,
+    cycles: u64,
+}
+
+impl Replayer {
+    /// Replay part `n` (`inp`): the first starts the core, each next one
+    /// must be the next part of the same session.
+    fn step(rp: &mut Option<Self>, n: u32, inp: &ReplayInputs) -> Result<Option<Divergence>, String> {
+        if inp.part != n {
+            return Err(if n == 0 {
+                format!(
+                    "this is part {} of a recording split into parts: replay it from part 0 (give the first part, or every part in order)",
+                    inp.part
+                )
+            } else {
+                format!("the file is part {} (/meta part), expected part {n}: give the parts in order", inp.part)
+            });
+        }
+        let r = match rp {
+            None => rp.insert(Self::new(inp)?),
+            Some(r) => {
+                if inp.session_id.is_none() || inp.session_id != r.session_id {
+                    return Err(format!(
+                        "session {:?} is not the first part's session {:?}: a part of another recording",
+                        inp.session_id, r.session_id
+                    ));
+                }
+                r
+            }
         };
-        let input = CycleInput {
-            now_ns: r.now_ns,
-            operator: r.operator.as_ref(),
-            robot: r.robot.as_ref(),
-            obstacles,
-            watchdog_fault: r.watchdog_fault,
-            recording_failed: r.recording_failed,
-            // The recorded suggestion: replay needs no GPU.
-            suggestion: r.suggestion.as_ref(),
+        r.feed(inp)
+    }
+
+    /// A fresh core from the first part's `/meta`.
+    fn new(inp: &ReplayInputs) -> Result<Self, String> {
+        use teleop_description::robot_description::{load_builtin, BuiltinRobot, CollisionSource, LoadOptions};
+        let robot =
+            BuiltinRobot::parse(&inp.robot).ok_or_else(|| format!("/meta robot '{}' is not built in", inp.robot))?;
+        let tip = if inp.tip.is_empty() { robot.default_tip() } else { inp.tip.clone() };
+        let opts = LoadOptions {
+            base: None,
+            tip,
+            collision: CollisionSource::Urdf { tolerance_m: teleop_description::DEFAULT_SPHERE_TOLERANCE_M },
+            dynamic_limits: None,
         };
-        let clock = ReplayClock::new(r.clock_reads, r.n_clock_reads);
-        let out = core.cycle(&input, &clock);
-        for j in 0..model.dof() {
-            if out.q_cmd[j].to_bits() != r.q_cmd[j].to_bits() {
-                return Ok(ReplayResult {
-                    cycles: r.cycle + 1,
-                    first_divergence: Some(Divergence {
+        let model = load_builtin(robot, &opts).map_err(|e| e.to_string())?.model;
+        let core = rt_core::control_core::ControlCore::new(&model, inp.core, &inp.q0).map_err(|e| e.to_string())?;
+        Ok(Self { model, core, session_id: inp.session_id.clone(), last_cycle: None, cycles: 0 })
+    }
+
+    /// Run one part's cycles; the first divergence, if any.
+    fn feed(&mut self, inp: &ReplayInputs) -> Result<Option<Divergence>, String> {
+        use rt_core::control_core::CycleInput;
+        use rt_core::telemetry::ReplayClock;
+        if let (Some(last), Some(first)) = (self.last_cycle, inp.cycles.first()) {
+            if first.cycle != last + 1 {
+                return Err(format!(
+                    "starts at cycle {}, the part before ended at cycle {last}: a part is missing or out of order",
+                    first.cycle
+                ));
+            }
+        }
+        let empty = ObstacleBuffer::new();
+        for r in &inp.cycles {
+            let obstacles = if r.obstacles_seq == 0 {
+                &empty
+            } else {
+                inp.obstacles
+                    .get(&r.obstacles_seq)
+                    .ok_or_else(|| format!("cycle {}: obstacle buffer {} not recorded", r.cycle, r.obstacles_seq))?
+            };
+            let input = CycleInput {
+                now_ns: r.now_ns,
+                operator: r.operator.as_ref(),
+                robot: r.robot.as_ref(),
+                obstacles,
+                watchdog_fault: r.watchdog_fault,
+                recording_failed: r.recording_failed,
+                // The recorded suggestion: replay needs no GPU.
+                suggestion: r.suggestion.as_ref(),
+            };
+            let clock = ReplayClock::new(r.clock_reads, r.n_clock_reads);
+            let out = self.core.cycle(&input, &clock);
+            for j in 0..self.model.dof() {
+                if out.q_cmd[j].to_bits() != r.q_cmd[j].to_bits() {
+                    return Ok(Some(Divergence {
                         cycle: r.cycle,
                         joint: j,
                         recorded: r.q_cmd[j],
                         replayed: out.q_cmd[j],
-                    }),
-                });
+                    }));
+                }
             }
+            self.cycles += 1;
+            self.last_cycle = Some(r.cycle);
         }
+        Ok(None)
     }
-    Ok(ReplayResult { cycles: inp.cycles.len() as u64, first_divergence: None })
 }
 
 /// The session's recording as a telemetry sink: the MCAP file is created
@@ -769,19 +1146,35 @@ pub struct RecordingSink {
     model: RobotModel,
     robot: String,
     core: CoreConfig,
+    opts: RecordingOptions,
     recorder: Option<Recorder>,
 }
 
 impl RecordingSink {
-    /// A recording of `robot` (`fr3`, `panda`) with `model` and `core`, to `path`.
+    /// A recording of `robot` (`fr3`, `panda`) with `model` and `core`, to
+    /// `path`: one file, zstd chunks.
     pub fn new(path: &Path, model: &RobotModel, robot: &str, core: &CoreConfig) -> Self {
-        Self { path: path.to_path_buf(), model: model.clone(), robot: robot.into(), core: *core, recorder: None }
+        Self {
+            path: path.to_path_buf(),
+            model: model.clone(),
+            robot: robot.into(),
+            core: *core,
+            opts: RecordingOptions::default(),
+            recorder: None,
+        }
+    }
+
+    /// The same with `opts`: compression, and parts split by size and/or time.
+    pub fn with_options(mut self, opts: RecordingOptions) -> Self {
+        self.opts = opts;
+        self
     }
 }
 
 impl teleop_runtime::TelemetrySink for RecordingSink {
     fn start(&mut self, q_start: &JointVector) -> Result<(), String> {
-        self.recorder = Some(Recorder::create(&self.path, &self.model, &self.robot, q_start, &self.core)?);
+        self.recorder =
+            Some(Recorder::create_with(&self.path, &self.model, &self.robot, q_start, &self.core, &self.opts)?);
         Ok(())
     }
     fn obstacles(&mut self, buffer: &ObstacleBuffer) -> Result<(), String> {
