@@ -45,6 +45,11 @@ fn bad_configurations_name_their_key_with_exit_code_2() {
         // The period is given once: a second, different one is refused, naming both.
         ("[core.shaping]\ndt_s = 0.002\n", "core.shaping.dt_s: 0.002 s disagrees with realtime.period_us = 1000"),
         ("[realtime]\nperiod_us = 2000\n[core.solver]\ncycle_s = 0.001\n", "core.solver.cycle_s: 0.001 s disagrees"),
+        ("[recording]\ncompression = \"gzip\"\n", "recording.compression: 'gzip'"),
+        ("[recording]\nmax_file_mb = -5\n", "recording.max_file_mb: -5"),
+        ("[recording]\nmax_file_s = 0.1\n", "recording.max_file_s: 0.1"),
+        ("[recording]\nmax_file_s = nan\n", "recording.max_file_s"),
+        ("[recording]\nmax_file_bytes = 10\n", "max_file_bytes"),
     ] {
         let p = write("bad.toml", &format!("{base}{extra}"));
         let o = serve(&p);
@@ -83,6 +88,17 @@ fn one_period_drives_the_shaper_and_the_solver() {
 }
 
 #[test]
+fn recording_limits_and_compression_pass_the_check() {
+    for extra in [
+        "[recording]\npath = \"/tmp/x.mcap\"\nmax_file_mb = 64\nmax_file_s = 3600\ncompression = \"lz4\"\n",
+        "[recording]\nmax_file_mb = 0\ncompression = \"none\"\n",
+    ] {
+        let o = check("recording.toml", extra);
+        assert_eq!(o.status.code(), Some(0), "{extra}: {}", String::from_utf8_lossy(&o.stderr));
+    }
+}
+
+#[test]
 fn horizon_mode_configuration_passes_the_check() {
     let o = check(
         "horizon.toml",
@@ -104,11 +120,12 @@ fn unreachable_robot_is_exit_code_4() {
 
 #[test]
 fn sigint_stops_cleanly_with_the_arm_at_rest() {
+    // The recording splits into a part per second (zstd): the parts replay as one session.
     let rec = std::env::temp_dir().join(format!("teleop-serve-{}.mcap", std::process::id()));
     let p = write(
         "run.toml",
         &format!(
-            "version = 1\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n[operator]\nsource = \"scripted\"\n[recording]\npath = \"{}\"\n[core.supervisor]\nstate_timeout_ns = 200000000\n",
+            "version = 1\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n[operator]\nsource = \"scripted\"\n[recording]\npath = \"{}\"\nmax_file_s = 1\n[core.supervisor]\nstate_timeout_ns = 200000000\n",
             rec.display()
         ),
     );
@@ -128,15 +145,29 @@ fn sigint_stops_cleanly_with_the_arm_at_rest() {
     assert_eq!(summary["plant_reflex"], 0);
     assert_eq!(summary["telemetry_dropped"], 0);
     // The recording is complete and ends with the arm at rest, held.
-    let bytes = std::fs::read(&rec).unwrap();
-    let inp = teleop_recording::replay_inputs(&bytes).unwrap();
-    let n = inp.cycles.len();
+    let parts = teleop_recording::recording_parts(&rec);
+    assert!(parts.len() >= 2, "a part per second: {parts:?}");
+    let mut cycles = Vec::new();
+    for p in &parts {
+        cycles.extend(teleop_recording::replay_inputs(&std::fs::read(p).unwrap()).unwrap().cycles);
+    }
+    let n = cycles.len();
     assert!(n > 2000);
-    let (a, b) = (&inp.cycles[n - 1], &inp.cycles[n - 50]);
+    assert!(cycles.iter().enumerate().all(|(k, c)| c.cycle == k as u64), "consecutive across the parts");
+    let (a, b) = (&cycles[n - 1], &cycles[n - 50]);
     // At rest: under 1 urad per cycle, as the runtime judges it.
     assert!((0..7).all(|j| (a.q_cmd[j] - b.q_cmd[j]).abs() < 50e-6), "at rest at the end");
     assert_eq!(a.state, 2, "held (Hold) at the end");
-    assert_eq!(teleop_recording::replay(&bytes).unwrap().first_divergence, None);
+    let cli = Command::new(env!("CARGO_BIN_EXE_teleop")).args(["replay", rec.to_str().unwrap()]).output().unwrap();
+    assert!(cli.status.success(), "{}", String::from_utf8_lossy(&cli.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&cli.stdout).unwrap();
+    assert_eq!(
+        (v["identical"].as_bool(), v["cycles"].as_u64(), v["parts"].as_u64()),
+        (Some(true), Some(n as u64), Some(parts.len() as u64))
+    );
+    for p in parts {
+        let _ = std::fs::remove_file(p);
+    }
 }
 
 extern "C" {

@@ -390,8 +390,41 @@ impl ReseedSection {
 #[derive(Debug, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct RecordingSection {
-    /// MCAP output path.
+    /// MCAP output path (the first part; the next ones beside it, `teleop_recording::part_path`).
     pub path: Option<PathBuf>,
+    /// Start a new part after this many megabytes (10^6 bytes); 0: no size limit. Default 256.
+    pub max_file_mb: Option<i64>,
+    /// Start a new part after this many seconds of recorded time; default: no time limit.
+    pub max_file_s: Option<f64>,
+    /// Chunk compression: `zstd` (default), `lz4` or `none`.
+    pub compression: Option<String>,
+}
+
+/// The service's part size when `recording.max_file_mb` is not given, MB.
+pub const DEFAULT_MAX_FILE_MB: u64 = 256;
+
+impl RecordingSection {
+    /// The recording's options; errors name the key.
+    pub fn options(&self) -> Result<teleop_recording::RecordingOptions, String> {
+        use teleop_recording::{Compression, RecordingOptions};
+        let compression = match self.compression.as_deref() {
+            None => Compression::Zstd,
+            Some(c) => Compression::parse(c)
+                .ok_or_else(|| format!("recording.compression: '{c}' (expected \"zstd\", \"lz4\" or \"none\")"))?,
+        };
+        let max_file_bytes = match self.max_file_mb {
+            None => Some(DEFAULT_MAX_FILE_MB * 1_000_000),
+            Some(0) => None,
+            Some(mb) if (1..=1_000_000).contains(&mb) => Some(mb as u64 * 1_000_000),
+            Some(mb) => return Err(format!("recording.max_file_mb: {mb} is outside 1..=1000000 (0: no size limit)")),
+        };
+        let max_file_ns = match self.max_file_s {
+            None => None,
+            Some(s) if s.is_finite() && (1.0..=1e7).contains(&s) => Some((s * 1e9) as u64),
+            Some(s) => return Err(format!("recording.max_file_s: {s} is outside [1, 1e7] s")),
+        };
+        Ok(RecordingOptions { compression, max_file_bytes, max_file_ns })
+    }
 }
 
 fn cfg_err(path: &Path, msg: impl std::fmt::Display) -> CliError {
@@ -455,6 +488,7 @@ pub fn load_config(path: &Path) -> Result<ServeConfig, CliError> {
             return Err(cfg_err(path, format!("realtime.policy: '{p}' (expected \"enforce\" or \"warn\")")));
         }
     }
+    cfg.recording.options().map_err(|e| cfg_err(path, e))?;
     cfg.operator_source().map_err(|e| cfg_err(path, e))?;
     cfg.perception_source().map_err(|e| cfg_err(path, e))?;
     cfg.scenario().map_err(|e| cfg_err(path, e))?;
@@ -599,7 +633,10 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         telemetry.push(Box::new(teleop_operator::live::LiveSink(live)));
     }
     if let Some(path) = &cfg.recording.path {
-        telemetry.push(Box::new(teleop_recording::RecordingSink::new(path, &model, &loaded.robot_name, &core)));
+        let opts = cfg.recording.options().map_err(CliError::usage)?;
+        telemetry.push(Box::new(
+            teleop_recording::RecordingSink::new(path, &model, &loaded.robot_name, &core).with_options(opts),
+        ));
     }
     let session =
         SessionConfig {
