@@ -254,6 +254,12 @@ function connect() {
     retryMs = 500;
     setText('hud-link', 'connected', 'ok');
   };
+  // Keep-alive: the server closes a WebSocket silent for 10 s (a page that
+  // only watches, outside VR, sends nothing else).
+  const keepalive = setInterval(() => {
+    if (sock.readyState === WebSocket.OPEN) sock.send('{"type":"ping"}');
+  }, 2000);
+  sock.addEventListener('close', () => clearInterval(keepalive));
   sock.onmessage = (ev) => {
     let m;
     try { m = JSON.parse(ev.data); } catch { return; }

@@ -8,7 +8,7 @@
 //! * [`zmq_input`]: the ZMQ SUB endpoint.
 //! * [`web`]: HTTP (the page) and the WebSocket endpoint.
 //! * [`live`]: the live state the page shows and the clutch latches to.
-//! * [`rate`]: the per-connection rate limit.
+//! * [`rate`]: the token bucket of the link's per-identity rate limit.
 //!
 //! Not real-time: every function here runs on the adapter's own threads.
 //! The core only reads the operator slot (wait-free).
@@ -84,12 +84,10 @@ pub fn start(ep: &EndpointConfig, link_cfg: LinkConfig, live: Option<Arc<LiveVie
     let web = match ep.http {
         Some(addr) => Some(web::WebServer::spawn(
             web::WebConfig {
-                addr,
                 web_root: ep.web_root.clone(),
                 token_required: http_remote,
-                state_hz: 30.0,
-                max_connections: 8,
                 robot_name: ep.robot_name.clone(),
+                ..web::WebConfig::new(addr)
             },
             link.clone(),
             live,

@@ -5,8 +5,25 @@
 //! is counted by kind.
 //!
 //! Order of checks: size -> parse -> finite -> unit quaternion ->
-//! controller -> pairing token -> single operator -> sequence/stamp order ->
-//! speed (jump) -> mapping -> workspace -> publish.
+//! controller -> pairing token -> rate limit (per identity, after the token:
+//! a sender without the token never touches an operator's bucket) -> single
+//! operator -> sequence/stamp order -> sequence/stamp range -> speed (jump,
+//! a displacement budget on the arrival clock) -> mapping -> workspace ->
+//! publish.
+//!
+//! The bounds (docs/message-formats.md):
+//! * `seq` at most [`MAX_SEQ`], and at most `burst + max_rate_hz * dt`
+//!   above the last one (`dt`: arrival time since it), else
+//!   `seq_out_of_range`: one wild number is refused, not adopted.
+//! * `stamp_ns` at most [`MAX_STAMP_NS`]; the sender's epoch is its own (any
+//!   offset), but from the first message of its control the stamps may run
+//!   ahead of or behind our arrival clock by at most [`STAMP_TOLERANCE_NS`]
+//!   plus [`STAMP_RATE_TOLERANCE`] of the arrival time, else
+//!   `stamp_out_of_range`.
+//! * The step between consecutive poses is bounded by a budget that accrues
+//!   at `max_speed_m_per_s` (`max_angular_speed_rad_s`) per second of
+//!   *arrival* time, capped at [`JUMP_BURST_S`] of it; the stamps play no
+//!   part. A larger step is a `jump`.
 //!
 //! Not real-time: the endpoints' threads call it; a mutex serialises them.
 //! The core reads the slot wait-free and never waits on this mutex.
@@ -14,9 +31,43 @@
 use super::live::LiveView;
 use super::mapping::{Mapper, MappingConfig};
 use super::message::{parse, Hand, MessageError, VrMessage};
+use super::rate::RateLimiter;
 use rt_core::control_core::OperatorSample;
 use rt_core::slot::SlotWriter;
 use std::sync::{Arc, Mutex};
+
+/// Largest sequence number accepted (2^53 - 1: the largest integer the
+/// page's JavaScript counts exactly).
+pub const MAX_SEQ: u64 = (1 << 53) - 1;
+
+/// Largest stamp accepted, ns (2^62: the year 2116 as Unix-epoch nanoseconds;
+/// every sender clock in use, `performance.now()`, `time.monotonic_ns()`,
+/// Unix time, is far below).
+pub const MAX_STAMP_NS: u64 = 1 << 62;
+
+/// How far a sender's stamps may run ahead of or behind our arrival clock,
+/// measured from the first message of its control: 1 s (covers a first
+/// message that was itself delayed, and WiFi stalls; a stamp walking by 1 s
+/// per message is refused on the second).
+pub const STAMP_TOLERANCE_NS: u64 = 1_000_000_000;
+
+/// How much faster or slower than our clock a sender's clock may run: 1 %
+/// (crystal clocks differ by 1e-4 at most; 1 % of the session's time on top
+/// of [`STAMP_TOLERANCE_NS`]).
+pub const STAMP_RATE_TOLERANCE: f64 = 0.01;
+
+/// The jump budget's cap, seconds of motion at the configured speeds: 50 ms
+/// (0.15 m, 0.6 rad at the defaults). It lets arrival bunching through: an
+/// honest 90 Hz sender at 1 m/s moves 11 mm per message while the budget
+/// refills 33 mm per 11 ms, so the budget sits at its cap, and a network
+/// stall of up to 150 ms followed by all its messages at once (0.15 m) still
+/// fits. No single step may exceed the cap, whatever the stamps say.
+pub const JUMP_BURST_S: f64 = 0.05;
+
+/// Most identities whose rate-limit buckets the link keeps (the holder's is
+/// never evicted; others, least recently used first). Bounded memory however
+/// many names a flood invents.
+pub const MAX_RATE_IDENTITIES: usize = 64;
 
 /// Who sent a message.
 #[derive(Clone, Debug, PartialEq, Eq, Hash)]
@@ -49,17 +100,19 @@ pub struct LinkConfig {
     /// Control passes to another operator after this long without a valid
     /// message from the holder, nanoseconds.
     pub control_timeout_ns: u64,
-    /// Largest controller speed between two messages, m/s (robot frame).
+    /// Largest controller speed, m/s (robot frame): the jump budget accrues
+    /// at it per second of arrival time, capped at [`JUMP_BURST_S`] of it.
     pub max_speed_m_per_s: f64,
-    /// Largest controller angular speed between two messages, rad/s.
+    /// Largest controller angular speed, rad/s (the rotation budget, likewise).
     pub max_angular_speed_rad_s: f64,
     /// Target workspace, robot base frame: lower corner, metres.
     pub workspace_min_m: [f64; 3],
     /// Target workspace: upper corner, metres.
     pub workspace_max_m: [f64; 3],
-    /// Messages per second one endpoint connection may send (sustained).
+    /// Messages per second one identity may send (sustained): a ZMQ
+    /// `operator` name, a WebSocket connection; checked after the token.
     pub max_rate_hz: f64,
-    /// Messages one connection may send in a burst above the rate.
+    /// Messages one identity may send in a burst above the rate.
     pub burst: f64,
 }
 
@@ -129,6 +182,11 @@ pub struct LinkCounters {
     pub refused_operator: u64,
     /// Sequence number not above the last one, or a stamp going back.
     pub out_of_order: u64,
+    /// Sequence number beyond [`MAX_SEQ`] or too far above the last one.
+    pub seq_out_of_range: u64,
+    /// Stamp beyond [`MAX_STAMP_NS`], or running implausibly ahead of or
+    /// behind our arrival clock.
+    pub stamp_out_of_range: u64,
     /// The controller moved faster than the configured speeds.
     pub jump: u64,
     /// Target outside the configured workspace.
@@ -143,6 +201,11 @@ pub struct LinkCounters {
     pub control_released: u64,
     /// Times control lapsed because the holder went silent.
     pub control_timed_out: u64,
+    /// Connections refused at once by the endpoint (all slots taken, or
+    /// evicted while still sending their request head).
+    pub connections_refused: u64,
+    /// Connections closed for silence (idle WebSocket, half-open request).
+    pub connections_timed_out: u64,
 }
 
 /// Why [`OperatorLink::handle`] did not publish a message.
@@ -166,13 +229,41 @@ pub enum Rejection {
         /// The last accepted one.
         last: u64,
     },
-    /// Faster than the configured speed: the link holds the arm until the
-    /// deadman is released.
+    /// The sequence number is beyond [`MAX_SEQ`] or too far above the last.
+    SeqOutOfRange {
+        /// The message's sequence number.
+        seq: u64,
+        /// The largest one accepted now.
+        max: u64,
+    },
+    /// The stamp is beyond [`MAX_STAMP_NS`] or implausible against our clock.
+    StampOutOfRange {
+        /// The message's stamp, ns.
+        stamp_ns: u64,
+        /// How far it runs ahead (+) of or behind (-) our arrival clock
+        /// since the first message of this control, ns (0: beyond the bound).
+        drift_ns: i64,
+        /// How far it may, ns.
+        tolerance_ns: u64,
+    },
+    /// The identity's rate limit dropped the message.
+    Flood,
+    /// The step exceeds the displacement budget (the configured speeds on
+    /// the arrival clock): the link holds the arm until the deadman is
+    /// released.
     Jump {
-        /// Speed found, m/s.
+        /// Step over the arrival interval, m/s.
         speed_m_per_s: f64,
-        /// Angular speed found, rad/s.
+        /// Rotation over the arrival interval, rad/s.
         angular_rad_s: f64,
+        /// The step, m.
+        step_m: f64,
+        /// The position budget it exceeded (or not), m.
+        budget_m: f64,
+        /// The rotation, rad.
+        step_rad: f64,
+        /// The rotation budget, rad.
+        budget_rad: f64,
     },
     /// The target is outside the workspace.
     OutsideWorkspace {
@@ -194,10 +285,20 @@ impl std::fmt::Display for Rejection {
                 "refused: operator {holder} holds control; it passes on release or after the holder's timeout"
             ),
             Rejection::OutOfOrder { seq, last } => write!(f, "seq: {seq} is not above the last accepted {last}"),
-            Rejection::Jump { speed_m_per_s, angular_rad_s } => {
+            Rejection::SeqOutOfRange { seq, max } => {
+                write!(f, "seq: {seq} is out of range (at most {max} now); refused, not adopted")
+            }
+            Rejection::StampOutOfRange { stamp_ns, drift_ns, tolerance_ns } => write!(
+                f,
+                "stamp_ns: {stamp_ns} is out of range ({:.3} s off the arrival clock, at most {:.3} s); refused, not adopted",
+                *drift_ns as f64 * 1e-9,
+                *tolerance_ns as f64 * 1e-9
+            ),
+            Rejection::Flood => write!(f, "rate: over this sender's rate limit (max_rate_hz, burst)"),
+            Rejection::Jump { speed_m_per_s, angular_rad_s, step_m, budget_m, step_rad, budget_rad } => {
                 write!(
                     f,
-                    "pose: jump of {speed_m_per_s:.2} m/s, {angular_rad_s:.2} rad/s; release the deadman to resume"
+                    "pose: jump of {step_m:.3} m (budget {budget_m:.3} m), {step_rad:.3} rad (budget {budget_rad:.3} rad): {speed_m_per_s:.2} m/s, {angular_rad_s:.2} rad/s on arrival; release the deadman to resume"
                 )
             }
             Rejection::OutsideWorkspace { position_m: p } => {
@@ -222,6 +323,19 @@ struct Prev {
     stamp_ns: u64,
     arrival_ns: u64,
     robot_t_controller: rt_core::math::Transform,
+    /// The first message of this control: the sender's clock offset.
+    ref_stamp_ns: u64,
+    ref_arrival_ns: u64,
+    /// The jump budget left, m and rad.
+    budget_m: f64,
+    budget_rad: f64,
+}
+
+/// One identity's rate-limit bucket and when it was last used.
+struct Bucket {
+    source: SourceId,
+    limiter: RateLimiter,
+    last_ns: u64,
 }
 
 struct State {
@@ -234,6 +348,7 @@ struct State {
     published: u64,
     last_published: Option<OperatorSample>,
     latency_log: Option<Vec<u64>>,
+    buckets: Vec<Bucket>,
 }
 
 /// The operator link (see the module docs). Not real-time.
@@ -293,6 +408,7 @@ impl OperatorLink {
                 published: 0,
                 last_published: None,
                 latency_log: None,
+                buckets: Vec::with_capacity(MAX_RATE_IDENTITIES),
             }),
         }
     }
@@ -326,6 +442,56 @@ impl OperatorLink {
     /// The counters.
     pub fn counters(&self) -> LinkCounters {
         self.lock().counters
+    }
+
+    /// How many identities' rate-limit buckets the link keeps now (at most
+    /// [`MAX_RATE_IDENTITIES`]).
+    pub fn rate_identities(&self) -> usize {
+        self.lock().buckets.len()
+    }
+
+    /// Forget `source`'s rate-limit bucket (its connection closed).
+    pub fn forget(&self, source: &SourceId) {
+        self.lock().buckets.retain(|b| &b.source != source);
+    }
+
+    /// Count a connection the endpoint refused at once.
+    pub fn count_connection_refused(&self) {
+        self.lock().counters.connections_refused += 1;
+    }
+
+    /// Count a connection the endpoint closed for silence.
+    pub fn count_connection_timed_out(&self) {
+        self.lock().counters.connections_timed_out += 1;
+    }
+
+    /// Take one token from `source`'s bucket at `now_ns` (a full bucket for
+    /// a new identity; when [`MAX_RATE_IDENTITIES`] are kept, the least
+    /// recently used one that does not hold control makes room).
+    fn rate_allow(&self, st: &mut State, source: &SourceId, now_ns: u64) -> bool {
+        if let Some(b) = st.buckets.iter_mut().find(|b| &b.source == source) {
+            b.last_ns = now_ns;
+            return b.limiter.allow(now_ns);
+        }
+        let bucket =
+            Bucket { source: source.clone(), limiter: RateLimiter::new(self.cfg.max_rate_hz, self.cfg.burst), last_ns: now_ns };
+        if st.buckets.len() >= MAX_RATE_IDENTITIES {
+            let holder = st.holder.as_ref().map(|(h, _)| h.clone());
+            let victim = st
+                .buckets
+                .iter()
+                .enumerate()
+                .filter(|(_, b)| Some(&b.source) != holder.as_ref())
+                .min_by_key(|(_, b)| b.last_ns)
+                .map(|(i, _)| i);
+            match victim {
+                Some(i) => st.buckets[i] = bucket,
+                None => return false,
+            }
+        } else {
+            st.buckets.push(bucket);
+        }
+        st.buckets.iter_mut().find(|b| &b.source == source).is_some_and(|b| b.limiter.allow(now_ns))
     }
 
     /// Count a message the endpoint's rate limit dropped.
@@ -445,6 +611,12 @@ impl OperatorLink {
                 return Err(Rejection::Unauthorized);
             }
         }
+        // The rate limit, per identity, after the token: a flood from another
+        // sender (refused, or without the token) never drains the holder's bucket.
+        if !self.rate_allow(&mut st, &source, arrival_ns) {
+            st.counters.flood += 1;
+            return Err(Rejection::Flood);
+        }
         // The single-operator rule.
         let mut granted = false;
         let holder = st.holder.clone();
@@ -479,25 +651,81 @@ impl OperatorLink {
                 return Err(Rejection::OutOfOrder { seq: msg.seq, last });
             }
         }
-        // Speed between consecutive messages (robot frame).
-        let robot_t_controller = st.mapper.robot_t_controller(&msg.vr_t_controller);
+        // Range: a wild sequence number or stamp is refused, never adopted
+        // (adopted, it would make every later message out of order).
+        let max_seq = match &st.prev {
+            Some(p) => {
+                let dt_s = arrival_ns.saturating_sub(p.arrival_ns) as f64 * 1e-9;
+                let step = (self.cfg.burst + self.cfg.max_rate_hz * dt_s).ceil().max(1.0);
+                MAX_SEQ.min(p.seq.saturating_add(step.min(MAX_SEQ as f64) as u64))
+            }
+            None => MAX_SEQ,
+        };
+        if msg.seq > max_seq {
+            st.counters.seq_out_of_range += 1;
+            return Err(Rejection::SeqOutOfRange { seq: msg.seq, max: max_seq });
+        }
+        if msg.stamp_ns > MAX_STAMP_NS {
+            st.counters.stamp_out_of_range += 1;
+            return Err(Rejection::StampOutOfRange { stamp_ns: msg.stamp_ns, drift_ns: 0, tolerance_ns: 0 });
+        }
         if let Some(p) = &st.prev {
-            let dt_sender = msg.stamp_ns.saturating_sub(p.stamp_ns) as f64 * 1e-9;
-            let dt_arrival = arrival_ns.saturating_sub(p.arrival_ns) as f64 * 1e-9;
-            let dt = dt_sender.max(dt_arrival).max(1e-4);
-            let speed = (robot_t_controller.pos - p.robot_t_controller.pos).norm() / dt;
-            let dr = robot_t_controller.rot * p.robot_t_controller.rot.transpose();
-            let angular = rt_core::math::so3_log(&dr).norm() / dt;
-            if speed > self.cfg.max_speed_m_per_s || angular > self.cfg.max_angular_speed_rad_s {
-                st.counters.jump += 1;
-                st.jump_hold = true;
-                st.prev = Some(Prev { seq: msg.seq, stamp_ns: msg.stamp_ns, arrival_ns, robot_t_controller });
-                st.holder = Some((source, arrival_ns));
-                self.withdraw(&mut st);
-                return Err(Rejection::Jump { speed_m_per_s: speed, angular_rad_s: angular });
+            let arrived = arrival_ns.saturating_sub(p.ref_arrival_ns);
+            let drift = (msg.stamp_ns as i128 - p.ref_stamp_ns as i128) - arrived as i128;
+            let tolerance_ns = STAMP_TOLERANCE_NS + (arrived as f64 * STAMP_RATE_TOLERANCE) as u64;
+            if drift.unsigned_abs() > tolerance_ns as u128 {
+                st.counters.stamp_out_of_range += 1;
+                let drift_ns = drift.clamp(i64::MIN as i128, i64::MAX as i128) as i64;
+                return Err(Rejection::StampOutOfRange { stamp_ns: msg.stamp_ns, drift_ns, tolerance_ns });
             }
         }
-        st.prev = Some(Prev { seq: msg.seq, stamp_ns: msg.stamp_ns, arrival_ns, robot_t_controller });
+        // The step between consecutive messages (robot frame) against the
+        // displacement budget, which accrues on the arrival clock only.
+        let robot_t_controller = st.mapper.robot_t_controller(&msg.vr_t_controller);
+        let cap_m = self.cfg.max_speed_m_per_s * JUMP_BURST_S;
+        let cap_rad = self.cfg.max_angular_speed_rad_s * JUMP_BURST_S;
+        let mut next = Prev {
+            seq: msg.seq,
+            stamp_ns: msg.stamp_ns,
+            arrival_ns,
+            robot_t_controller,
+            ref_stamp_ns: msg.stamp_ns,
+            ref_arrival_ns: arrival_ns,
+            budget_m: cap_m,
+            budget_rad: cap_rad,
+        };
+        if let Some(p) = &st.prev {
+            let dt_arrival = arrival_ns.saturating_sub(p.arrival_ns) as f64 * 1e-9;
+            let budget_m = (p.budget_m + self.cfg.max_speed_m_per_s * dt_arrival).min(cap_m);
+            let budget_rad = (p.budget_rad + self.cfg.max_angular_speed_rad_s * dt_arrival).min(cap_rad);
+            let step_m = (robot_t_controller.pos - p.robot_t_controller.pos).norm();
+            let dr = robot_t_controller.rot * p.robot_t_controller.rot.transpose();
+            let step_rad = rt_core::math::so3_log(&dr).norm();
+            next.ref_stamp_ns = p.ref_stamp_ns;
+            next.ref_arrival_ns = p.ref_arrival_ns;
+            if step_m > budget_m || step_rad > budget_rad {
+                let dt = dt_arrival.max(1e-6);
+                st.counters.jump += 1;
+                st.jump_hold = true;
+                // The unspent budget stays; the new pose is the reference.
+                next.budget_m = budget_m;
+                next.budget_rad = budget_rad;
+                st.prev = Some(next);
+                st.holder = Some((source, arrival_ns));
+                self.withdraw(&mut st);
+                return Err(Rejection::Jump {
+                    speed_m_per_s: step_m / dt,
+                    angular_rad_s: step_rad / dt,
+                    step_m,
+                    budget_m,
+                    step_rad,
+                    budget_rad,
+                });
+            }
+            next.budget_m = budget_m - step_m;
+            next.budget_rad = budget_rad - step_rad;
+        }
+        st.prev = Some(next);
         st.holder = Some((source, arrival_ns));
         if granted {
             st.counters.control_granted += 1;
@@ -545,5 +773,219 @@ impl OperatorLink {
 impl teleop_runtime::AttachOperator for OperatorLink {
     fn attach(&self, writer: SlotWriter<'static, OperatorSample>) {
         OperatorLink::attach(self, writer);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mapping::MappingMode;
+    use crate::message::{to_json, Buttons};
+
+    const HELD: Buttons = Buttons { deadman: true, clutch: false, gripper: false };
+    const MS: u64 = 1_000_000;
+    /// Our arrival clock starts here (any monotonic value).
+    const T0: u64 = 1_000_000_000_000;
+
+    fn absolute() -> OperatorLink {
+        let cfg = LinkConfig {
+            mapping: MappingConfig { mode: MappingMode::Absolute, ..Default::default() },
+            ..Default::default()
+        };
+        OperatorLink::new(cfg, None)
+    }
+
+    fn send(l: &OperatorLink, who: &str, seq: u64, stamp_ns: u64, x: f64, arrival_ns: u64) -> Result<Published, Rejection> {
+        let mut m: serde_json::Value =
+            serde_json::from_str(&to_json(seq, stamp_ns, [x, 0.0, 0.4], [0.0, 0.0, 0.0, 1.0], HELD)).unwrap();
+        m["operator"] = serde_json::Value::from(who);
+        l.handle(SourceId::Zmq(String::new()), m.to_string().as_bytes(), arrival_ns, false)
+    }
+
+    #[test]
+    fn stamp_walking_cannot_pass_the_pose_jump_check() {
+        // The sender's stamps advance 0.9 s per message (inside the stamp
+        // tolerance), its messages arrive 11 ms apart, each 0.5 m further:
+        // 0.55 m/s by the stamps, 45 m/s by the arrival clock.
+        let l = absolute();
+        assert!(send(&l, "a", 1, 0, -0.3, T0).is_ok());
+        let r = send(&l, "a", 2, 900 * MS, 0.2, T0 + 11 * MS);
+        match r {
+            Err(Rejection::Jump { step_m, budget_m, .. }) => {
+                assert!((step_m - 0.5).abs() < 1e-9);
+                assert!(budget_m <= 3.0 * JUMP_BURST_S + 1e-12, "{budget_m}");
+            }
+            other => panic!("a 0.5 m step in 11 ms passed: {other:?}"),
+        }
+        assert_eq!(l.counters().jump, 1);
+        // Many small steps cannot add up past the budget either: 20 mm each
+        // 1 ms (20 m/s on arrival) is a jump within the burst.
+        let l = absolute();
+        let mut first_jump = None;
+        for i in 0..40u64 {
+            if let Err(Rejection::Jump { .. }) = send(&l, "a", i + 1, i * 20 * MS, -0.4 + 0.02 * i as f64, T0 + i * MS) {
+                first_jump.get_or_insert(i);
+            }
+        }
+        // Budget 0.15 m + 3 mm/ms refill against 20 mm/ms: jump at about step 9.
+        assert!(matches!(first_jump, Some(5..=12)), "{first_jump:?}");
+    }
+
+    #[test]
+    fn arrival_bunching_does_not_make_an_honest_sender_jump() {
+        // An honest 90 Hz sender moving at 1 m/s (the limit is 3 m/s), its
+        // messages bunched by the network: every other one 11 ms late (it
+        // arrives 50 us before the next), and a 120 ms stall after which 11
+        // messages arrive 50 us apart.
+        let l = absolute();
+        let period_ns = 1_000_000_000 / 90;
+        let mut jumps = 0;
+        for i in 0..360u64 {
+            let t = i * period_ns;
+            // 1 m/s back and forth across 1 m.
+            let ph = (t as f64 * 1e-9) % 2.0;
+            let x = -0.5 + if ph < 1.0 { ph } else { 2.0 - ph };
+            let sent = T0 + t;
+            let arrival = if (200..211).contains(&i) {
+                T0 + 211 * period_ns + (i - 200) * 50_000 // the stall: all at once
+            } else if i % 2 == 1 {
+                sent + period_ns - 50_000 // late: just before the next
+            } else {
+                sent
+            };
+            match send(&l, "a", i + 1, t, x, arrival) {
+                Ok(_) => {}
+                Err(Rejection::Jump { .. }) => jumps += 1,
+                Err(e) => panic!("message {i}: {e}"),
+            }
+        }
+        assert_eq!(jumps, 0);
+        assert_eq!(l.counters().accepted, 360);
+    }
+
+    #[test]
+    fn a_huge_sequence_number_is_refused_not_adopted() {
+        let l = absolute();
+        assert!(send(&l, "a", 1, 0, 0.3, T0).is_ok());
+        for (k, wild) in [u64::MAX, MAX_SEQ + 1, 1_000_000].into_iter().enumerate() {
+            let r = send(&l, "a", wild, (k as u64 + 1) * MS, 0.3, T0 + (k as u64 + 1) * MS);
+            assert!(matches!(r, Err(Rejection::SeqOutOfRange { .. })), "{wild}: {r:?}");
+            assert!(r.unwrap_err().to_string().contains("seq"));
+        }
+        // The next honest message is accepted: nothing was adopted.
+        assert!(send(&l, "a", 2, 11 * MS, 0.3, T0 + 11 * MS).is_ok());
+        // A gap the sender's rate could make is fine (burst + rate x time).
+        assert!(send(&l, "a", 2 + 100, 22 * MS, 0.3, T0 + 22 * MS).is_ok());
+        let c = l.counters();
+        assert_eq!((c.seq_out_of_range, c.out_of_order, c.accepted), (3, 0, 3), "{c:?}");
+        // Nor as the first message of a control.
+        let l = absolute();
+        assert!(matches!(send(&l, "a", u64::MAX, 0, 0.3, T0), Err(Rejection::SeqOutOfRange { .. })));
+    }
+
+    #[test]
+    fn a_far_future_stamp_is_refused_not_adopted() {
+        let l = absolute();
+        assert!(send(&l, "a", 1, 5 * MS, 0.3, T0).is_ok());
+        // 2^64 - 1, beyond MAX_STAMP_NS, and 10 s ahead of our clock.
+        for (k, wild) in [u64::MAX, MAX_STAMP_NS + 1, 5 * MS + 10_000 * MS].into_iter().enumerate() {
+            let r = send(&l, "a", 2 + k as u64, wild, 0.3, T0 + (k as u64 + 1) * MS);
+            assert!(matches!(r, Err(Rejection::StampOutOfRange { .. })), "{wild}: {r:?}");
+            assert!(r.unwrap_err().to_string().contains("stamp_ns"));
+        }
+        // The next honest messages are accepted (11 ms, no Hold).
+        for i in 0..50u64 {
+            let r = send(&l, "a", 10 + i, 5 * MS + 11 * MS * (i + 1), 0.3, T0 + 11 * MS * (i + 1));
+            assert!(r.is_ok(), "{i}: {r:?}");
+        }
+        // A sender clock at half our rate falls behind by more than the
+        // tolerance (1 s + 1 %) after about 2.1 s of arrival time.
+        let (s0, a0) = (5 * MS + 11 * MS * 50, T0 + 11 * MS * 50);
+        let mut refused_at = None;
+        for i in 1..400u64 {
+            match send(&l, "a", 100 + i, s0 + 11 * MS / 2 * i, 0.3, a0 + 11 * MS * i) {
+                Ok(_) => {}
+                Err(Rejection::StampOutOfRange { drift_ns, .. }) => {
+                    assert!(drift_ns < 0);
+                    refused_at = Some(i);
+                    break;
+                }
+                Err(e) => panic!("{i}: {e}"),
+            }
+        }
+        assert!(matches!(refused_at, Some(180..=200)), "{refused_at:?}");
+        let c = l.counters();
+        assert_eq!((c.stamp_out_of_range, c.out_of_order, c.jump), (4, 0, 0), "{c:?}");
+    }
+
+    #[test]
+    fn senders_with_their_own_epoch_and_clock_rate_are_accepted() {
+        // Unix-epoch nanoseconds, performance.now() since page load, and a
+        // clock 100 ppm fast over 10 minutes of 90 Hz messages.
+        for (epoch, ppm) in [(1_750_000_000_000_000_000u64, 0.0), (81_234_567_890, -100.0), (0, 100.0)] {
+            let l = absolute();
+            let period_ns = 1_000_000_000 / 90;
+            for i in 0..54_000u64 {
+                let t = i * period_ns;
+                let stamp = epoch + (t as f64 * (1.0 + ppm * 1e-6)) as u64;
+                let r = send(&l, "a", i + 1, stamp, 0.3, T0 + t);
+                assert!(r.is_ok(), "epoch {epoch}, {ppm} ppm, message {i}: {r:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_refused_flood_does_not_drain_the_holders_rate_limit() {
+        // Alice holds control at 90 Hz; Mallory floods 20 000 valid messages
+        // per second under another name (refused), and 200 invented names.
+        let l = absolute();
+        let mut accepted = 0;
+        let mut mallory_seq = 0;
+        for i in 0..180u64 {
+            let now = T0 + i * 11 * MS;
+            accepted += send(&l, "alice", i + 1, i * 11 * MS, 0.3, now).is_ok() as u32;
+            for k in 1..=220u64 {
+                mallory_seq += 1;
+                let who = if k <= 20 { "mallory".to_string() } else { format!("m{}", mallory_seq % 200) };
+                let _ = send(&l, &who, mallory_seq, now, 0.3, now + k * 50_000);
+            }
+        }
+        assert_eq!(accepted, 180, "{:?}", l.counters());
+        let c = l.counters();
+        // Mallory's messages are refused (or flooded: the invented names
+        // evict its bucket, which only resets its own limit).
+        assert_eq!(c.refused_operator + c.flood, 180 * 220, "{c:?}");
+        assert!(l.rate_identities() <= MAX_RATE_IDENTITIES, "{}", l.rate_identities());
+    }
+
+    #[test]
+    fn an_unauthenticated_flood_costs_the_holder_nothing() {
+        let cfg = LinkConfig {
+            mapping: MappingConfig { mode: MappingMode::Absolute, ..Default::default() },
+            token: Some("a-long-pairing-token-0123".into()),
+            ..Default::default()
+        };
+        let l = OperatorLink::new(cfg, None);
+        let msg = |seq: u64, token: &str, now: u64| {
+            let mut m: serde_json::Value =
+                serde_json::from_str(&to_json(seq, now - T0, [0.3, 0.0, 0.4], [0.0, 0.0, 0.0, 1.0], HELD)).unwrap();
+            if !token.is_empty() {
+                m["token"] = serde_json::Value::from(token);
+            }
+            m.to_string()
+        };
+        let mut accepted = 0;
+        for i in 0..180u64 {
+            let now = T0 + i * 11 * MS;
+            // No token, the same (empty) operator name as the holder.
+            for k in 0..200u64 {
+                let _ = l.handle(SourceId::Zmq(String::new()), msg(i * 1000 + k, "", now).as_bytes(), now + k * 50_000, true);
+            }
+            let m = msg(i + 1, "a-long-pairing-token-0123", now + 11 * MS / 2);
+            accepted += l.handle(SourceId::Zmq(String::new()), m.as_bytes(), now + 11 * MS / 2, true).is_ok() as u32;
+        }
+        let c = l.counters();
+        assert_eq!(accepted, 180, "{c:?}");
+        assert_eq!((c.unauthorized, c.flood), (36_000, 0), "{c:?}");
     }
 }

@@ -1,5 +1,7 @@
-//! A token bucket: each endpoint connection may send `rate` messages per
-//! second sustained, `burst` above it; the rest are dropped and counted.
+//! A token bucket: each identity (a ZMQ `operator` name, a WebSocket
+//! connection; after the token check, see [`crate::link`]) may send `rate`
+//! messages per second sustained, `burst` above it; the rest are dropped and
+//! counted.
 //! Not real-time; O(1), no allocation.
 
 /// A token bucket.

@@ -4,7 +4,22 @@
 //! (docs/message-formats.md).
 //!
 //! Off loopback the WebSocket needs the pairing token (`/ws?token=...`).
-//! At most `max_connections` connections; each has its own rate limit and a
+//! Nobody can lock the page out:
+//! * The token is checked on the request head, before a WebSocket slot is
+//!   taken; at most `max_connections` WebSockets hold slots, a further one
+//!   is refused at once (503), as is an unauthenticated one (401).
+//! * A connection that has not sent its whole request head is *pending*: it
+//!   gets `head_timeout_ns` to do so, and when `max_pending` are pending the
+//!   oldest is dropped for a new one (a flood of silent connections cannot
+//!   keep a real request out). Plain requests being answered are bounded by
+//!   `max_pending` as well (503 beyond).
+//! * A WebSocket that sends nothing for `ws_idle_timeout_ns` is closed (the
+//!   page sends `{"type": "ping"}` every 2 s); one that does not read its
+//!   state messages is closed by the 2 s write timeout.
+//! * The accept thread does no I/O on a socket: it waits in `poll` and
+//!   hands each connection to its own thread at once.
+//!
+//! Each WebSocket is its own identity for the link's rate limit, with a
 //! 4 KiB frame/message cap; a connection that breaks the protocol is closed.
 //!
 //! Not real-time: an accept thread and a thread per connection.
@@ -12,12 +27,13 @@
 use super::link::{Control, OperatorLink, Rejection, SourceId};
 use super::live::{state_json, LiveView};
 use super::message::MAX_MESSAGE_BYTES;
-use super::rate::RateLimiter;
+use std::collections::VecDeque;
 use std::io::{Read, Write};
+use std::os::fd::AsRawFd;
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 use teleop_runtime::timing::monotonic_ns;
@@ -26,6 +42,17 @@ use tungstenite::{Message, WebSocket};
 
 /// Default HTTP + WebSocket address.
 pub const DEFAULT_HTTP_ADDR: &str = "127.0.0.1:8787";
+
+/// Default time a connection has to send its request head: 2 s (a browser
+/// sends it with the connection; a half-open or silent one is dropped).
+pub const DEFAULT_HEAD_TIMEOUT_NS: u64 = 2_000_000_000;
+
+/// Default time a WebSocket may stay silent: 10 s (the page pings every 2 s).
+pub const DEFAULT_WS_IDLE_TIMEOUT_NS: u64 = 10_000_000_000;
+
+/// Default most connections still sending their head (the oldest is dropped
+/// beyond), and most plain requests being answered at once.
+pub const DEFAULT_MAX_PENDING: usize = 64;
 
 /// The endpoint's settings.
 #[derive(Clone, Debug)]
@@ -38,10 +65,34 @@ pub struct WebConfig {
     pub token_required: bool,
     /// State messages per second to each connection.
     pub state_hz: f64,
-    /// Most simultaneous connections.
+    /// Most simultaneous WebSockets (authenticated ones only take a slot).
     pub max_connections: usize,
     /// Robot name for the hello message.
     pub robot_name: String,
+    /// Time a connection has to send its whole request head, ns.
+    pub head_timeout_ns: u64,
+    /// A WebSocket silent this long is closed, ns.
+    pub ws_idle_timeout_ns: u64,
+    /// Most connections still sending their head (the oldest is dropped for
+    /// a new one), and most plain requests answered at once (503 beyond).
+    pub max_pending: usize,
+}
+
+impl WebConfig {
+    /// The defaults at `addr`: no page, no token, 30 Hz state, 8 WebSockets.
+    pub fn new(addr: SocketAddr) -> Self {
+        Self {
+            addr,
+            web_root: None,
+            token_required: false,
+            state_hz: 30.0,
+            max_connections: 8,
+            robot_name: String::new(),
+            head_timeout_ns: DEFAULT_HEAD_TIMEOUT_NS,
+            ws_idle_timeout_ns: DEFAULT_WS_IDLE_TIMEOUT_NS,
+            max_pending: DEFAULT_MAX_PENDING,
+        }
+    }
 }
 
 /// A running endpoint.
@@ -58,7 +109,57 @@ struct Shared {
     live: Option<Arc<LiveView>>,
     stop: Arc<AtomicBool>,
     active: AtomicUsize,
+    serving: AtomicUsize,
     next_id: AtomicU64,
+    /// Connections still sending their head, oldest first (a clone to shut
+    /// it down when evicted).
+    pending: Mutex<VecDeque<(u64, TcpStream)>>,
+}
+
+impl Shared {
+    fn pending(&self) -> std::sync::MutexGuard<'_, VecDeque<(u64, TcpStream)>> {
+        self.pending.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// `id` is no longer pending; false: it was evicted meanwhile.
+    fn leave_pending(&self, id: u64) -> bool {
+        let mut p = self.pending();
+        match p.iter().position(|(i, _)| *i == id) {
+            Some(k) => {
+                p.remove(k);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Register a new connection as pending, dropping the oldest pending one
+    /// when `max_pending` are; spawn its thread. No I/O on the socket here.
+    fn admit(self: &Arc<Self>, stream: TcpStream) {
+        let _ = stream.set_nonblocking(false);
+        let _ = stream.set_nodelay(true);
+        let id = self.next_id.fetch_add(1, Ordering::Relaxed);
+        let Ok(clone) = stream.try_clone() else { return };
+        {
+            let mut p = self.pending();
+            while p.len() >= self.cfg.max_pending.max(1) {
+                if let Some((_, old)) = p.pop_front() {
+                    let _ = old.shutdown(std::net::Shutdown::Both);
+                    self.link.count_connection_refused();
+                }
+            }
+            p.push_back((id, clone));
+        }
+        let sh = self.clone();
+        let spawned = std::thread::Builder::new().name("operator-conn".into()).spawn(move || {
+            connection(&sh, stream, id);
+            sh.leave_pending(id);
+        });
+        if spawned.is_err() {
+            self.leave_pending(id);
+            self.link.count_connection_refused();
+        }
+    }
 }
 
 impl WebServer {
@@ -74,35 +175,29 @@ impl WebServer {
             live,
             stop: stop.clone(),
             active: AtomicUsize::new(0),
+            serving: AtomicUsize::new(0),
             next_id: AtomicU64::new(1),
+            pending: Mutex::new(VecDeque::new()),
         });
         let thread = std::thread::Builder::new()
             .name("operator-http".into())
             .spawn(move || {
+                let mut pfd = libc::pollfd { fd: listener.as_raw_fd(), events: libc::POLLIN, revents: 0 };
                 while !shared.stop.load(Ordering::Relaxed) {
-                    match listener.accept() {
-                        Ok((stream, _)) => {
-                            let _ = stream.set_nonblocking(false);
-                            let _ = stream.set_nodelay(true);
-                            if shared.active.load(Ordering::Relaxed) >= shared.cfg.max_connections {
-                                let _ = respond(stream, 503, "text/plain", b"too many connections\n");
-                                continue;
-                            }
-                            shared.active.fetch_add(1, Ordering::Relaxed);
-                            let sh = shared.clone();
-                            let spawned = std::thread::Builder::new().name("operator-conn".into()).spawn(move || {
-                                connection(&sh, stream);
-                                sh.active.fetch_sub(1, Ordering::Relaxed);
-                            });
-                            if spawned.is_err() {
-                                shared.active.fetch_sub(1, Ordering::Relaxed);
-                            }
+                    // SAFETY: one valid pollfd for the listener we own, for the call's duration.
+                    unsafe { libc::poll(&mut pfd, 1, 50) };
+                    // Take every queued connection; none waits on another's I/O.
+                    loop {
+                        match listener.accept() {
+                            Ok((stream, _)) => shared.admit(stream),
+                            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                            Err(_) => break,
                         }
-                        Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                            std::thread::sleep(Duration::from_millis(10))
-                        }
-                        Err(_) => std::thread::sleep(Duration::from_millis(10)),
                     }
+                }
+                // End the connections still pending.
+                for (_, s) in shared.pending().drain(..) {
+                    let _ = s.shutdown(std::net::Shutdown::Both);
                 }
             })
             .map_err(|e| format!("http thread: {e}"))?;
@@ -146,6 +241,7 @@ fn respond(mut s: TcpStream, code: u16, ctype: &str, body: &[u8]) -> std::io::Re
         200 => "OK",
         400 => "Bad Request",
         401 => "Unauthorized",
+        408 => "Request Timeout",
         404 => "Not Found",
         405 => "Method Not Allowed",
         431 => "Request Header Fields Too Large",
@@ -165,21 +261,45 @@ fn respond(mut s: TcpStream, code: u16, ctype: &str, body: &[u8]) -> std::io::Re
     Ok(())
 }
 
-/// Peek until the request head is complete; returns its length and text.
-fn peek_head(s: &TcpStream) -> Option<(usize, String)> {
+/// The request head, peeked (left in the socket for the WebSocket handshake).
+enum Head {
+    /// Complete: its length and text.
+    Complete(usize, String),
+    /// Longer than 8 KiB.
+    TooLarge,
+    /// Not complete within the deadline (silent or half-open).
+    TimedOut,
+    /// The peer closed (or the connection was evicted).
+    Closed,
+}
+
+/// Peek until the request head is complete, at most `timeout_ns`.
+fn peek_head(s: &TcpStream, timeout_ns: u64) -> Head {
     let mut buf = [0u8; 8192];
-    let t0 = std::time::Instant::now();
+    let deadline = std::time::Instant::now() + Duration::from_nanos(timeout_ns);
     loop {
-        let n = s.peek(&mut buf).ok()?;
+        let left = deadline.saturating_duration_since(std::time::Instant::now());
+        if left.is_zero() {
+            return Head::TimedOut;
+        }
+        let _ = s.set_read_timeout(Some(left));
+        let n = match s.peek(&mut buf) {
+            Ok(n) => n,
+            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
+                return Head::TimedOut
+            }
+            Err(_) => return Head::Closed,
+        };
         if n == 0 {
-            return None;
+            return Head::Closed;
         }
         if let Some(end) = buf[..n].windows(4).position(|w| w == b"\r\n\r\n") {
-            return Some((end + 4, String::from_utf8_lossy(&buf[..end]).into_owned()));
+            return Head::Complete(end + 4, String::from_utf8_lossy(&buf[..end]).into_owned());
         }
-        if n == buf.len() || t0.elapsed() > Duration::from_secs(3) {
-            return Some((0, String::new()));
+        if n == buf.len() {
+            return Head::TooLarge;
         }
+        // Part of the head: wait for more (peek returns at once while data is queued).
         std::thread::sleep(Duration::from_millis(2));
     }
 }
@@ -230,14 +350,29 @@ fn query_param<'a>(target: &'a str, key: &str) -> Option<&'a str> {
     q.split('&').find_map(|kv| kv.split_once('=').filter(|(k, _)| *k == key).map(|(_, v)| v))
 }
 
-fn connection(sh: &Shared, stream: TcpStream) {
-    let _ = stream.set_read_timeout(Some(Duration::from_secs(3)));
+fn connection(sh: &Shared, stream: TcpStream, id: u64) {
     let _ = stream.set_write_timeout(Some(Duration::from_secs(2)));
-    let Some((len, head)) = peek_head(&stream) else { return };
-    if len == 0 {
-        let _ = respond(stream, 431, "text/plain", b"request head too large or incomplete\n");
+    let (len, head) = match peek_head(&stream, sh.cfg.head_timeout_ns) {
+        Head::Complete(len, head) => (len, head),
+        Head::TooLarge => {
+            sh.leave_pending(id);
+            let _ = respond(stream, 431, "text/plain", b"request head too large\n");
+            return;
+        }
+        Head::TimedOut => {
+            if sh.leave_pending(id) {
+                sh.link.count_connection_timed_out();
+                let _ = respond(stream, 408, "text/plain", b"request head incomplete\n");
+            }
+            return;
+        }
+        Head::Closed => return,
+    };
+    // The head is in: no longer pending (false: evicted meanwhile, closed).
+    if !sh.leave_pending(id) {
         return;
     }
+    let _ = stream.set_read_timeout(Some(Duration::from_nanos(sh.cfg.head_timeout_ns)));
     let mut words = head.lines().next().unwrap_or("").split_whitespace();
     let (method, target) = (words.next().unwrap_or(""), words.next().unwrap_or("").to_string());
     let path = target.split('?').next().unwrap_or("");
@@ -249,7 +384,18 @@ fn connection(sh: &Shared, stream: TcpStream) {
         websocket(sh, stream, &target);
         return;
     }
-    // A plain request: consume its head, answer, close.
+    // A plain request: consume its head, answer, close; at most max_pending at once.
+    if sh.serving.fetch_add(1, Ordering::AcqRel) >= sh.cfg.max_pending.max(1) {
+        sh.serving.fetch_sub(1, Ordering::AcqRel);
+        sh.link.count_connection_refused();
+        let _ = respond(stream, 503, "text/plain", b"too many requests\n");
+        return;
+    }
+    plain(sh, stream, len, path);
+    sh.serving.fetch_sub(1, Ordering::AcqRel);
+}
+
+fn plain(sh: &Shared, stream: TcpStream, len: usize, path: &str) {
     let mut s = stream;
     let mut sink = vec![0u8; len];
     if s.read_exact(&mut sink).is_err() {
@@ -290,6 +436,19 @@ fn websocket(sh: &Shared, stream: TcpStream, target: &str) {
             return;
         }
     }
+    // Authenticated: now it may take a slot.
+    if sh.active.fetch_add(1, Ordering::AcqRel) >= sh.cfg.max_connections {
+        sh.active.fetch_sub(1, Ordering::AcqRel);
+        link.count_connection_refused();
+        let _ = respond(stream, 503, "text/plain", b"too many connections\n");
+        return;
+    }
+    session(sh, stream);
+    sh.active.fetch_sub(1, Ordering::AcqRel);
+}
+
+fn session(sh: &Shared, stream: TcpStream) {
+    let link = &sh.link;
     let mut cfg = WebSocketConfig::default();
     cfg.max_message_size = Some(MAX_MESSAGE_BYTES * 2);
     cfg.max_frame_size = Some(MAX_MESSAGE_BYTES * 2);
@@ -316,21 +475,26 @@ fn websocket(sh: &Shared, stream: TcpStream, target: &str) {
     if ws.send(Message::text(hello.to_string())).is_err() {
         return;
     }
-    let mut rate = RateLimiter::new(link.config().max_rate_hz, link.config().burst);
     let state_period = (1e9 / sh.cfg.state_hz.max(1.0)) as u64;
     let mut next_state = monotonic_ns();
+    let mut last_rx = next_state;
     let (mut last_refused, mut last_rejected) = (0u64, 0u64);
     while !sh.stop.load(Ordering::Relaxed) {
-        match ws.read() {
+        let read = ws.read();
+        if !matches!(&read, Err(tungstenite::Error::Io(_))) {
+            last_rx = monotonic_ns();
+        }
+        match read {
             Ok(Message::Text(t)) => {
+                // The rate limit is the link's, per connection.
                 let now = monotonic_ns();
-                if !rate.allow(now) {
-                    link.count_flood();
-                    continue;
-                }
                 let bytes = t.as_bytes();
                 if bytes.len() < 64 && bytes.windows(9).any(|w| w == b"\"release\"") {
                     link.release(&source);
+                    continue;
+                }
+                if bytes.len() < 64 && bytes.windows(6).any(|w| w == b"\"ping\"") {
+                    // Keep-alive: nothing but the idle clock.
                     continue;
                 }
                 match link.handle(source.clone(), bytes, now, false) {
@@ -356,12 +520,7 @@ fn websocket(sh: &Shared, stream: TcpStream, target: &str) {
                 }
             }
             Ok(Message::Binary(b)) => {
-                let now = monotonic_ns();
-                if !rate.allow(now) {
-                    link.count_flood();
-                    continue;
-                }
-                let _ = link.handle(source.clone(), &b, now, false);
+                let _ = link.handle(source.clone(), &b, monotonic_ns(), false);
             }
             Ok(Message::Close(_)) => break,
             Ok(_) => {}
@@ -378,6 +537,10 @@ fn websocket(sh: &Shared, stream: TcpStream, target: &str) {
             Err(_) => break,
         }
         let now = monotonic_ns();
+        if now.saturating_sub(last_rx) > sh.cfg.ws_idle_timeout_ns {
+            link.count_connection_timed_out();
+            break;
+        }
         if now >= next_state {
             next_state = now + state_period;
             if let Some(live) = &sh.live {
@@ -393,6 +556,7 @@ fn websocket(sh: &Shared, stream: TcpStream, target: &str) {
     let _ = ws.close(None);
     let _ = ws.flush();
     link.release(&source);
+    link.forget(&source);
 }
 
 #[cfg(test)]

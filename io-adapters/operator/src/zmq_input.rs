@@ -7,7 +7,6 @@
 
 use super::link::{OperatorLink, SourceId};
 use super::message::MAX_MESSAGE_BYTES;
-use super::rate::RateLimiter;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -60,13 +59,10 @@ impl ZmqInput {
         let bound = sock.get_last_endpoint().ok().and_then(|r| r.ok()).unwrap_or_else(|| endpoint.to_string());
         let stop = Arc::new(AtomicBool::new(false));
         let st = stop.clone();
-        let max_rate = link.config().max_rate_hz;
-        let burst = link.config().burst;
         let thread = std::thread::Builder::new()
             .name("zmq-input".into())
             .spawn(move || {
                 let _ctx = ctx;
-                let mut rate = RateLimiter::new(max_rate, burst);
                 while !st.load(Ordering::Relaxed) {
                     match sock.poll(zmq::POLLIN, 50) {
                         Ok(n) if n > 0 => {}
@@ -74,11 +70,9 @@ impl ZmqInput {
                     }
                     // Drain what is queued.
                     while let Ok(parts) = sock.recv_multipart(zmq::DONTWAIT) {
+                        // The rate limit is the link's, per identity (the
+                        // `operator` name), after the token check.
                         let arrival = monotonic_ns();
-                        if !rate.allow(arrival) {
-                            link.count_flood();
-                            continue;
-                        }
                         let payload = match parts.len() {
                             1 | 2 => parts.last().map(|p| p.as_slice()).unwrap_or_default(),
                             _ => {

@@ -152,12 +152,10 @@ fn run_one(transport: &str, a: &OperatorBenchArgs) -> Result<serde_json::Value, 
         _ => {
             let w = WebServer::spawn(
                 WebConfig {
-                    addr: "127.0.0.1:0".parse().expect("an address"),
-                    web_root: None,
-                    token_required: false,
                     state_hz: 1.0,
                     max_connections: 2,
                     robot_name: "fr3".into(),
+                    ..WebConfig::new("127.0.0.1:0".parse().expect("an address"))
                 },
                 link.clone(),
                 None,

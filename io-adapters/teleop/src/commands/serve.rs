@@ -254,7 +254,7 @@ pub struct OperatorSection {
     pub workspace_min_m: Option<[f64; 3]>,
     /// Live: target workspace, upper corner (robot frame, m).
     pub workspace_max_m: Option<[f64; 3]>,
-    /// Live: messages per second per connection (default 500).
+    /// Live: messages per second per identity (ZMQ `operator` name, WebSocket connection; default 500).
     pub max_rate_hz: Option<f64>,
     /// Live: burst above the rate, messages (default 100).
     pub burst: Option<f64>,
