@@ -473,8 +473,11 @@ impl OperatorLink {
             b.last_ns = now_ns;
             return b.limiter.allow(now_ns);
         }
-        let bucket =
-            Bucket { source: source.clone(), limiter: RateLimiter::new(self.cfg.max_rate_hz, self.cfg.burst), last_ns: now_ns };
+        let bucket = Bucket {
+            source: source.clone(),
+            limiter: RateLimiter::new(self.cfg.max_rate_hz, self.cfg.burst),
+            last_ns: now_ns,
+        };
         if st.buckets.len() >= MAX_RATE_IDENTITIES {
             let holder = st.holder.as_ref().map(|(h, _)| h.clone());
             let victim = st
@@ -795,7 +798,14 @@ mod tests {
         OperatorLink::new(cfg, None)
     }
 
-    fn send(l: &OperatorLink, who: &str, seq: u64, stamp_ns: u64, x: f64, arrival_ns: u64) -> Result<Published, Rejection> {
+    fn send(
+        l: &OperatorLink,
+        who: &str,
+        seq: u64,
+        stamp_ns: u64,
+        x: f64,
+        arrival_ns: u64,
+    ) -> Result<Published, Rejection> {
         let mut m: serde_json::Value =
             serde_json::from_str(&to_json(seq, stamp_ns, [x, 0.0, 0.4], [0.0, 0.0, 0.0, 1.0], HELD)).unwrap();
         m["operator"] = serde_json::Value::from(who);
@@ -823,7 +833,8 @@ mod tests {
         let l = absolute();
         let mut first_jump = None;
         for i in 0..40u64 {
-            if let Err(Rejection::Jump { .. }) = send(&l, "a", i + 1, i * 20 * MS, -0.4 + 0.02 * i as f64, T0 + i * MS) {
+            if let Err(Rejection::Jump { .. }) = send(&l, "a", i + 1, i * 20 * MS, -0.4 + 0.02 * i as f64, T0 + i * MS)
+            {
                 first_jump.get_or_insert(i);
             }
         }
@@ -979,7 +990,12 @@ mod tests {
             let now = T0 + i * 11 * MS;
             // No token, the same (empty) operator name as the holder.
             for k in 0..200u64 {
-                let _ = l.handle(SourceId::Zmq(String::new()), msg(i * 1000 + k, "", now).as_bytes(), now + k * 50_000, true);
+                let _ = l.handle(
+                    SourceId::Zmq(String::new()),
+                    msg(i * 1000 + k, "", now).as_bytes(),
+                    now + k * 50_000,
+                    true,
+                );
             }
             let m = msg(i + 1, "a-long-pairing-token-0123", now + 11 * MS / 2);
             accepted += l.handle(SourceId::Zmq(String::new()), m.as_bytes(), now + 11 * MS / 2, true).is_ok() as u32;
