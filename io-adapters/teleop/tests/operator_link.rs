@@ -154,13 +154,17 @@ fn every_kind_of_bad_message_is_rejected_counted_and_kept_from_the_core() {
     let (now, fresh) = r.latest();
     assert!(!fresh, "the slot was not written");
     assert_eq!(now.value, good);
-    // Far outside the workspace, at a sane speed (100 s later).
+    // Far outside the workspace: 0.6 m is beyond any single step's jump
+    // budget, so the link must first lose track of this sender (silent past
+    // the 500 ms control timeout; stamps 100 s later are refused now, they
+    // no longer walk the speed check).
     let vr = |p: Vec3| {
         let v = robot_t_vr().inverse().transform_point(&p);
         [v.x, v.y, v.z]
     };
     let q1 = [0.0, 0.0, 0.0, 1.0];
-    let s_ns = 100_000_000_000u64;
+    std::thread::sleep(Duration::from_millis(600));
+    let s_ns = 700_000_000u64;
     s.send(to_json(12, s_ns, vr(first + Vec3::new(0.0, 0.0, 0.6)), q1, HELD).as_str(), 0).unwrap();
     wait_for("outside", 5.0, || l.counters().outside_workspace == 1);
     assert!(!r.latest().1, "nothing reached the slot");
@@ -199,7 +203,9 @@ fn flooding_is_dropped_and_counted() {
     }
     wait_for("300 seen", 5.0, || {
         let c = l.counters();
-        c.accepted + c.flood + c.out_of_order - base.flood >= 300
+        // Stamps run 10 ms per message, far faster than they arrive: the
+        // late ones that pass the rate limit are stamp_out_of_range.
+        c.accepted + c.flood + c.out_of_order + c.stamp_out_of_range + c.seq_out_of_range - base.flood >= 300
     });
     let c = l.counters();
     assert!(c.flood - base.flood >= 250, "{c:?}");
@@ -280,12 +286,10 @@ fn web(cfg: LinkConfig, token_required: bool) -> (Arc<OperatorLink>, SlotReader<
     let (l, r) = link(cfg);
     let w = WebServer::spawn(
         WebConfig {
-            addr: "127.0.0.1:0".parse().unwrap(),
-            web_root: None,
             token_required,
-            state_hz: 30.0,
             max_connections: 4,
             robot_name: "fr3".into(),
+            ..WebConfig::new("127.0.0.1:0".parse().unwrap())
         },
         l.clone(),
         None,
@@ -400,14 +404,7 @@ fn websocket_streams_the_live_state() {
     let l = Arc::new(OperatorLink::new(LinkConfig::default(), Some(live.clone())));
     l.attach(slot.writer().unwrap());
     let w = WebServer::spawn(
-        WebConfig {
-            addr: "127.0.0.1:0".parse().unwrap(),
-            web_root: None,
-            token_required: false,
-            state_hz: 30.0,
-            max_connections: 4,
-            robot_name: "fr3".into(),
-        },
+        WebConfig { max_connections: 4, robot_name: "fr3".into(), ..WebConfig::new("127.0.0.1:0".parse().unwrap()) },
         l.clone(),
         Some(live),
     )
@@ -481,4 +478,228 @@ fn the_operator_link_bench_reports_both_transports() {
         .unwrap();
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--messages"));
+}
+
+/// Publish `alice`'s messages at 200 Hz for `secs` while `flood` runs on
+/// another socket; returns how many alice sent.
+fn alice_under_flood(
+    endpoint: &str,
+    l: &OperatorLink,
+    alice_token: Option<&str>,
+    secs: f64,
+    flood: impl FnOnce(zmq::Socket, Arc<std::sync::atomic::AtomicBool>) + Send + 'static,
+) -> u64 {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let (_ctx_a, a) = publisher(endpoint, l);
+    let (_ctx_m, m) = publisher(endpoint, l);
+    let alice = |seq: u64| {
+        let mut v: serde_json::Value =
+            serde_json::from_str(&to_json(seq, monotonic_ns(), [0.1, 0.2, 0.3], [0.0, 0.0, 0.0, 1.0], HELD)).unwrap();
+        v["operator"] = "alice".into();
+        if let Some(t) = alice_token {
+            v["token"] = t.into();
+        }
+        v.to_string()
+    };
+    // Alice takes control, then the flood starts and runs during her messages.
+    let before = l.counters().accepted;
+    a.send(alice(1).as_str(), 0).unwrap();
+    wait_for("alice holds", 5.0, || l.counters().accepted == before + 1);
+    let stop = Arc::new(AtomicBool::new(false));
+    let st = stop.clone();
+    let flooder = std::thread::spawn(move || flood(m, st));
+    std::thread::sleep(Duration::from_millis(50));
+    let t0 = Instant::now();
+    let mut sent = 1u64;
+    while t0.elapsed().as_secs_f64() < secs {
+        sent += 1;
+        a.send(alice(sent).as_str(), 0).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    stop.store(true, Ordering::Relaxed);
+    flooder.join().unwrap();
+    sent
+}
+
+/// Item 11: a refused second publisher's flood (valid messages, another
+/// name) does not take the operator's rate limit.
+#[test]
+fn a_refused_zmq_flood_does_not_starve_the_operator() {
+    let (l, _r, z) = zmq_link(absolute(), false);
+    let base = l.counters();
+    let sent = alice_under_flood(&z.endpoint, &l, None, 1.0, |m, stop| {
+        let mut seq = 0u64;
+        // About 40 000 valid messages per second (the issue's flood): 400 every 10 ms.
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            for _ in 0..400 {
+                seq += 1;
+                let v = msg(seq, [0.3, 0.2, 0.3]).replace("\"seq\"", "\"operator\":\"mallory\",\"seq\"");
+                let _ = m.send(v.as_str(), zmq::DONTWAIT);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    });
+    wait_for("alice's messages", 5.0, || l.counters().accepted - base.accepted >= sent);
+    let c = l.counters();
+    eprintln!("alice sent {sent}; {c:?}");
+    assert_eq!(c.accepted - base.accepted, sent, "{c:?}");
+    assert!(c.refused_operator - base.refused_operator + c.flood - base.flood > 1000, "the flood ran: {c:?}");
+    assert_eq!((c.jump, c.control_granted), (0, 1), "{c:?}");
+    z.stop();
+}
+
+/// Item 11: off loopback, a flood without the token (even under the
+/// operator's name) is refused before the rate limit and costs her nothing.
+#[test]
+fn an_unauthenticated_zmq_flood_costs_the_operator_nothing() {
+    let mut cfg = absolute();
+    cfg.token = Some("a-long-pairing-token-0123".into());
+    let (l, _r, z) = zmq_link(cfg, true);
+    let base = l.counters();
+    let sent = alice_under_flood(&z.endpoint, &l, Some("a-long-pairing-token-0123"), 1.0, |m, stop| {
+        let mut seq = 0u64;
+        // About 40 000 valid messages per second (the issue's flood): 400 every 10 ms.
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            for _ in 0..400 {
+                seq += 1;
+                let v = msg(seq, [0.3, 0.2, 0.3]).replace("\"seq\"", "\"operator\":\"alice\",\"seq\"");
+                let _ = m.send(v.as_str(), zmq::DONTWAIT);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    });
+    wait_for("alice's messages", 5.0, || l.counters().accepted - base.accepted >= sent);
+    let c = l.counters();
+    eprintln!("alice sent {sent}; {c:?}");
+    assert_eq!(c.accepted - base.accepted, sent, "{c:?}");
+    assert!(c.unauthorized > 1000, "the flood ran: {c:?}");
+    assert_eq!((c.flood, c.jump), (0, 0), "{c:?}");
+    z.stop();
+}
+
+fn page_server(token: Option<&str>) -> (Arc<OperatorLink>, WebServer, std::path::PathBuf) {
+    let mut cfg = absolute();
+    cfg.token = token.map(String::from);
+    let (l, _r) = link(cfg);
+    let dir = std::env::temp_dir().join(format!("teleop-page-{}-{}", std::process::id(), monotonic_ns()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("index.html"), "<html>operator</html>").unwrap();
+    let w = WebServer::spawn(
+        WebConfig {
+            web_root: Some(dir.clone()),
+            token_required: token.is_some(),
+            max_connections: 4,
+            robot_name: "fr3".into(),
+            head_timeout_ns: 300_000_000,
+            ws_idle_timeout_ns: 400_000_000,
+            max_pending: 32,
+            ..WebConfig::new("127.0.0.1:0".parse().unwrap())
+        },
+        l.clone(),
+        None,
+    )
+    .unwrap();
+    (l, w, dir)
+}
+
+/// GET `path`: the status line and the time to the whole answer.
+fn get(addr: std::net::SocketAddr, path: &str) -> (String, Duration) {
+    use std::io::{Read, Write};
+    let t0 = Instant::now();
+    let mut h = TcpStream::connect(addr).unwrap();
+    h.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    h.write_all(format!("GET {path} HTTP/1.1\r\nHost: x\r\n\r\n").as_bytes()).unwrap();
+    let mut resp = Vec::new();
+    let _ = h.read_to_end(&mut resp);
+    let line = String::from_utf8_lossy(&resp).lines().next().unwrap_or("").to_string();
+    (line, t0.elapsed())
+}
+
+/// Item 12: 200 silent (half-open) connections and 4 idle WebSockets do not
+/// keep the page or a real WebSocket out; the silent ones are dropped.
+#[test]
+fn silent_connections_cannot_lock_the_page_out() {
+    let (l, w, dir) = page_server(None);
+    let url = format!("ws://{}/ws", w.local_addr);
+    // Four idle WebSockets take every slot.
+    let idle: Vec<Ws> = (0..4).map(|_| ws_connect(&url)).collect();
+    let silent: Vec<TcpStream> = (0..200).map(|_| TcpStream::connect(w.local_addr).unwrap()).collect();
+    std::thread::sleep(Duration::from_millis(50));
+    let (line, took) = get(w.local_addr, "/");
+    eprintln!("page under 200 silent connections: {line} in {:.1} ms", took.as_secs_f64() * 1e3);
+    assert!(line.contains("200"), "{line}");
+    assert!(took < Duration::from_millis(100), "{took:?}");
+    // The idle WebSockets are closed after 400 ms: a real one gets a slot.
+    std::thread::sleep(Duration::from_millis(600));
+    let mut real = ws_connect(&url);
+    ws_expect(&mut real, "hello", 2.0);
+    let c = l.counters();
+    // 200 silent: the ones evicted (beyond 32 pending) plus the ones timed out (300 ms).
+    assert_eq!(c.connections_refused + c.connections_timed_out - 4, 200, "{c:?}");
+    assert!(c.connections_timed_out >= 4 + 1, "{c:?}");
+    // A WebSocket that pings stays open past the idle timeout.
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_millis(900) {
+        real.send(Message::text(r#"{"type":"ping"}"#)).unwrap();
+        let _ = real.read();
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    real.send(Message::text(msg(1, [0.1, 0.2, 0.3]))).unwrap();
+    wait_for("the pinging socket is still served", 2.0, || l.counters().accepted == 1);
+    drop((idle, silent));
+    w.stop();
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// Item 12: 200 simultaneous WebSocket upgrades without the token are all
+/// refused (401) at once, without taking a slot, and the page is served
+/// meanwhile.
+#[test]
+fn unauthenticated_websockets_are_refused_fast_without_a_slot() {
+    use std::io::{Read, Write};
+    let token = "a-long-pairing-token-0123";
+    let (l, w, dir) = page_server(Some(token));
+    let addr = w.local_addr;
+    let upgrade = "GET /ws HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+                   Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n";
+    let t0 = Instant::now();
+    let mut socks: Vec<TcpStream> = (0..200)
+        .map(|_| {
+            let mut s = TcpStream::connect(addr).unwrap();
+            // An evicted connection may be closed before this lands.
+            let _ = s.write_all(upgrade.as_bytes());
+            s
+        })
+        .collect();
+    let (line, took) = get(addr, "/");
+    let mut worst = Duration::ZERO;
+    let mut answered = 0;
+    for s in &mut socks {
+        s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+        let mut resp = Vec::new();
+        let _ = s.read_to_end(&mut resp);
+        if resp.starts_with(b"HTTP/1.1 401") {
+            answered += 1;
+        }
+        worst = worst.max(t0.elapsed());
+    }
+    eprintln!(
+        "200 unauthenticated upgrades: {answered} answered 401, all within {:.1} ms; page {line} in {:.1} ms",
+        worst.as_secs_f64() * 1e3,
+        took.as_secs_f64() * 1e3
+    );
+    assert!(line.contains("200") && took < Duration::from_millis(100), "{line} {took:?}");
+    // Up to 32 pending: a burst beyond that evicts the oldest (counted), the rest are refused with 401.
+    let c = l.counters();
+    assert_eq!(answered as u64, c.unauthorized, "{c:?}");
+    assert_eq!(c.unauthorized + c.connections_refused, 200, "{c:?}");
+    // 2 s: on 2 shared CPU cores the 200 threads' 50 ms drains overlap (measured 0.2-0.4 s here);
+    // before, the accept thread served them one after another, 10.6 s for 200.
+    assert!(worst < Duration::from_secs(2), "{worst:?}");
+    // With the token, a WebSocket still gets a slot.
+    let mut ok = ws_connect(&format!("ws://{addr}/ws?token={token}"));
+    ws_expect(&mut ok, "hello", 2.0);
+    w.stop();
+    let _ = std::fs::remove_dir_all(dir);
 }

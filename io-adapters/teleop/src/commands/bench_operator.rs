@@ -184,7 +184,13 @@ fn run_one(transport: &str, a: &OperatorBenchArgs) -> Result<serde_json::Value, 
         "messages": n,
         "received": c.accepted,
         "seen_by_reader": arrival.len(),
-        "rejected": c.malformed.saturating_sub(1) + c.jump + c.out_of_order + c.flood + c.outside_workspace,
+        "rejected": c.malformed.saturating_sub(1)
+            + c.jump
+            + c.out_of_order
+            + c.seq_out_of_range
+            + c.stamp_out_of_range
+            + c.flood
+            + c.outside_workspace,
         "arrival_to_slot_us": dist(percentiles_us(&link.take_latency_log())),
         "arrival_to_reader_us": dist(percentiles_us(&arrival)),
         "send_to_reader_us": dist(percentiles_us(&send)),
