@@ -192,11 +192,14 @@ fn floods_cost_the_operator_nothing_in_a_running_service() {
     // The flood ran and was refused.
     assert!(op(&b, "refused_operator") + op(&b, "flood") > 20_000, "{}", b.summary);
     assert!(op(&b, "connections_refused") + op(&b, "connections_timed_out") > 100, "{}", b.summary);
-    // No Hold the flood caused: the hold cycles stay those of the start and end.
+    // No Hold the flood caused: the hold cycles stay those of the start and
+    // end (measured 698 without, 697 with; 100 cycles = 100 ms of slack).
     assert!(hold(&b) <= hold(&a) + 100, "hold cycles {} vs {}", hold(&b), hold(&a));
     assert!(b.pages >= 20 && b.page_worst_ms < 100.0, "page {} times, slowest {} ms", b.pages, b.page_worst_ms);
     // The loop's p99 within noise: CI shares 2 cores between the loop, the
-    // link's threads and the flooders (this test's own process).
+    // link's threads and the flooders (this test's own process); measured
+    // here on 2 shared cores: 38 us without, 72 us with the flood (the
+    // flooders' own CPU), so 2x + 100 us.
     assert!(p99(&b) <= p99(&a) * 2.0 + 100.0, "jitter p99 {} us vs {} us", p99(&b), p99(&a));
     assert_eq!(b.summary["cycles_per_state"][4], 0, "{}", b.summary);
 }
