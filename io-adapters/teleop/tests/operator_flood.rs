@@ -35,9 +35,10 @@ fn get(addr: SocketAddr, path: &str) -> Option<(String, Duration)> {
     Some((String::from_utf8_lossy(&resp).lines().next().unwrap_or("").to_string(), t0.elapsed()))
 }
 
-fn named(seq: u64, who: &str, p: [f64; 3]) -> String {
+fn named(seq: u64, who: &str, p: [f64; 3], deadman: bool) -> String {
+    let b = Buttons { deadman, ..HELD };
     let mut v: serde_json::Value =
-        serde_json::from_str(&to_json(seq, monotonic_ns(), p, [0.0, 0.0, 0.0, 1.0], HELD)).unwrap();
+        serde_json::from_str(&to_json(seq, monotonic_ns(), p, [0.0, 0.0, 0.0, 1.0], b)).unwrap();
     v["operator"] = who.into();
     v.to_string()
 }
@@ -55,7 +56,7 @@ fn start_flood(stop: &Arc<AtomicBool>, endpoint: &str, http: SocketAddr) -> Vec<
         while !st.load(Ordering::Relaxed) {
             for _ in 0..400 {
                 seq += 1;
-                let _ = m.send(named(seq, "mallory", [0.1, 0.2, 0.3]).as_str(), zmq::DONTWAIT);
+                let _ = m.send(named(seq, "mallory", [0.1, 0.2, 0.3], true).as_str(), zmq::DONTWAIT);
             }
             std::thread::sleep(Duration::from_millis(10));
         }
@@ -92,6 +93,8 @@ fn run(flood: bool) -> Run {
         format!(
             "version = 1\nduration_s = {}\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n\
              [realtime]\npolicy = \"warn\"\nfifo_priority = 80\n\
+             # SUP-08 judges elapsed time; this shared VM stalls processes for tens of ms (173 ms seen in CI).\n\
+             watchdog_stall_periods = 1000\n\
              [operator]\nsource = \"live\"\nzmq = \"tcp://127.0.0.1:{zport}\"\nhttp = \"127.0.0.1:{hport}\"\n\
              web_root = \"{web}\"\n\
              [calibration]\npath = \"{cal}\"\n\
@@ -129,7 +132,10 @@ fn run(flood: bool) -> Run {
         let t = start.elapsed().as_secs_f64();
         let w = 2.0 * std::f64::consts::PI * t / 4.0;
         sent += 1;
-        alice.send(named(sent, "alice", [0.1 + 0.05 * w.cos(), 0.2 + 0.05 * w.sin(), 0.3]).as_str(), 0).unwrap();
+        // The deadman released for the first 0.15 s, then held (SUP-07: a
+        // deadman held from the first message never engages).
+        let p = [0.1 + 0.05 * w.cos(), 0.2 + 0.05 * w.sin(), 0.3];
+        alice.send(named(sent, "alice", p, t >= 0.15).as_str(), 0).unwrap();
         if flood && threads.is_empty() && t >= 0.3 {
             threads = start_flood(&stop, &endpoint, http);
         }
@@ -202,4 +208,8 @@ fn floods_cost_the_operator_nothing_in_a_running_service() {
     // flooders' own CPU), so 2x + 100 us.
     assert!(p99(&b) <= p99(&a) * 2.0 + 100.0, "jitter p99 {} us vs {} us", p99(&b), p99(&a));
     assert_eq!(b.summary["cycles_per_state"][4], 0, "{}", b.summary);
+    // The operator drove the arm in both runs.
+    for r in [&a, &b] {
+        assert!(r.summary["cycles_per_state"][1].as_u64().unwrap() > 1000, "{}", r.summary);
+    }
 }
