@@ -81,7 +81,9 @@ impl SafePathStatus {
 
     /// The status of a name ([`Self::name`]). O(1).
     pub fn from_name(s: &str) -> Option<Self> {
-        [Self::Moving, Self::Waiting, Self::Arrived, Self::Blocked, Self::NoProgress].into_iter().find(|v| v.name() == s)
+        [Self::Moving, Self::Waiting, Self::Arrived, Self::Blocked, Self::NoProgress]
+            .into_iter()
+            .find(|v| v.name() == s)
     }
 
     /// Whether the path has given up for now and holds (it says why).
@@ -640,8 +642,12 @@ mod tests {
 
     fn sphere_at(c: Vec3, r: f64) -> ObstacleBuffer {
         let mut b = ObstacleBuffer::new();
-        b.push(Obstacle { id: 1, primitive: Primitive::Sphere(Sphere { center: c, radius: r }), velocity: Vec3::zeros() })
-            .unwrap();
+        b.push(Obstacle {
+            id: 1,
+            primitive: Primitive::Sphere(Sphere { center: c, radius: r }),
+            velocity: Vec3::zeros(),
+        })
+        .unwrap();
         b.seq = 1;
         b
     }
@@ -702,7 +708,9 @@ mod tests {
                 };
                 tried += 1;
                 let (t, min_c, last) = reach_or_hold(name, q0, &obstacles, 16.0);
-                std::eprintln!("{name}, ball along {dir:?}: at safe_q after {t:?} s, last {last:?}, min clearance {min_c:.4} m");
+                std::eprintln!(
+                    "{name}, ball along {dir:?}: at safe_q after {t:?} s, last {last:?}, min clearance {min_c:.4} m"
+                );
                 // Never inside; at least 2 cm, 1 cm under the 3 cm margin: measured 3.64 cm
                 // where the arm gets past, 2.17 cm where the ball traps the line and the arm
                 // is held against it (the shaper lags the solver's collision rows).
@@ -751,7 +759,11 @@ mod tests {
                 break;
             }
         }
-        assert!(arrived, "resumed and arrived ({:.3} rad off)", dist(r.core.last_command(), &CoreConfig::default().safe_q));
+        assert!(
+            arrived,
+            "resumed and arrived ({:.3} rad off)",
+            dist(r.core.last_command(), &CoreConfig::default().safe_q)
+        );
         assert_within_limits(&m, &r.cmds, name);
     }
 }

@@ -442,7 +442,13 @@ impl Supervisor {
                     let fresh = age <= cfg.vr_hold_timeout_ns;
                     let (pe, re) = pose_error(f.arm_pose, target);
                     let close = pe <= cfg.reengage_position_m && re <= cfg.reengage_rotation_rad;
-                    if self.armed && deadman && clutch_closed && fresh && close && !obstacles_hold && !f.recording_failed
+                    if self.armed
+                        && deadman
+                        && clutch_closed
+                        && fresh
+                        && close
+                        && !obstacles_hold
+                        && !f.recording_failed
                     {
                         transition = self.go(Tracking, Reason::Engaged);
                     }
@@ -597,7 +603,11 @@ mod tests {
             for k in 1..=200u64 {
                 let now = t_gap + k * MS;
                 let d = s.step(&facts(now, Some((now, true, false, &arm)), &arm));
-                assert_ne!(d.state, SupervisorState::Tracking, "gap {gap_ns} ns: re-engaged at {k} ms without a release");
+                assert_ne!(
+                    d.state,
+                    SupervisorState::Tracking,
+                    "gap {gap_ns} ns: re-engaged at {k} ms without a release"
+                );
             }
             // A release, then a press, engages.
             let now = t_gap + 201 * MS;

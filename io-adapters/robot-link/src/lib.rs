@@ -17,9 +17,9 @@ use rt_core::control_core::RobotState;
 use rt_core::executor::monotonic_ns;
 use rt_core::model::{JointVector, RobotModel};
 use std::net::SocketAddr;
-use std::time::Duration;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::time::Duration;
 use teleop_runtime::ports::RobotStop;
 use teleop_runtime::{RobotInterface, RobotReport, SessionError};
 use udp_link::{to_robot_state, UdpRobotLink, UdpStopper};
@@ -60,7 +60,13 @@ pub struct SimRobot {
 impl SimRobot {
     /// A plant at rest at `q0`. Not real-time.
     pub fn new(model: &RobotModel, cfg: PlantConfig, q0: &JointVector) -> Self {
-        Self { plant: Box::new(SimPlant::new(model, cfg, q0)), q0: *q0, last_cmd: None, applied: 0, stop: Arc::default() }
+        Self {
+            plant: Box::new(SimPlant::new(model, cfg, q0)),
+            q0: *q0,
+            last_cmd: None,
+            applied: 0,
+            stop: Arc::default(),
+        }
     }
 }
 

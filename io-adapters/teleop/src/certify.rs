@@ -448,6 +448,26 @@ pub fn run_suite(model: &RobotModel, trials: u32, teleop: Option<&std::path::Pat
         viol,
     );
 
+    // The operator link's side of SUP-02 and SUP-07: a sender's clock or
+    // numbers cannot move the target by a jump, nor lock the operator out.
+    let (walked, locked) = link_trials(trials);
+    push(
+        "SUP-07",
+        "operator link: a sender walking its stamps 0.9 s per message, 0.05-0.5 m steps 11 ms apart",
+        "no step beyond the arrival-clock budget accepted (steps accepted past it; 0 = as required)",
+        0.0,
+        walked,
+        0,
+    );
+    push(
+        "SUP-02",
+        "operator link: one valid message with seq or stamp_ns 2^64-1, then the honest sender at 90 Hz",
+        "refused, not adopted: honest messages refused after it (0 = as required)",
+        0.0,
+        locked,
+        0,
+    );
+
     // SUP-07 re-engage only when close.
     let mut bad = 0.0f64;
     for k in 0..trials {
@@ -563,6 +583,68 @@ fn process_stall_trials(exe: &std::path::Path, n: u32) -> (f64, u32) {
     }
     (worst, 0)
 }
+
+/// The operator link under a lying clock and wild numbers, on its own
+/// arrival clock (deterministic). Returns (steps accepted beyond the jump
+/// budget, honest messages refused after a wild one), worst over trials.
+fn link_trials(n: u32) -> (f64, f64) {
+    use teleop_operator::link::{LinkConfig, OperatorLink, SourceId};
+    use teleop_operator::mapping::{MappingConfig, MappingMode};
+    use teleop_operator::message::{to_json, Buttons};
+    const T0: u64 = 1_000_000_000_000;
+    let held = Buttons { deadman: true, clutch: false, gripper: false };
+    let link = || {
+        let cfg = LinkConfig {
+            mapping: MappingConfig { mode: MappingMode::Absolute, ..Default::default() },
+            ..Default::default()
+        };
+        OperatorLink::new(cfg, None)
+    };
+    let send = |l: &OperatorLink, seq: u64, stamp_ns: u64, x: f64, arrival_ns: u64| {
+        let m = to_json(seq, stamp_ns, [x, 0.0, 0.4], [0.0, 0.0, 0.0, 1.0], held);
+        l.handle(SourceId::Zmq(String::new()), m.as_bytes(), arrival_ns, false).is_ok()
+    };
+    let (mut walked, mut locked) = (0.0f64, 0.0f64);
+    for k in 0..n {
+        // Stamp walking: each step `step` m, 11 ms apart on arrival, the
+        // stamps 0.9 s apart. Budget: 3 m/s x arrival time, at most 0.15 m.
+        let l = link();
+        let step = 0.05 + 0.45 * (k as f64 / n.max(1) as f64);
+        let mut x = -0.4;
+        let mut bad = 0u32;
+        send(&l, 1, 0, x, T0);
+        for i in 1..8u64 {
+            let arrival = T0 + i * 11 * MS_NS;
+            let ok = send(&l, 1 + i, i * 900 * MS_NS, x + step, arrival);
+            if ok {
+                x += step;
+                // Accepted although it moved faster than 3 m/s plus the 0.15 m burst allows.
+                if step > 0.15 + 3.0 * 0.011 {
+                    bad += 1;
+                }
+            }
+        }
+        walked = walked.max(bad as f64);
+        // A wild seq (and then a wild stamp) from the sender, then its honest stream.
+        for wild_stamp in [false, true] {
+            let l = link();
+            send(&l, 1, 0, 0.3, T0);
+            let (seq, stamp) = if wild_stamp { (2, u64::MAX) } else { (u64::MAX, 11 * MS_NS) };
+            send(&l, seq, stamp, 0.3, T0 + 11 * MS_NS);
+            let mut refused = 0u32;
+            for i in 0..50u64 {
+                let t = (2 + i) * 11 * MS_NS;
+                if !send(&l, 3 + i, t, 0.3, T0 + t) {
+                    refused += 1;
+                }
+            }
+            locked = locked.max(refused as f64);
+        }
+    }
+    (walked, locked)
+}
+
+const MS_NS: u64 = 1_000_000;
 
 fn watchdog_trials(n: u32) -> (f64, u32) {
     use rt_core::executor::{monotonic_ns, CycleInfo, Executor, ExecutorConfig};

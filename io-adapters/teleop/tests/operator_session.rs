@@ -57,8 +57,7 @@ fn clutch_regrip_does_not_move_the_arm() {
     core.supervisor.perception_required = false;
     let duration = 5.5;
     let robot = PlantLink::InProcess(PlantConfig::default()).open(&model, &q0).unwrap();
-    let mut cfg =
-        SessionConfig {
+    let mut cfg = SessionConfig {
         duration_s: duration,
         watchdog_stall_periods: 1000,
         keep_commands: true,

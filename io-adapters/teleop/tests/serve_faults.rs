@@ -227,8 +227,11 @@ fn sup06_a_plant_already_in_reflex_is_never_engaged() {
     });
     let model = teleop::demo::demo_model().unwrap();
     let robot = PlantLink::Udp(addr).open(&model, &q_ready()).unwrap();
-    let cfg =
-        SessionConfig { duration_s: 0.6, watchdog_stall_periods: 1000, ..SessionConfig::new(&model, core_cfg(), robot) };
+    let cfg = SessionConfig {
+        duration_s: 0.6,
+        watchdog_stall_periods: 1000,
+        ..SessionConfig::new(&model, core_cfg(), robot)
+    };
     let rep = run_session(cfg, OperatorSource::Script(engaging_operator()), Box::new(|_, _| None)).unwrap();
     done.store(true, Ordering::SeqCst);
     plant.join().unwrap();
@@ -310,7 +313,8 @@ fn refused_real_time_settings_are_reported_at_start_up_with_asked_and_obtained()
         "rt.toml",
         "version = 1\nduration_s = 0.3\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n[realtime]\ncpus = [99]\npolicy = \"warn\"\n",
     );
-    let o = Command::new(env!("CARGO_BIN_EXE_teleop")).args(["serve", "--config", p.to_str().unwrap()]).output().unwrap();
+    let o =
+        Command::new(env!("CARGO_BIN_EXE_teleop")).args(["serve", "--config", p.to_str().unwrap()]).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(0), "{err}");
     assert!(err.contains("real-time setting refused: cpus: asked [99], obtained no pinning"), "{err}");
@@ -322,7 +326,8 @@ fn refused_real_time_settings_are_reported_at_start_up_with_asked_and_obtained()
         "rt-enforce.toml",
         "version = 1\nduration_s = 0.3\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n[realtime]\ncpus = [99]\npolicy = \"enforce\"\n",
     );
-    let o = Command::new(env!("CARGO_BIN_EXE_teleop")).args(["serve", "--config", p.to_str().unwrap()]).output().unwrap();
+    let o =
+        Command::new(env!("CARGO_BIN_EXE_teleop")).args(["serve", "--config", p.to_str().unwrap()]).output().unwrap();
     assert_eq!(o.status.code(), Some(3), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
