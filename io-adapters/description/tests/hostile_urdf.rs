@@ -23,7 +23,7 @@ fn a_urdf_nested_20000_deep_is_refused_naming_the_depth_and_the_file() {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("deep.urdf");
     std::fs::write(&path, deep(20_000)).unwrap();
-    let err = load_urdf_file(&path, &LoadOptions::kinematics("tip")).err().expect("refused");
+    let err = load_urdf_file(&path, &LoadOptions::kinematics("tip")).expect_err("refused");
     assert!(matches!(err, DescriptionError::TooDeep { limit: MAX_XML_DEPTH, line: 3, .. }), "{err:?}");
     let msg = err.to_string();
     assert!(msg.contains("deep.urdf") && msg.contains(&format!("more than {MAX_XML_DEPTH} deep")), "{msg}");

@@ -697,7 +697,7 @@ impl Recorder {
 
     /// Record a new obstacle buffer (by its `seq`).
     pub fn obstacles(&mut self, buf: &ObstacleBuffer) -> Result<(), String> {
-        self.live_obstacles.insert(buf.seq, buf.clone());
+        self.live_obstacles.insert(buf.seq, *buf);
         self.write_obstacles(buf)
     }
 

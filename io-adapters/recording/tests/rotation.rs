@@ -27,7 +27,7 @@ const PERIOD_NS: u64 = 1_000_000;
 
 /// What the sink sees, in order: obstacle buffers and cycle records.
 enum Event {
-    Obstacles(ObstacleBuffer),
+    Obstacles(Box<ObstacleBuffer>),
     Cycle(Box<CycleRecord>),
 }
 
@@ -86,10 +86,10 @@ fn session(model: &RobotModel, core_cfg: CoreConfig) -> Vec<Event> {
     for k in 0..CYCLES {
         let now = k * PERIOD_NS;
         if k == 0 {
-            events.push(Event::Obstacles(obstacles_at(0, 1)));
+            events.push(Event::Obstacles(Box::new(obstacles_at(0, 1))));
         }
         if (k + 3).is_multiple_of(100) {
-            events.push(Event::Obstacles(obstacles_at(k + 3, (k + 3) / 100 + 1)));
+            events.push(Event::Obstacles(Box::new(obstacles_at(k + 3, (k + 3) / 100 + 1))));
         }
         if k.is_multiple_of(100) {
             current = obstacles_at(k, k / 100 + 1);
@@ -227,7 +227,7 @@ fn a_session_split_by_size_reads_back_and_replays_across_the_parts_bit_identical
     let r = replay_files(std::slice::from_ref(&path)).unwrap();
     assert_eq!((r.cycles, r.first_divergence), (CYCLES, None));
     assert_eq!(replay_files(&parts).unwrap(), r);
-    assert_eq!(replay_parts(bytes.iter().map(|b| Ok::<_, String>(b))).unwrap(), r);
+    assert_eq!(replay_parts(bytes.iter().map(Ok::<_, String>)).unwrap(), r);
     // A later part alone, or parts out of order, are refused by name.
     let e = replay(&bytes[1]).unwrap_err();
     assert!(e.contains("part 1") && e.contains("part 0"), "{e}");

@@ -637,7 +637,7 @@ fn silent_connections_cannot_lock_the_page_out() {
     let c = l.counters();
     // 200 silent: the ones evicted (beyond 32 pending) plus the ones timed out (300 ms).
     assert_eq!(c.connections_refused + c.connections_timed_out - 4, 200, "{c:?}");
-    assert!(c.connections_timed_out >= 4 + 1, "{c:?}");
+    assert!(c.connections_timed_out > 4, "{c:?}");
     // A WebSocket that pings stays open past the idle timeout.
     let t0 = Instant::now();
     while t0.elapsed() < Duration::from_millis(900) {
