@@ -7,6 +7,7 @@
 #![deny(missing_docs)]
 #![allow(clippy::needless_range_loop)]
 
+pub mod bounds;
 pub mod obstacles_file;
 pub mod robot_description;
 

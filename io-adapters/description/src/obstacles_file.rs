@@ -11,7 +11,14 @@
 //! Every obstacle may also carry `"id"` (u32) and `"velocity"` (m/s, world).
 //! A half-space is the solid `{x : normal . x <= offset}` (the table: normal
 //! `[0, 0, 1]`, offset = table height). Lengths in metres, world frame.
+//!
+//! Bounds (`crate::bounds`): every position coordinate (`center`, `a`, `b`)
+//! and a half-space's offset (after normalising its normal) within
+//! +-[`MAX_POSITION_M`]; every radius and half-extent in (0, [`MAX_EXTENT_M`]];
+//! every velocity component within +-[`MAX_SPEED_M_S`]. Errors name the JSON
+//! path and the value.
 
+use crate::bounds::{check_abs, check_positive, show, MAX_EXTENT_M, MAX_POSITION_M, MAX_SPEED_M_S};
 use rt_core::geometry::{Box3, Capsule, HalfSpace, Primitive, Sphere};
 use rt_core::math::Vec3;
 use rt_core::obstacles::{Obstacle, ObstacleBuffer, MAX_OBSTACLES};
@@ -40,6 +47,30 @@ fn vec3(o: &Map<String, Value>, key: &str, at: &str) -> Result<Vec3, String> {
         out[i] = x.as_f64().filter(|f| f.is_finite()).ok_or_else(|| format!("{at}.{key}[{i}]: not a finite number"))?;
     }
     Ok(Vec3::new(out[0], out[1], out[2]))
+}
+
+/// A vector whose every component lies within `+-max`.
+fn bounded3(o: &Map<String, Value>, key: &str, at: &str, max: f64, unit: &str) -> Result<Vec3, String> {
+    let v = vec3(o, key, at)?;
+    for i in 0..3 {
+        if let Some(m) = check_abs(v[i], max, unit) {
+            return Err(format!("{at}.{key}[{i}]: {m}"));
+        }
+    }
+    Ok(v)
+}
+
+fn position(o: &Map<String, Value>, key: &str, at: &str) -> Result<Vec3, String> {
+    bounded3(o, key, at, MAX_POSITION_M, " m")
+}
+
+/// A radius in (0, [`MAX_EXTENT_M`]].
+fn radius(o: &Map<String, Value>, at: &str) -> Result<f64, String> {
+    let r = positive(num(o, "radius", at)?, "radius", at)?;
+    match check_positive(r, MAX_EXTENT_M, " m") {
+        None => Ok(r),
+        Some(m) => Err(format!("{at}.radius: {m}")),
+    }
 }
 
 fn num(o: &Map<String, Value>, key: &str, at: &str) -> Result<f64, String> {
@@ -75,19 +106,21 @@ pub fn from_value(v: &Value) -> Result<ObstacleBuffer, String> {
         let o = item.as_object().ok_or_else(|| format!("{at}: expected an object"))?;
         let kind = o.get("kind").and_then(|k| k.as_str()).ok_or_else(|| format!("{at}.kind: missing"))?;
         let primitive = match kind {
-            "sphere" => Primitive::Sphere(Sphere {
-                center: vec3(o, "center", &at)?,
-                radius: positive(num(o, "radius", &at)?, "radius", &at)?,
-            }),
+            "sphere" => Primitive::Sphere(Sphere { center: position(o, "center", &at)?, radius: radius(o, &at)? }),
             "capsule" => Primitive::Capsule(Capsule {
-                a: vec3(o, "a", &at)?,
-                b: vec3(o, "b", &at)?,
-                radius: positive(num(o, "radius", &at)?, "radius", &at)?,
+                a: position(o, "a", &at)?,
+                b: position(o, "b", &at)?,
+                radius: radius(o, &at)?,
             }),
             "box" => {
                 let he = vec3(o, "half_extents", &at)?;
                 if he.iter().any(|h| *h <= 0.0) {
                     return Err(format!("{at}.half_extents: every value must be > 0"));
+                }
+                for i in 0..3 {
+                    if let Some(m) = check_positive(he[i], MAX_EXTENT_M, " m") {
+                        return Err(format!("{at}.half_extents[{i}]: {m}"));
+                    }
                 }
                 let q = match o.get("quaternion_xyzw") {
                     None => [0.0, 0.0, 0.0, 1.0],
@@ -111,18 +144,24 @@ pub fn from_value(v: &Value) -> Result<ObstacleBuffer, String> {
                     }
                 };
                 Primitive::Box(Box3 {
-                    center: vec3(o, "center", &at)?,
+                    center: position(o, "center", &at)?,
                     half_extents: he,
                     rot: rt_core::math::rot_from_quaternion(q),
                 })
             }
             "halfspace" => {
                 let n = vec3(o, "normal", &at)?;
-                let norm = n.norm();
-                if norm < 1e-9 {
+                // Scaled by its largest component first, so 1e308 does not overflow the norm.
+                let big = n.amax();
+                if big < 1e-9 {
                     return Err(format!("{at}.normal: zero vector"));
                 }
-                Primitive::HalfSpace(HalfSpace { normal: n / norm, offset: num(o, "offset", &at)? / norm })
+                let norm = (n / big).norm() * big;
+                let offset = num(o, "offset", &at)? / norm;
+                if let Some(m) = check_abs(offset, MAX_POSITION_M, " m") {
+                    return Err(format!("{at}.offset: {m} (after normalising the normal, norm {})", show(norm)));
+                }
+                Primitive::HalfSpace(HalfSpace { normal: (n / big) / (n / big).norm(), offset })
             }
             other => return Err(format!("{at}.kind: unknown kind \"{other}\" (sphere, capsule, box, halfspace)")),
         };
@@ -132,7 +171,11 @@ pub fn from_value(v: &Value) -> Result<ObstacleBuffer, String> {
                 v.as_u64().filter(|x| *x <= u32::MAX as u64).ok_or_else(|| format!("{at}.id: not a u32"))? as u32
             }
         };
-        let velocity = if o.contains_key("velocity") { vec3(o, "velocity", &at)? } else { Vec3::zeros() };
+        let velocity = if o.contains_key("velocity") {
+            bounded3(o, "velocity", &at, MAX_SPEED_M_S, " m/s")?
+        } else {
+            Vec3::zeros()
+        };
         buf.push(Obstacle { id, primitive, velocity }).map_err(|e| format!("{at}: {e}"))?;
     }
     Ok(buf)

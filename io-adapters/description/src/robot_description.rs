@@ -26,6 +26,11 @@
 //! Text, one sphere per line: `LINK X Y Z RADIUS` (metres, centre in the
 //! link's frame), separated by whitespace; `#` starts a comment.
 
+use crate::bounds::{
+    check_abs, check_positive, show, AXIS_NORM_RANGE, MAX_ANGLE_RAD, MAX_EXTENT_M, MAX_JOINT_ACCELERATION,
+    MAX_JOINT_EFFORT, MAX_JOINT_JERK, MAX_JOINT_VELOCITY, MAX_POSITION_M, MAX_PRISMATIC_POSITION_M,
+    MAX_REVOLUTE_POSITION_RAD,
+};
 use rt_core::math::{Transform, Vec3};
 use rt_core::model::{JointKind, JointLimits, ModelError, RobotModel, RobotModelBuilder};
 use std::collections::{HashMap, HashSet};
@@ -133,12 +138,33 @@ pub struct DynamicLimits {
 }
 
 impl DynamicLimits {
-    /// Read a sidecar JSON file `{"qdd_max": [...], "jerk_max": [...]}`.
+    /// Read a sidecar JSON file `{"qdd_max": [...], "jerk_max": [...]}`;
+    /// every value must lie in `(0, MAX_JOINT_ACCELERATION]` or
+    /// `(0, MAX_JOINT_JERK]` (the error names the file, the key and the value).
     pub fn from_file(path: &Path) -> Result<Self, DescriptionError> {
         let text = std::fs::read_to_string(path)
             .map_err(|e| DescriptionError::Io { path: path.to_path_buf(), message: e.to_string() })?;
-        serde_json::from_str(&text)
-            .map_err(|e| DescriptionError::Limits { path: path.to_path_buf(), message: e.to_string() })
+        let d: Self = serde_json::from_str(&text)
+            .map_err(|e| DescriptionError::Limits { path: path.to_path_buf(), message: e.to_string() })?;
+        d.check(None).map_err(|message| DescriptionError::Limits { path: path.to_path_buf(), message })?;
+        Ok(d)
+    }
+
+    /// Every value finite, positive and within the bounds; the message names
+    /// the key, the index (and the joint, given the names) and the value.
+    pub fn check(&self, joints: Option<&[&str]>) -> Result<(), String> {
+        for (key, values, max, unit) in [
+            ("qdd_max", &self.qdd_max, MAX_JOINT_ACCELERATION, " rad/s^2 (or m/s^2)"),
+            ("jerk_max", &self.jerk_max, MAX_JOINT_JERK, " rad/s^3 (or m/s^3)"),
+        ] {
+            for (i, v) in values.iter().enumerate() {
+                if let Some(m) = check_positive(*v, max, unit) {
+                    let joint = joints.and_then(|j| j.get(i)).map(|n| format!(" (joint '{n}')")).unwrap_or_default();
+                    return Err(format!("{key}[{i}]{joint}: {m}"));
+                }
+            }
+        }
+        Ok(())
     }
 }
 
@@ -258,6 +284,15 @@ pub enum DescriptionError {
         /// The bound.
         limit: usize,
     },
+    /// A value outside its physically sane bound (`crate::bounds`).
+    OutOfBounds {
+        /// The source.
+        source: String,
+        /// The element and field (`joint 'j1' origin xyz[2]`).
+        element: String,
+        /// The value and the bound.
+        message: String,
+    },
     /// A collision primitive with bad dimensions.
     BadGeometry {
         /// The source.
@@ -317,6 +352,7 @@ impl fmt::Display for DescriptionError {
                 "{source}:{line}: XML elements nested more than {limit} deep (a URDF needs about 5); refused before parsing"
             ),
             Self::BadGeometry { source, link, message } => write!(f, "{source}: link '{link}': {message}"),
+            Self::OutOfBounds { source, element, message } => write!(f, "{source}: {element}: {message}"),
             Self::Model { source, error } => write!(f, "{source}: {error}"),
             Self::SphereFile { path, line, message } => write!(f, "{}:{line}: {message}", path.display()),
             Self::Limits { path, message } => write!(f, "{}: limits: {message}", path.display()),
@@ -340,6 +376,126 @@ pub fn load_urdf_file(path: &Path, opts: &LoadOptions) -> Result<LoadedRobot, De
     let text = std::fs::read_to_string(path)
         .map_err(|e| DescriptionError::Io { path: path.to_path_buf(), message: e.to_string() })?;
     load_urdf_str(&text, &path.display().to_string(), opts)
+}
+
+/// An origin's `xyz` within [`MAX_POSITION_M`] and `rpy` within [`MAX_ANGLE_RAD`].
+fn check_pose(p: &urdf_rs::Pose, element: &str, src: &str) -> Result<(), DescriptionError> {
+    let out = |field: String, message: String| DescriptionError::OutOfBounds {
+        source: src.to_string(),
+        element: format!("{element} {field}"),
+        message,
+    };
+    for i in 0..3 {
+        if let Some(m) = check_abs(p.xyz[i], MAX_POSITION_M, " m") {
+            return Err(out(format!("xyz[{i}]"), m));
+        }
+        if let Some(m) = check_abs(p.rpy[i], MAX_ANGLE_RAD, " rad") {
+            return Err(out(format!("rpy[{i}]"), m));
+        }
+    }
+    Ok(())
+}
+
+/// A chain joint's origin, axis and limits within `crate::bounds`.
+fn check_joint(j: &urdf_rs::Joint, src: &str) -> Result<(), DescriptionError> {
+    check_pose(&j.origin, &format!("joint '{}' origin", j.name), src)?;
+    let out = |field: &str, message: String| DescriptionError::OutOfBounds {
+        source: src.to_string(),
+        element: format!("joint '{}' {field}", j.name),
+        message,
+    };
+    let actuated = j.mimic.is_none()
+        && matches!(
+            j.joint_type,
+            urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous | urdf_rs::JointType::Prismatic
+        );
+    if !actuated {
+        return Ok(());
+    }
+    let a = j.axis.xyz;
+    for i in 0..3 {
+        if !a[i].is_finite() || a[i].abs() > AXIS_NORM_RANGE.1 {
+            return Err(out(
+                &format!("axis xyz[{i}]"),
+                format!(
+                    "{} is not a unit-vector component (norm must lie in [{}, {}])",
+                    show(a[i]),
+                    AXIS_NORM_RANGE.0,
+                    AXIS_NORM_RANGE.1
+                ),
+            ));
+        }
+    }
+    let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+    // A zero axis is the model's own error (`ZeroAxis`).
+    if n >= 1e-9 && !(AXIS_NORM_RANGE.0..=AXIS_NORM_RANGE.1).contains(&n) {
+        return Err(out(
+            "axis",
+            format!(
+                "norm {} is outside [{}, {}] (a URDF axis is a unit vector)",
+                show(n),
+                AXIS_NORM_RANGE.0,
+                AXIS_NORM_RANGE.1
+            ),
+        ));
+    }
+    let l = &j.limit;
+    let (pos_max, unit, vel_unit, eff_unit) = match j.joint_type {
+        urdf_rs::JointType::Prismatic => (MAX_PRISMATIC_POSITION_M, " m", " m/s", " N"),
+        _ => (MAX_REVOLUTE_POSITION_RAD, " rad", " rad/s", " N m"),
+    };
+    if !matches!(j.joint_type, urdf_rs::JointType::Continuous) {
+        for (field, v) in [("limits (lower)", l.lower), ("limits (upper)", l.upper)] {
+            if let Some(m) = check_abs(v, pos_max, unit) {
+                return Err(out(field, m));
+            }
+        }
+    }
+    if let Some(m) = check_positive(l.velocity, MAX_JOINT_VELOCITY, vel_unit) {
+        return Err(out("limits (velocity)", m));
+    }
+    // Effort is not used by the controller, but 0 (urdf-rs's default) is common.
+    if !(l.effort.is_finite() && (0.0..=MAX_JOINT_EFFORT).contains(&l.effort)) {
+        return Err(out(
+            "limits (effort)",
+            format!("{} is outside [0, {}]{eff_unit}", show(l.effort), show(MAX_JOINT_EFFORT)),
+        ));
+    }
+    Ok(())
+}
+
+/// One collision element's origin and dimensions within `crate::bounds`.
+fn check_collision(link: &urdf_rs::Link, i: usize, c: &urdf_rs::Collision, src: &str) -> Result<(), DescriptionError> {
+    let element = format!("link '{}' collision[{i}]", link.name);
+    check_pose(&c.origin, &format!("{element} origin"), src)?;
+    let dims: Vec<(String, f64)> = match &c.geometry {
+        urdf_rs::Geometry::Sphere { radius } => vec![("sphere radius".into(), *radius)],
+        urdf_rs::Geometry::Cylinder { radius, length } => {
+            vec![("cylinder radius".into(), *radius), ("cylinder length".into(), *length)]
+        }
+        urdf_rs::Geometry::Capsule { radius, length } => {
+            vec![("capsule radius".into(), *radius), ("capsule length".into(), *length)]
+        }
+        urdf_rs::Geometry::Box { size } => (0..3).map(|k| (format!("box size[{k}]"), size[k])).collect(),
+        urdf_rs::Geometry::Mesh { .. } => Vec::new(),
+    };
+    for (field, v) in dims {
+        // Lengths may be 0 (a capsule that is a sphere); the positivity of the
+        // rest is checked, with its own message, where they are covered.
+        let m = if field.ends_with("length") {
+            (v.is_finite() && v > MAX_EXTENT_M).then(|| format!("{} is outside [0, {}] m", show(v), show(MAX_EXTENT_M)))
+        } else {
+            (v.is_finite() && v > MAX_EXTENT_M).then(|| format!("{} is outside (0, {}] m", show(v), show(MAX_EXTENT_M)))
+        };
+        if let Some(message) = m {
+            return Err(DescriptionError::OutOfBounds {
+                source: src.to_string(),
+                element: format!("{element} {field}"),
+                message,
+            });
+        }
+    }
+    Ok(())
 }
 
 fn pose_transform(p: &urdf_rs::Pose) -> Transform {
@@ -526,6 +682,7 @@ pub fn load_urdf_str(xml: &str, source: &str, opts: &LoadOptions) -> Result<Load
     let mut b = RobotModelBuilder::new(root).map_err(model_err)?;
     let mut chain_links: Vec<&str> = vec![root];
     for j in &chain {
+        check_joint(j, &src)?;
         let origin = pose_transform(&j.origin);
         let child = j.child.link.as_str();
         let kind = match j.joint_type {
@@ -572,6 +729,7 @@ pub fn load_urdf_str(xml: &str, source: &str, opts: &LoadOptions) -> Result<Load
             let rigid = matches!(j.joint_type, urdf_rs::JointType::Fixed)
                 || (j.mimic.is_some() || matches!(j.joint_type, urdf_rs::JointType::Prismatic));
             if rigid {
+                check_pose(&j.origin, &format!("joint '{}' origin", j.name), &src)?;
                 b.attach_link(parent, pose_transform(&j.origin), child).map_err(model_err)?;
                 attached.insert(child);
                 frontier.push(child);
@@ -625,6 +783,8 @@ pub fn load_urdf_str(xml: &str, source: &str, opts: &LoadOptions) -> Result<Load
         .clone()
         .or_else(|| BuiltinRobot::dynamic_limits_of_joints(model.joints().iter().map(|j| j.name.as_str())));
     if let Some(d) = dynamic {
+        let names: Vec<&str> = model.joints().iter().map(|j| j.name.as_str()).collect();
+        d.check(Some(&names)).map_err(|message| DescriptionError::Limits { path: PathBuf::from(source), message })?;
         if d.qdd_max.len() != model.dof() || d.jerk_max.len() != model.dof() {
             return Err(DescriptionError::Limits {
                 path: PathBuf::from(source),
@@ -663,8 +823,13 @@ pub fn read_sphere_file(path: &Path) -> Result<Vec<(usize, String, Vec3, f64)>, 
                 return Err(err(format!("'{f}' is not finite")));
             }
         }
-        if v[3] <= 0.0 {
-            return Err(err(format!("radius must be positive, got {}", v[3])));
+        for (k, axis) in ["X", "Y", "Z"].iter().enumerate() {
+            if let Some(m) = check_abs(v[k], MAX_POSITION_M, " m") {
+                return Err(err(format!("link '{}' centre {axis}: {m}", fields[0])));
+            }
+        }
+        if let Some(m) = check_positive(v[3], MAX_EXTENT_M, " m") {
+            return Err(err(format!("link '{}' radius: {m}", fields[0])));
         }
         out.push((i + 1, fields[0].to_string(), Vec3::new(v[0], v[1], v[2]), v[3]));
     }
@@ -678,6 +843,9 @@ fn cover_link(link: &urdf_rs::Link, tol: f64, src: &str) -> Result<Vec<(Vec3, f6
     let geoms = &link.collision;
     if !geoms.is_empty() && geoms.iter().all(|c| matches!(c.geometry, urdf_rs::Geometry::Mesh { .. })) {
         return Err(DescriptionError::MeshOnlyLink { source: src.to_string(), link: link.name.clone() });
+    }
+    for (i, c) in geoms.iter().enumerate() {
+        check_collision(link, i, c, src)?;
     }
     let mut used = vec![false; geoms.len()];
     let mut out = Vec::new();
