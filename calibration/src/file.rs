@@ -27,7 +27,8 @@
 //!
 //! Loading reports every problem at once, each named by its key
 //! (`cameras[1].world_T_camera.quaternion_xyzw: norm 1.2 is not 1 ...`):
-//! missing keys, unknown keys, wrong types, non-finite numbers, quaternions
+//! missing keys, unknown keys, wrong types, non-finite numbers, translations beyond +-10 m
+//! (`pose::MAX_TRANSLATION_M`), quaternions
 //! whose norm is not 1 (a unit quaternion always gives a proper rotation),
 //! an unsupported `version`, non-positive `vr_scale`, focal lengths, image
 //! size or depth scale, a principal point outside the image, and duplicate
@@ -285,10 +286,9 @@ impl Reader {
             position: position.unwrap_or([0.0; 3]),
             quaternion_xyzw: quaternion.unwrap_or(Pose::IDENTITY.quaternion_xyzw),
         };
-        if quaternion.is_some() {
-            // Finite values were checked above; this adds the unit-norm check.
-            self.problems.extend(pose.problems(key));
-        }
+        // Finite values were checked above (a bad array leaves zeros or the
+        // identity here): this adds the translation bound and the unit-norm check.
+        self.problems.extend(pose.problems(key));
         pose
     }
 

@@ -6,6 +6,12 @@ use rt_core::math::{quaternion_from_rot, rot_from_rpy, Transform, Vec3};
 use rt_core::target::QUATERNION_NORM_TOLERANCE;
 use serde::{Deserialize, Serialize};
 
+/// Largest accepted magnitude of a translation coordinate, metres: a cell is
+/// a few metres across (the FR3 reaches 0.855 m, a VR tracking origin sits
+/// within a room), so a value past this is a typo or a hostile file (issue 17
+/// item 13: 1e308 was accepted).
+pub const MAX_TRANSLATION_M: f64 = 10.0;
+
 /// Largest accepted `|R^T R - I|` (max entry) of a rotation matrix turned into a [`Pose`].
 pub const ORTHONORMAL_TOLERANCE: f64 = 1e-6;
 
@@ -66,13 +72,19 @@ impl Pose {
     }
 
     /// Everything wrong with this pose, each named `key.position[i]` or
-    /// `key.quaternion_xyzw`: non-finite entries, a quaternion whose norm is
-    /// not 1 within [`QUATERNION_NORM_TOLERANCE`].
+    /// `key.quaternion_xyzw`: non-finite entries, a translation coordinate
+    /// beyond +-[`MAX_TRANSLATION_M`], a quaternion whose norm is not 1 within
+    /// [`QUATERNION_NORM_TOLERANCE`].
     pub fn problems(&self, key: &str) -> Vec<Problem> {
         let mut out = Vec::new();
         for (i, v) in self.position.iter().enumerate() {
             if !v.is_finite() {
                 out.push(Problem::new(format!("{key}.position[{i}]"), format!("{v} is not finite")));
+            } else if v.abs() > MAX_TRANSLATION_M {
+                out.push(Problem::new(
+                    format!("{key}.position[{i}]"),
+                    format!("{} m is outside [-{MAX_TRANSLATION_M}, {MAX_TRANSLATION_M}] m", short(*v)),
+                ));
             }
         }
         let mut finite = true;
@@ -100,6 +112,9 @@ impl Pose {
 pub(crate) fn short(v: f64) -> String {
     if !v.is_finite() {
         return format!("{v}");
+    }
+    if v.abs() >= 1e6 {
+        return format!("{v:e}");
     }
     let s = format!("{v:.6}");
     let s = s.trim_end_matches('0').trim_end_matches('.');
@@ -141,5 +156,6 @@ mod tests {
         assert_eq!(short(1.2000000000000002), "1.2");
         assert_eq!(short(1.0), "1");
         assert_eq!(short(0.0000001), "0");
+        assert_eq!(short(1e308), "1e308");
     }
 }

@@ -198,3 +198,32 @@ fn saving_refuses_an_invalid_calibration() {
     }
     assert!(!path.exists());
 }
+
+/// Issue 17 item 13: a translation of 1e308 was accepted. Every translation
+/// (robot_T_vr, ee_T_controller, each camera's world_T_camera) is bounded by
+/// `MAX_TRANSLATION_M`, and the problem names the key and the value.
+#[test]
+fn translations_beyond_the_bound_name_their_key_and_value() {
+    use calibration::pose::MAX_TRANSLATION_M;
+    assert_one(
+        "position = [1.1, -0.6, -0.7]",
+        "position = [1e308, -0.6, -0.7]",
+        "robot_T_vr.position[0]: 1e308 m is outside [-10, 10] m",
+    );
+    assert_one("position = [0.0, 0.0, 0.09]", "position = [0.0, -10.5, 0.09]", "ee_T_controller.position[1]: -10.5 m");
+    assert_one(
+        "position = [1.3, 0.2, 0.7]",
+        "position = [1.3, 0.2, 12]",
+        "cameras[0].world_T_camera.position[2]: 12 m is outside",
+    );
+    // With a bad quaternion as well, both are reported.
+    let p = problems_after(
+        "position = [1.1, -0.6, -0.7]\nquaternion_xyzw = [0.0, 0.0, 0.912764, 0.408487]",
+        "position = [1.1, -0.6, 1e308]\nquaternion_xyzw = [0.0, 0.0, 0.0, 2.0]",
+    );
+    assert_eq!(p.len(), 2, "{p:?}");
+    // At the bound it loads.
+    let text =
+        EXAMPLE.replacen("position = [1.1, -0.6, -0.7]", &format!("position = [{MAX_TRANSLATION_M:?}, -0.6, -0.7]"), 1);
+    text.parse::<CalibrationFile>().expect("a translation of MAX_TRANSLATION_M loads");
+}
