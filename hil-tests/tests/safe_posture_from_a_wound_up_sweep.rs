@@ -110,7 +110,7 @@ fn run(m: &RobotModel, obstacles: &ObstacleBuffer) -> Run {
     let mut arrival_cycles = None;
     let (mut min_reported_clearance, mut min_clearance) = (f64::INFINITY, f64::INFINITY);
     for k in 0..12_000u64 {
-        sim.send_obstacles(obstacles.clone());
+        sim.send_obstacles(*obstacles);
         let out = sim.step();
         note(&mut states, out.decision.state);
         if out.decision.state != S::SafePosture {

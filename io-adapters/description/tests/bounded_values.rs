@@ -29,7 +29,7 @@ fn tmp(name: &str, text: &str) -> std::path::PathBuf {
 
 /// Load `urdf`, expect `OutOfBounds`, and check the message names all of `needles`.
 fn refused(urdf: &str, collision: CollisionSource, needles: &[&str]) {
-    let err = load_urdf_str(urdf, "bad.urdf", &opts(collision)).err().expect("refused");
+    let err = load_urdf_str(urdf, "bad.urdf", &opts(collision)).expect_err("refused");
     assert!(matches!(err, DescriptionError::OutOfBounds { .. }), "{err:?}");
     let msg = err.to_string();
     for n in ["bad.urdf"].iter().chain(needles) {
@@ -153,19 +153,19 @@ fn acceleration_and_jerk_limits_beyond_the_bounds_are_refused() {
         "limits.json",
         r#"{"qdd_max": [10, 10, 10, 1e308, 10, 10, 10], "jerk_max": [5000, 5000, 5000, 5000, 5000, 5000, 5000]}"#,
     );
-    let msg = DynamicLimits::from_file(&p).err().expect("refused").to_string();
+    let msg = DynamicLimits::from_file(&p).expect_err("refused").to_string();
     assert!(msg.contains("limits.json") && msg.contains("qdd_max[3]") && msg.contains("1e308"), "{msg}");
     let p = tmp(
         "jerk.json",
         r#"{"qdd_max": [10, 10, 10, 10, 10, 10, 10], "jerk_max": [5000, 5000, 5000, 5000, 5000, 5000, 2e6]}"#,
     );
-    let msg = DynamicLimits::from_file(&p).err().expect("refused").to_string();
+    let msg = DynamicLimits::from_file(&p).expect_err("refused").to_string();
     assert!(msg.contains("jerk.json") && msg.contains("jerk_max[6]") && msg.contains("2e6"), "{msg}");
     // Given in code: the error also names the joint.
     let d = DynamicLimits { qdd_max: vec![10.0, 1e308, 10.0, 10.0, 10.0, 10.0, 10.0], jerk_max: vec![5000.0; 7] };
     let o = LoadOptions { dynamic_limits: Some(d), ..opts(CollisionSource::None) };
     let path = tmp("fr3.urdf", BuiltinRobot::Fr3.urdf());
-    let msg = load_urdf_file(&path, &o).err().expect("refused").to_string();
+    let msg = load_urdf_file(&path, &o).expect_err("refused").to_string();
     assert!(
         msg.contains("fr3.urdf") && msg.contains("qdd_max[1] (joint 'fr3_joint2')") && msg.contains("1e308"),
         "{msg}"
@@ -214,7 +214,7 @@ fn obstacle_positions_sizes_and_velocities_beyond_the_bounds_are_refused() {
             continue;
         }
         let p = tmp("obstacles.json", &text);
-        let msg = obstacles_file::read(&p).err().expect("refused");
+        let msg = obstacles_file::read(&p).expect_err("refused");
         for n in ["obstacles.json"].iter().chain(&needles) {
             assert!(msg.contains(n), "{o}: {msg:?} does not name {n:?}");
         }

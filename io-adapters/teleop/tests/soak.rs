@@ -131,12 +131,7 @@ fn soak_serve_with_the_live_link_perception_and_recording_stays_flat() {
     assert_eq!(summary["cycles_per_state"][4], 0, "{summary}");
     assert_eq!(summary["telemetry_dropped"], 0, "{summary}");
     // The recording rotated into parts, each a complete MCAP with the cycles in order.
-    let mut parts: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
-        .collect();
-    parts.sort();
+    let parts = teleop_recording::recording_parts(&rec);
     assert!(parts.len() >= 3, "not rotated: {parts:?}");
     let mut next_cycle = 0u64;
     let mut overruns = 0u64;
@@ -152,4 +147,7 @@ fn soak_serve_with_the_live_link_perception_and_recording_stays_flat() {
     }
     assert_eq!(next_cycle, summary["cycles"].as_u64().unwrap(), "every cycle recorded");
     assert_eq!(overruns, 0, "cycles whose own compute overran the period");
+    // And the parts replay, as one session, bit for bit.
+    let r = teleop_recording::replay_files(&parts).unwrap();
+    assert_eq!(r.first_divergence, None);
 }
