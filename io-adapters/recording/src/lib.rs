@@ -1043,7 +1043,8 @@ pub fn replay_files(paths: &[PathBuf]) -> Result<ReplayResult, String> {
 /// One core replaying the cycles of a session's parts in sequence.
 struct Replayer {
     model: RobotModel,
-    core: rt_core::control_core::ControlCore,
+    /// Boxed: the core is 140 KB, and a test thread has a 2 MiB stack.
+    core: Box<rt_core::control_core::ControlCore>,
     session_id: Option<String>,
     last_cycle: Option<u64>,
     cycles: u64,
@@ -1091,7 +1092,8 @@ impl Replayer {
             dynamic_limits: None,
         };
         let model = load_builtin(robot, &opts).map_err(|e| e.to_string())?.model;
-        let core = rt_core::control_core::ControlCore::new(&model, inp.core, &inp.q0).map_err(|e| e.to_string())?;
+        let core =
+            Box::new(rt_core::control_core::ControlCore::new(&model, inp.core, &inp.q0).map_err(|e| e.to_string())?);
         Ok(Self { model, core, session_id: inp.session_id.clone(), last_cycle: None, cycles: 0 })
     }
 
