@@ -162,12 +162,24 @@ impl Shared {
     }
 }
 
+/// The page endpoint's accept queue (connections the kernel holds until
+/// the accept thread takes them).
+pub const ACCEPT_BACKLOG: libc::c_int = 4096;
+
 impl WebServer {
     /// Bind and start the accept thread. Not real-time.
     pub fn spawn(cfg: WebConfig, link: Arc<OperatorLink>, live: Option<Arc<LiveView>>) -> Result<Self, String> {
         let listener = TcpListener::bind(cfg.addr).map_err(|e| format!("http {}: {e}", cfg.addr))?;
         let local_addr = listener.local_addr().map_err(|e| format!("http {}: {e}", cfg.addr))?;
         listener.set_nonblocking(true).map_err(|e| format!("http {}: {e}", cfg.addr))?;
+        // A deep accept queue (std listens with 128): under a connection
+        // flood a full queue drops the operator's SYN, which the client
+        // retries only after 1 s (measured: a page fetch took 1027 ms with
+        // 200 silent connections renewed every 0.5 s). Linux takes a second
+        // listen() on a listening socket as a new backlog (capped at
+        // net.core.somaxconn).
+        // SAFETY: the listener's own descriptor, which it keeps open.
+        unsafe { libc::listen(listener.as_raw_fd(), ACCEPT_BACKLOG) };
         let stop = Arc::new(AtomicBool::new(false));
         let shared = Arc::new(Shared {
             cfg,

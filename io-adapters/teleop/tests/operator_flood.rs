@@ -78,7 +78,7 @@ struct Run {
     sent: u64,
     /// The slowest page answer during the flood, ms (0 without one).
     page_worst_ms: f64,
-    pages: usize,
+    pages: u32,
 }
 
 fn run(flood: bool) -> Run {
@@ -126,8 +126,11 @@ fn run(flood: bool) -> Run {
     // The operator: 90 Hz, a 5 cm circle, deadman held; after 0.3 s (she
     // holds control) the flood starts, and the page is fetched every 100 ms.
     let start = Instant::now();
-    let (mut sent, mut page_worst, mut pages, mut next_page) = (0u64, Duration::ZERO, 0, 0.0);
+    let mut sent = 0u64;
     let mut next = start;
+    // The page is fetched every 100 ms on its own thread, so a slow fetch
+    // never silences the operator (her stream is the other measurement).
+    let mut pager: Option<std::thread::JoinHandle<(Duration, u32)>> = None;
     while start.elapsed().as_secs_f64() < SEND_S {
         let t = start.elapsed().as_secs_f64();
         let w = 2.0 * std::f64::consts::PI * t / 4.0;
@@ -138,13 +141,18 @@ fn run(flood: bool) -> Run {
         alice.send(named(sent, "alice", p, t >= 0.15).as_str(), 0).unwrap();
         if flood && threads.is_empty() && t >= 0.3 {
             threads = start_flood(&stop, &endpoint, http);
-        }
-        if flood && !threads.is_empty() && t >= next_page {
-            next_page = t + 0.1;
-            let (line, took) = get(http, "/").expect("the page answers");
-            assert!(line.contains("200"), "the page under the flood: {line}");
-            page_worst = page_worst.max(took);
-            pages += 1;
+            let st = stop.clone();
+            pager = Some(std::thread::spawn(move || {
+                let (mut worst, mut pages) = (Duration::ZERO, 0u32);
+                while !st.load(Ordering::Relaxed) {
+                    let (line, took) = get(http, "/").expect("the page answers");
+                    assert!(line.contains("200"), "the page under the flood: {line}");
+                    worst = worst.max(took);
+                    pages += 1;
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+                (worst, pages)
+            }));
         }
         next += Duration::from_nanos(1_000_000_000 / 90);
         std::thread::sleep(next.saturating_duration_since(Instant::now()));
@@ -153,6 +161,7 @@ fn run(flood: bool) -> Run {
     for t in threads {
         t.join().unwrap();
     }
+    let (page_worst, pages) = pager.map(|p| p.join().unwrap()).unwrap_or((Duration::ZERO, 0));
     let out = child.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(0), "{err}");
