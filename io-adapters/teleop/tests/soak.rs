@@ -1,6 +1,6 @@
 //! The soak test (issue 17): `teleop serve` with the live operator link (a
 //! ZMQ publisher in this test), simulated perception through the real
-//! pipeline and the recording, for `TELEOP_SOAK_SECONDS` (default 180; the
+//! pipeline and the recording, for `TELEOP_SOAK_SECONDS` (default 240; the
 //! 30-minute run is `TELEOP_SOAK_SECONDS=1800`). Resident memory must stay
 //! flat after warm-up (least-squares slope under 1 kB/s), the recording
 //! must rotate into parts, and no cycle may overrun its period by its own
@@ -36,7 +36,7 @@ fn slope_bytes_per_s(samples: &[(f64, u64)]) -> f64 {
 
 #[test]
 fn soak_serve_with_the_live_link_perception_and_recording_stays_flat() {
-    let secs: f64 = std::env::var("TELEOP_SOAK_SECONDS").ok().and_then(|s| s.parse().ok()).unwrap_or(180.0);
+    let secs: f64 = std::env::var("TELEOP_SOAK_SECONDS").ok().and_then(|s| s.parse().ok()).unwrap_or(240.0);
     let dir = std::env::temp_dir().join(format!("teleop-soak-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
@@ -113,8 +113,12 @@ fn soak_serve_with_the_live_link_perception_and_recording_stays_flat() {
     assert_eq!(out.status.code(), Some(0), "{err}");
     let summary: serde_json::Value =
         serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
-    // Warm-up: the first third (perception's maps, the allocator's arenas).
-    let warm = secs / 3.0;
+    // Warm-up: 150 s, or the first third of a longer run. Measured on this
+    // VM (a 300 s run): resident memory creeps about 250 KiB over the first
+    // ~160 s (the allocator's arenas, perception's maps, the first parts'
+    // buffers), then stays flat (68,916 KiB from 158 s to 288 s); a 180 s
+    // run with a 60 s warm-up saw the end of that creep as 1.1 kB/s.
+    let warm = (secs / 3.0).max(150.0);
     let steady: Vec<_> = samples.iter().copied().filter(|s| s.0 > warm && s.0 < secs - 2.0).collect();
     assert!(steady.len() >= 20, "{} samples", steady.len());
     let slope = slope_bytes_per_s(&steady);
@@ -124,6 +128,8 @@ fn soak_serve_with_the_live_link_perception_and_recording_stays_flat() {
     );
     println!("{report}");
     let _ = writeln!(std::io::stderr(), "{report}");
+    let series: Vec<String> = samples.iter().map(|(t, k)| format!("{t:.0}:{k}")).collect();
+    let _ = writeln!(std::io::stderr(), "SOAK_RSS_KIB {}", series.join(" "));
     assert!(slope.abs() < 1024.0, "resident memory grows {slope:.0} B/s after warm-up ({lo}..{hi} KiB)");
     // The arm tracked, the operator's messages were accepted, nothing faulted.
     let op = &summary["operator"];
