@@ -312,6 +312,57 @@ pub struct RobotModel {
     spheres: [CollisionSphere; MAX_SPHERES],
     n_spheres: usize,
     dynamic_limits_known: bool,
+    /// The FR3's position-based velocity limits, per joint (none: rectangular).
+    velocity_envelope: [Option<PositionVelocityLimit>; MAX_JOINTS],
+}
+
+/// One joint's position-based velocity limit, as the FR3's controller
+/// checks it (libfranka's `JointVelocityLimitsConfig`; the Panda has none):
+/// at position `q`, the joint may move towards its upper limit at
+/// `max(0, min(qd_max, max(0, -offset + sqrt(max(0, 2 decel (q_max - q))))) - 1e-3)`
+/// and towards its lower limit at the mirror image ([`Self::bounds`]); the
+/// outer `max(0, ..)` is franka-sim's reading (standing still is allowed).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PositionVelocityLimit {
+    /// Velocity offset, rad/s (>= 0).
+    pub offset_rad_s: f64,
+    /// Deceleration of the braking curve, rad/s^2 (> 0).
+    pub decel_rad_s2: f64,
+}
+
+/// The FR3's figures ([`PositionVelocityLimit`] per joint), from
+/// `franka-facts.md` (libfranka's FR3 configuration).
+pub const FR3_POSITION_VELOCITY_LIMITS: [PositionVelocityLimit; 7] = [
+    PositionVelocityLimit { offset_rad_s: 0.30, decel_rad_s2: 6.0 },
+    PositionVelocityLimit { offset_rad_s: 0.20, decel_rad_s2: 2.585 },
+    PositionVelocityLimit { offset_rad_s: 0.20, decel_rad_s2: 3.5 },
+    PositionVelocityLimit { offset_rad_s: 0.30, decel_rad_s2: 4.0 },
+    PositionVelocityLimit { offset_rad_s: 0.35, decel_rad_s2: 17.0 },
+    PositionVelocityLimit { offset_rad_s: 0.35, decel_rad_s2: 5.5 },
+    PositionVelocityLimit { offset_rad_s: 0.35, decel_rad_s2: 17.0 },
+];
+
+impl PositionVelocityLimit {
+    /// `(lower, upper)` velocity bounds at position `q` for a joint with
+    /// limits `l`, exactly the robot's rule. Wait-free, O(1).
+    #[inline]
+    pub fn bounds(&self, l: &JointLimits, q: f64) -> (f64, f64) {
+        let up_d = l.q_max - q;
+        let lo_d = q - l.q_min;
+        let up_s = crate::math::sqrt(if up_d > 0.0 { 2.0 * self.decel_rad_s2 * up_d } else { 0.0 });
+        let lo_s = crate::math::sqrt(if lo_d > 0.0 { 2.0 * self.decel_rad_s2 * lo_d } else { 0.0 });
+        let up = ((-self.offset_rad_s + up_s).max(0.0).min(l.qd_max) - 1e-3).max(0.0);
+        let lo = ((self.offset_rad_s - lo_s).min(0.0).max(-l.qd_max) + 1e-3).min(0.0);
+        (lo, up)
+    }
+
+    /// Whether both figures are finite and in range.
+    pub fn is_valid(&self) -> bool {
+        self.offset_rad_s.is_finite()
+            && self.offset_rad_s >= 0.0
+            && self.decel_rad_s2.is_finite()
+            && self.decel_rad_s2 > 0.0
+    }
 }
 
 impl RobotModel {
@@ -420,6 +471,48 @@ impl RobotModel {
         Ok(())
     }
 
+    /// Joint `i`'s position-based velocity limit, if the robot has one.
+    /// Wait-free, O(1).
+    #[inline]
+    pub fn velocity_envelope(&self, i: usize) -> Option<&PositionVelocityLimit> {
+        self.velocity_envelope.get(i).and_then(|e| e.as_ref())
+    }
+
+    /// Joint `i`'s velocity bounds at position `q`: the position-based
+    /// limit where the robot has one, else `(-qd_max, qd_max)`. Wait-free, O(1).
+    #[inline]
+    pub fn velocity_bounds_at(&self, i: usize, q: f64) -> (f64, f64) {
+        let l = &self.joints[i].limits;
+        match self.velocity_envelope(i) {
+            Some(e) => e.bounds(l, q),
+            None => (-l.qd_max, l.qd_max),
+        }
+    }
+
+    /// Set the position-based velocity limits (per joint, chain order; an
+    /// empty slice clears them). Errors name the joint whose figures are
+    /// out of range. Not real-time.
+    pub fn set_velocity_envelope(&mut self, limits: &[PositionVelocityLimit]) -> Result<(), ModelError> {
+        if limits.is_empty() {
+            self.velocity_envelope = [None; MAX_JOINTS];
+            return Ok(());
+        }
+        if limits.len() != self.dof {
+            return Err(ModelError::BadLimits {
+                joint: self.joints[limits.len().min(self.dof.saturating_sub(1))].name.clone(),
+            });
+        }
+        for (i, e) in limits.iter().enumerate() {
+            if !e.is_valid() {
+                return Err(ModelError::BadLimits { joint: self.joints[i].name.clone() });
+            }
+        }
+        for (i, e) in limits.iter().enumerate() {
+            self.velocity_envelope[i] = Some(*e);
+        }
+        Ok(())
+    }
+
     /// Set acceleration and jerk limits (per joint, chain order) from a table.
     pub fn set_dynamic_limits(&mut self, qdd_max: &[f64], jerk_max: &[f64]) -> Result<(), ModelError> {
         for i in 0..self.dof {
@@ -500,6 +593,7 @@ impl RobotModelBuilder {
                 spheres: [CollisionSphere { frame: 0, center_frame: Vec3::zeros(), radius: 0.0, link: 0 }; MAX_SPHERES],
                 n_spheres: 0,
                 dynamic_limits_known: false,
+                velocity_envelope: [None; MAX_JOINTS],
             },
             end_link: Transform::IDENTITY,
             end_frame: 0,

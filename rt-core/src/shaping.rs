@@ -18,7 +18,7 @@
 //! allocation-free.
 
 use crate::math::sqrt;
-use crate::model::{JointVector, RobotModel, MAX_JOINTS};
+use crate::model::{JointLimits, JointVector, PositionVelocityLimit, RobotModel, MAX_JOINTS};
 
 /// Fractions of the robot's published limits used by the shaper.
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -104,11 +104,19 @@ pub struct HardLimits {
     pub j_max: JointVector,
 }
 
+/// Velocity kept inside a position-based velocity limit, rad/s, on top of
+/// the hard fraction: headroom for the jerk-limited following of its curve.
+pub const ENVELOPE_MARGIN_RAD_S: f64 = 0.005;
+
 /// The shaper's state: last emitted sample and its backward differences.
 #[derive(Clone, Copy, Debug)]
 pub struct CommandShaper {
     cfg: ShapingConfig,
     lim: HardLimits,
+    /// Position-based velocity limits (FR3), already scaled: the curve's
+    /// deceleration and top speed by the hard fraction, against the robot's
+    /// own position limits.
+    env: [Option<(PositionVelocityLimit, JointLimits)>; MAX_JOINTS],
     dof: usize,
     q: JointVector,
     v: JointVector,
@@ -157,8 +165,13 @@ impl CommandShaper {
             a_max: [0.0; MAX_JOINTS],
             j_max: [0.0; MAX_JOINTS],
         };
+        let mut env = [None; MAX_JOINTS];
         for (i, j) in model.joints().iter().enumerate() {
             let l = &j.limits;
+            if let Some(e) = model.velocity_envelope(i) {
+                let scaled = PositionVelocityLimit { offset_rad_s: e.offset_rad_s, decel_rad_s2: e.decel_rad_s2 * f };
+                env[i] = Some((scaled, JointLimits { qd_max: l.qd_max * f, ..*l }));
+            }
             lim.q_min[i] = l.q_min + cfg.position_margin;
             lim.q_max[i] = l.q_max - cfg.position_margin;
             lim.v_max[i] = l.qd_max * f;
@@ -168,6 +181,7 @@ impl CommandShaper {
         Some(Self {
             cfg,
             lim,
+            env,
             dof: model.dof(),
             q: [0.0; MAX_JOINTS],
             v: [0.0; MAX_JOINTS],
@@ -179,6 +193,21 @@ impl CommandShaper {
     /// The limits the emitted sequence respects.
     pub fn limits(&self) -> &HardLimits {
         &self.lim
+    }
+
+    /// Joint `i`'s velocity bounds for a sample at position `q`: the
+    /// rectangular hard limit, tightened by the robot's position-based limit
+    /// (scaled, less [`ENVELOPE_MARGIN_RAD_S`]) where it has one. Wait-free, O(1).
+    #[inline]
+    pub fn velocity_bounds(&self, i: usize, q: f64) -> (f64, f64) {
+        let vm = self.lim.v_max[i];
+        match &self.env[i] {
+            None => (-vm, vm),
+            Some((e, l)) => {
+                let (lo, hi) = e.bounds(l, q);
+                (clamp(lo + ENVELOPE_MARGIN_RAD_S, -vm, 0.0), clamp(hi - ENVELOPE_MARGIN_RAD_S, 0.0, vm))
+            }
+        }
     }
 
     /// Restart at rest at the measured position: the next sample emitted
@@ -270,7 +299,10 @@ impl CommandShaper {
             let q_pred = q + v * tau;
             let up = braking_law(self.lim.q_max[i] - q_pred, a_b, self.cfg.position_gain);
             let down = braking_law(self.lim.q_min[i] - q_pred, a_b, self.cfg.position_gain);
-            let v_t = clamp(v_t, down, up);
+            // And never faster than the robot's position-based limit, judged
+            // one sample beyond the predicted position.
+            let (env_lo, env_hi) = self.velocity_bounds(i, q_pred + v * dt);
+            let v_t = clamp(v_t, down.max(env_lo), up.min(env_hi));
             // Acceleration target, accounting for the velocity that the
             // current acceleration still adds while it is ramped to zero.
             // (Relative to the acceleration feed-forward, zero when stopping.)
@@ -287,8 +319,11 @@ impl CommandShaper {
             // never move past a position bound when braking can avoid it.
             let mut a_n = a + jerk * dt;
             let mut v_n = v + a_n * dt;
-            if v_n > vm || v_n < -vm {
-                let v_lim = clamp(v_n, -vm, vm);
+            // The bounds at the sample this velocity reaches (tightening the
+            // velocity only moves the sample back, where they are looser).
+            let (v_lo, v_hi) = self.velocity_bounds(i, q + v_n * dt);
+            if v_n > v_hi || v_n < v_lo {
+                let v_lim = clamp(v_n, v_lo, v_hi);
                 let a_need = (v_lim - v) / dt;
                 jerk = clamp((a_need - a) / dt, -jm, jm);
                 a_n = a + jerk * dt;
@@ -373,5 +408,53 @@ mod tests {
         }
         assert!(sh.at_rest(1e-9));
         assert!((sh.position()[1] - q_des[1]).abs() > 1e-3, "stopped short of the target, not tracking it");
+    }
+
+    #[test]
+    fn each_fr3_joint_driven_into_each_limit_at_full_speed_stays_inside_the_position_based_velocity_limits() {
+        use crate::model::FR3_POSITION_VELOCITY_LIMITS;
+        let mut m = fr3();
+        m.set_velocity_envelope(&FR3_POSITION_VELOCITY_LIMITS).unwrap();
+        let cfg = ShapingConfig::default();
+        let dt = cfg.dt_s;
+        for joint in 0..7 {
+            for toward_max in [true, false] {
+                let mut sh = CommandShaper::new(&m, cfg).unwrap();
+                let q0 = ready();
+                sh.reset(&q0);
+                let mut q_des = q0;
+                let l = m.joints()[joint].limits;
+                q_des[joint] = if toward_max { l.q_max + 1.0 } else { l.q_min - 1.0 };
+                let (mut q_prev, mut v_prev, mut a_prev) = (q0, [0.0; MAX_JOINTS], [0.0; MAX_JOINTS]);
+                let mut v_peak = 0.0f64;
+                for k in 0..8000 {
+                    let q = sh.step(&q_des, &[0.0; MAX_JOINTS], ShapeMode::Track);
+                    for j in 0..7 {
+                        let v = (q[j] - q_prev[j]) / dt;
+                        let a = (v - v_prev[j]) / dt;
+                        let jerk = (a - a_prev[j]) / dt;
+                        // The robot's own rule, at the commanded position.
+                        let (lo, hi) = m.velocity_bounds_at(j, q[j]);
+                        assert!(
+                            v <= hi && v >= lo,
+                            "joint {j} (driving {joint}), sample {k}: v {v} at q {} outside [{lo}, {hi}]",
+                            q[j]
+                        );
+                        let lj = m.joints()[j].limits;
+                        assert!(a.abs() <= lj.qdd_max, "joint {j}, sample {k}: a {a}");
+                        assert!(jerk.abs() <= lj.jerk_max, "joint {j}, sample {k}: jerk {jerk}");
+                        assert!(q[j] > lj.q_min && q[j] < lj.q_max);
+                        (v_prev[j], a_prev[j]) = (v, a);
+                    }
+                    v_peak = v_peak.max(v_prev[joint].abs());
+                    q_prev = q;
+                }
+                // It drove at speed and came to rest near the limit.
+                assert!(v_peak > 0.9, "joint {joint}: peak {v_peak}");
+                let gap = if toward_max { l.q_max - q_prev[joint] } else { q_prev[joint] - l.q_min };
+                assert!(gap < 0.03 && gap > 0.0, "joint {joint} toward_max {toward_max}: {gap} rad from the limit");
+                assert!(sh.at_rest(1e-6));
+            }
+        }
     }
 }

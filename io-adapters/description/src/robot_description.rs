@@ -97,6 +97,23 @@ impl BuiltinRobot {
         }
     }
 
+    /// The position-based velocity limits of a chain whose joints are all
+    /// FR3 arm joints (`fr3_joint{k}`), in chain order; `None` for any other
+    /// chain (the Panda has none).
+    pub fn velocity_envelope_of_joints<'a>(
+        names: impl IntoIterator<Item = &'a str>,
+    ) -> Option<Vec<rt_core::model::PositionVelocityLimit>> {
+        let table = rt_core::model::FR3_POSITION_VELOCITY_LIMITS;
+        let rows = names
+            .into_iter()
+            .map(|n| {
+                let k: usize = n.strip_prefix(Self::Fr3.prefix())?.strip_prefix("joint")?.parse().ok()?;
+                k.checked_sub(1).and_then(|i| table.get(i).copied())
+            })
+            .collect::<Option<Vec<_>>>()?;
+        (!rows.is_empty()).then_some(rows)
+    }
+
     /// The built-in robot whose joint names a URDF uses, if any (so that a
     /// third-party Panda URDF gets the Panda's acceleration and jerk limits).
     pub fn from_joint_names<'a>(names: impl IntoIterator<Item = &'a str>) -> Option<Self> {
@@ -797,6 +814,10 @@ pub fn load_urdf_str(xml: &str, source: &str, opts: &LoadOptions) -> Result<Load
             });
         }
         model.set_dynamic_limits(&d.qdd_max, &d.jerk_max).map_err(model_err)?;
+    }
+    // The FR3's position-based velocity limits, for a chain of FR3 arm joints.
+    if let Some(env) = BuiltinRobot::velocity_envelope_of_joints(model.joints().iter().map(|j| j.name.as_str())) {
+        model.set_velocity_envelope(&env).map_err(model_err)?;
     }
     Ok(LoadedRobot { robot_name: urdf.name.clone(), model, mesh_only_links })
 }

@@ -2,7 +2,8 @@
 //!
 //! It knows nothing of the shaper: it differentiates the samples the way the
 //! robot does (backward differences at the period, starting at rest at the
-//! first sample) and compares with the robot's published limits. Used by
+//! first sample) and compares with the robot's published limits, the FR3's
+//! position-based velocity limits among them. Used by
 //! the hil-tests and by `teleop certify`. Not real-time.
 
 // Limit checks are written `!(x < limit)` on purpose: a NaN must fail them.
@@ -17,6 +18,9 @@ pub enum LimitKind {
     Position,
     /// Velocity.
     Velocity,
+    /// Velocity outside the robot's position-based velocity limit at the
+    /// sample's position (the FR3's; `limit` is the bound broken).
+    PositionVelocity,
     /// Acceleration.
     Acceleration,
     /// Jerk.
@@ -94,6 +98,10 @@ pub fn check(
             if !(v.abs() < l.qd_max) {
                 return Err(bad(LimitKind::Velocity, v, l.qd_max));
             }
+            let (v_lo, v_hi) = model.velocity_bounds_at(j, q);
+            if !(v <= v_hi && v >= v_lo) {
+                return Err(bad(LimitKind::PositionVelocity, v, if v > v_hi { v_hi } else { v_lo }));
+            }
             if !(a.abs() < l.qdd_max) {
                 return Err(bad(LimitKind::Acceleration, a, l.qdd_max));
             }
@@ -110,4 +118,47 @@ pub fn check(
         }
     }
     Ok(peak)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use teleop_description::robot_description::{load_builtin, BuiltinRobot, LoadOptions};
+
+    /// Joint 1 swept at 1.5 rad/s into its upper limit under the old
+    /// braking rule (`sqrt(2 * 4.9 * d)`, stopping 0.01 rad inside, 4.9
+    /// rad/s^2 at most): inside the rectangular limits, but faster than the
+    /// FR3 allows near the limit (the base-yaw sweep).
+    fn sweep(model: &RobotModel) -> Vec<Vec<f64>> {
+        let mut q = rt_core::model::READY_Q.to_vec();
+        let mut v = 0.0f64;
+        let q_max = model.joints()[0].limits.q_max;
+        let mut out = vec![q.clone()];
+        for _ in 0..6000 {
+            let target = (2.0 * 4.9 * (q_max - 0.01 - q[0]).max(0.0)).sqrt().min(1.5);
+            v += (target - v).clamp(-0.0049, 0.0049);
+            q[0] += v * 1e-3;
+            out.push(q.clone());
+        }
+        out
+    }
+
+    #[test]
+    fn the_fr3_position_based_velocity_limit_is_judged_and_the_panda_has_none() {
+        let fr3 =
+            load_builtin(BuiltinRobot::Fr3, &LoadOptions::kinematics(&BuiltinRobot::Fr3.default_tip())).unwrap().model;
+        let samples = sweep(&fr3);
+        let v = check(&fr3, &samples, 1e-3, None).unwrap_err();
+        assert_eq!((v.kind, v.joint), (LimitKind::PositionVelocity, 0), "{v:?}");
+        assert!(v.value > v.limit && v.limit < 1.5, "{v:?}");
+        // Without the envelope the same sweep is inside every limit.
+        let mut rect = fr3.clone();
+        rect.set_velocity_envelope(&[]).unwrap();
+        assert!(check(&rect, &samples, 1e-3, None).is_ok());
+        let panda = load_builtin(BuiltinRobot::Panda, &LoadOptions::kinematics(&BuiltinRobot::Panda.default_tip()))
+            .unwrap()
+            .model;
+        assert!((0..7).all(|j| panda.velocity_envelope(j).is_none()));
+        assert!((0..7).all(|j| fr3.velocity_envelope(j).is_some()));
+    }
 }
