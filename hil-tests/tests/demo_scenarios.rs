@@ -32,6 +32,7 @@ fn run_via(sc: Scenario, dir: &str, link: Option<&str>, dropout: Option<(f64, f6
         horizon_knots: None,
         reseed: None,
         operator_dropout: dropout,
+        fci: None,
     };
     let r = run_scenario(sc, &model, &cfg).unwrap();
     eprintln!("{}", serde_json::to_string(&r).unwrap());

@@ -237,11 +237,33 @@ pub struct ExecutorConfig {
     pub stack_kib: usize,
     /// The thread's name (default `"rt-executor"`; Linux keeps 15 bytes).
     pub thread_name: String,
+    /// What starts each cycle (default [`LoopClock::Timer`]).
+    pub clock: LoopClock,
+}
+
+/// What starts each cycle.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum LoopClock {
+    /// An absolute-time sleep to the next deadline, every `period_ns`.
+    #[default]
+    Timer,
+    /// The cycle itself: it waits inside [`Cycle::cycle`] for its own
+    /// clock (the robot's state packet, with FCI), so the executor does not
+    /// sleep. `scheduled_ns` is then the previous cycle's start plus one
+    /// period, `woke_ns` the time the executor called the cycle, and missed
+    /// periods are the clock's to count.
+    External,
 }
 
 impl Default for ExecutorConfig {
     fn default() -> Self {
-        Self { period_ns: 1_000_000, rt: RtSettings::none(), stack_kib: 1024, thread_name: "rt-executor".into() }
+        Self {
+            period_ns: 1_000_000,
+            rt: RtSettings::none(),
+            stack_kib: 1024,
+            thread_name: "rt-executor".into(),
+            clock: LoopClock::Timer,
+        }
     }
 }
 
@@ -342,6 +364,7 @@ impl Executor {
         let beat_ns = Arc::new(AtomicU64::new(0));
         let (tx, rx) = mpsc::sync_channel::<Result<RtReport, RtError>>(1);
         let rt = config.rt.clone();
+        let clock = config.clock;
         let mut boxed = Box::new(cycle);
         let (sh, hb, bt) = (shared.clone(), heartbeat.clone(), beat_ns.clone());
         let thread = std::thread::Builder::new()
@@ -353,7 +376,7 @@ impl Executor {
                 let _ = tx.send(report);
                 drop(tx);
                 if ok {
-                    run_loop(&mut *boxed, period, &sh, &hb, &bt);
+                    run_loop(&mut *boxed, period, clock, &sh, &hb, &bt);
                 }
                 boxed
             })
@@ -375,21 +398,42 @@ impl Executor {
 }
 
 /// The loop. No allocation, no formatting, no lock.
-fn run_loop<C: Cycle + ?Sized>(cycle: &mut C, period: u64, sh: &Shared, heartbeat: &AtomicU64, beat_ns: &AtomicU64) {
+fn run_loop<C: Cycle + ?Sized>(
+    cycle: &mut C,
+    period: u64,
+    clock: LoopClock,
+    sh: &Shared,
+    heartbeat: &AtomicU64,
+    beat_ns: &AtomicU64,
+) {
     let mut next = monotonic_ns() + period;
     let mut index = 0u64;
     let mut missed_before = 0u64;
     while !sh.stop.load(Ordering::Acquire) {
-        sleep_until_ns(next);
+        if clock == LoopClock::Timer {
+            sleep_until_ns(next);
+        }
         let woke = monotonic_ns();
         let info = CycleInfo { index, scheduled_ns: next, woke_ns: woke, missed_before };
         let go_on = cycle.cycle(&info);
         let end = monotonic_ns();
-        sh.jitter.record(woke.saturating_sub(next));
-        sh.compute.record(end.saturating_sub(woke));
+        // With an external clock the cycle waited for it inside: its wake-up
+        // and compute are its own to time (FCI: state received -> command sent).
+        if clock == LoopClock::Timer {
+            sh.jitter.record(woke.saturating_sub(next));
+            sh.compute.record(end.saturating_sub(woke));
+        }
         heartbeat.fetch_add(1, Ordering::Release);
         beat_ns.store(end.max(1), Ordering::Release);
         index += 1;
+        if clock == LoopClock::External {
+            next = end + period;
+            missed_before = 0;
+            if !go_on {
+                break;
+            }
+            continue;
+        }
         // The first deadline after this cycle's; every one already reached is skipped.
         let following = next + period;
         let missed = if end >= following { (end - following) / period + 1 } else { 0 };

@@ -1,7 +1,8 @@
 //! Robot links: the simulated FR3/Panda plant ([`plant`]), the UDP link to a
 //! plant in its own process ([`udp_link`]), and both as the runtime's
 //! [`RobotInterface`] ([`SimRobot`], [`UdpRobot`], opened from a
-//! [`PlantLink`]). The home of the real robot's link to come.
+//! [`PlantLink`]), and the real robot over the Franka Control Interface
+//! ([`fci`], whose state packets clock the loop).
 //!
 //! **Real-time:** [`RobotInterface::read`] and [`RobotInterface::write`] of
 //! both links run inside the control cycle: no allocation, non-blocking
@@ -9,6 +10,7 @@
 #![deny(missing_docs)]
 #![allow(clippy::needless_range_loop)]
 
+pub mod fci;
 pub mod plant;
 pub mod udp_link;
 
@@ -31,6 +33,8 @@ pub enum PlantLink {
     InProcess(PlantConfig),
     /// A plant (simulated or real bridge) over UDP.
     Udp(SocketAddr),
+    /// The real robot (or an FCI simulator) over the Franka Control Interface.
+    Fci(fci::FciConfig),
 }
 
 impl PlantLink {
@@ -41,6 +45,7 @@ impl PlantLink {
         Ok(match self {
             Self::InProcess(pc) => Box::new(SimRobot::new(model, *pc, q0)),
             Self::Udp(addr) => Box::new(UdpRobot::connect(*addr, model.dof(), q0).map_err(SessionError::Robot)?),
+            Self::Fci(cfg) => Box::new(fci::FciRobot::connect(cfg, model).map_err(SessionError::Robot)?),
         })
     }
 }
@@ -110,6 +115,7 @@ impl RobotInterface for SimRobot {
             missed: self.plant.missed_total(),
             reflex: udp_link::reflex_code(self.plant.reflex()),
             link: None,
+            clocked: None,
         }
     }
     fn stop_handle(&self) -> Box<dyn RobotStop> {
@@ -172,8 +178,13 @@ impl RobotInterface for UdpRobot {
             // A hand-shake number answers the start position (the core's 0).
             let answered = p.seq.saturating_sub(self.seq_base);
             self.last = Some(to_robot_state(&p, now_ns, answered));
-            self.reported =
-                RobotReport { received: p.received_total, missed: p.missed_total, reflex: p.reflex, link: None };
+            self.reported = RobotReport {
+                received: p.received_total,
+                missed: p.missed_total,
+                reflex: p.reflex,
+                link: None,
+                clocked: None,
+            };
         }
         self.last
     }

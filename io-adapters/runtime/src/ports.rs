@@ -34,8 +34,33 @@ pub struct LinkStats {
     pub foreign: u64,
 }
 
+/// What a robot that clocks the loop (FCI) reported by the end of a session.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ClockedLinkReport {
+    /// The robot's server (FCI) version.
+    pub server_version: u16,
+    /// Lowest `control_command_success_rate` the robot reported while a
+    /// motion ran (after its first 100 cycles, over which the robot's
+    /// 100-cycle window is still filling); 1.0 when none was reported.
+    pub command_success_rate_min: f64,
+    /// Cycles lost: states the robot sent that the loop never saw (the
+    /// robot's time stamps advanced by more than one period).
+    pub lost_cycles: u64,
+    /// State received -> command sent, ns (the loop's own latency).
+    pub cycle_ns: rt_core::executor::HistogramSummary,
+    /// The smallest state -> command time, ns (0: none).
+    pub cycle_min_ns: u64,
+    /// The robot's error flags seen during the session (bit `i`: flag `i`
+    /// in libfranka's order; `current_errors` and `last_motion_errors`).
+    pub robot_errors: u64,
+    /// The robot's mode in its last state (libfranka's `RobotMode` order).
+    pub robot_mode: u8,
+    /// States received.
+    pub states: u64,
+}
+
 /// What the robot reported by the end of a session.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct RobotReport {
     /// Commands the robot reported receiving.
     pub received: u64,
@@ -45,21 +70,24 @@ pub struct RobotReport {
     pub reflex: u8,
     /// The packet link's own counters (`None`: no packet link, e.g. in-process).
     pub link: Option<LinkStats>,
+    /// A robot that clocks the loop (FCI): its figures.
+    pub clocked: Option<ClockedLinkReport>,
 }
 
 /// The robot as the cycle sees it: one read and one write per cycle.
 ///
-/// Today the executor clocks the loop and the robot is polled
-/// ([`read`](Self::read) returns the newest state, or none yet). A robot
-/// that clocks the loop itself (FCI: its state packet starts each cycle)
-/// implements the same two calls, with its own blocking receive in place of
-/// the executor's sleep.
+/// The executor clocks the loop and the robot is polled ([`read`](Self::read)
+/// returns the newest state, or none yet), except for a robot that clocks
+/// the loop itself ([`clocks_the_loop`](Self::clocks_the_loop), FCI: its
+/// state packet starts each cycle), whose `read` is its blocking receive in
+/// place of the executor's sleep.
 pub trait RobotInterface: Send {
     /// The configuration the session starts from (the robot's measured
     /// position where it reports one). Not real-time (set-up).
     fn initial_q(&self) -> JointVector;
     /// The newest robot state at cycle time `now_ns`, or `None` when none has
-    /// arrived yet. **Real-time**: non-blocking, no allocation.
+    /// arrived yet. **Real-time**: non-blocking, no allocation (a robot that
+    /// clocks the loop blocks here until its next state, and stamps it).
     fn read(&mut self, now_ns: u64) -> Option<RobotState>;
     /// Send this cycle's joint command (the core's `command_seq`, which the
     /// robot's states report back as [`RobotState::command_seq`]) and
@@ -70,6 +98,26 @@ pub trait RobotInterface: Send {
     /// A handle of its own on the link that stops the robot from another
     /// thread (SUP-08: the watchdog's). Not real-time (set-up).
     fn stop_handle(&self) -> Box<dyn RobotStop>;
+    /// Whether the robot's state packets clock the loop (FCI): then
+    /// [`read`](Self::read) waits for the next state (bounded by the link's
+    /// own timeout) and the executor does not sleep. Not real-time (set-up).
+    fn clocks_the_loop(&self) -> bool {
+        false
+    }
+    /// The loop is over: end the robot's motion (FCI: the last command is
+    /// sent as finished). Called once, on the control thread, after the last
+    /// cycle. Not real-time.
+    fn finish(&mut self) {}
+    /// The robot is gone for good (FCI: the connection was lost): the
+    /// session winds down as on a stop request. Real-time: wait-free.
+    fn gone(&self) -> bool {
+        false
+    }
+    /// The link's own account of why it failed, if it did (a lost
+    /// connection, the robot's reflex by name). Not real-time (tear-down).
+    fn failure(&self) -> Option<String> {
+        None
+    }
 }
 
 /// Stops the robot without the control thread: the watchdog holds one

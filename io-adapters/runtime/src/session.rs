@@ -26,7 +26,7 @@ use crate::ports::{
 };
 use crate::timing::MonotonicClock;
 use rt_core::control_core::{ControlCore, CoreConfig, CycleInput, OperatorSample, RobotState};
-use rt_core::executor::{monotonic_ns, CycleInfo, Executor, ExecutorConfig, ExecutorStats};
+use rt_core::executor::{monotonic_ns, CycleInfo, Executor, ExecutorConfig, ExecutorStats, LoopClock};
 use rt_core::model::{JointVector, RobotModel};
 use rt_core::obstacles::ObstacleBuffer;
 use rt_core::reseed::{IkRequest, IkSuggestion, SuggestionSource};
@@ -183,6 +183,9 @@ pub struct SessionReport {
     pub rt: Option<rt_core::rt_setup::RtReport>,
     /// The longest gap between two cycles, nanoseconds.
     pub max_cycle_gap_ns: u64,
+    /// The robot link's own account of its failure (a lost connection, a
+    /// reflex by name), if it failed.
+    pub robot_failure: Option<String>,
     /// The first error of a telemetry sink, if any.
     pub recorder_error: Option<String>,
     /// Re-seeding, as the core saw it: requests, suggestions, accepted and ignored (from the records).
@@ -265,11 +268,22 @@ pub struct RtCycle {
     max_gap_ns: u64,
     /// SUP-10: a required sink failed (set by the telemetry thread).
     recording_failed: Arc<AtomicBool>,
+    /// The robot clocks the loop (FCI).
+    clocked: bool,
+    period_ns: u64,
 }
 
 impl rt_core::executor::Cycle for RtCycle {
     fn cycle(&mut self, info: &CycleInfo) -> bool {
-        let now = info.woke_ns;
+        // A robot that clocks the loop (FCI) is read first: the cycle starts
+        // when its state arrives.
+        let (now, clocked_state) = if self.clocked {
+            let s = self.robot.read(info.woke_ns);
+            (monotonic_ns(), Some(s))
+        } else {
+            (info.woke_ns, None)
+        };
+        let prev_woke_ns = self.last_woke_ns;
         // SUP-08: a loop that resumes after a gap longer than the bound (the
         // whole process was stalled, so its watchdog could not run either)
         // latches the fault itself, before anything is sent.
@@ -282,10 +296,15 @@ impl rt_core::executor::Cycle for RtCycle {
         }
         self.last_woke_ns = now;
         // Read.
-        let state = self.robot.read(now);
+        let state = match clocked_state {
+            Some(s) => s,
+            None => self.robot.read(now),
+        };
         let (op, _) = self.operator.latest();
         let mut op = if op.seq == 0 { None } else { Some(op.value) };
-        if self.stopping_since.is_none() && self.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed)) {
+        if self.stopping_since.is_none()
+            && (self.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed)) || self.robot.gone())
+        {
             self.stopping_since = Some(now);
         }
         if self.stopping_since.is_some() {
@@ -326,8 +345,13 @@ impl rt_core::executor::Cycle for RtCycle {
         let (reads, n) = clock.take();
         rec.clock_reads = reads;
         rec.n_clock_reads = n;
-        rec.jitter_ns = info.woke_ns.saturating_sub(info.scheduled_ns);
-        rec.compute_ns = monotonic_ns().saturating_sub(info.woke_ns);
+        rec.jitter_ns = if self.clocked {
+            // The state's lateness against one period after the previous one.
+            now.saturating_sub(prev_woke_ns.saturating_add(self.period_ns))
+        } else {
+            info.woke_ns.saturating_sub(info.scheduled_ns)
+        };
+        rec.compute_ns = monotonic_ns().saturating_sub(now);
         let _ = self.telemetry.try_push(rec);
         // At rest: under 1 urad per cycle (1 mrad/s) on every joint.
         let moved = (0..self.dof).any(|j| (out.q_cmd[j] - self.prev_cmd[j]).abs() > 1e-6);
@@ -341,6 +365,7 @@ impl rt_core::executor::Cycle for RtCycle {
         if !go_on {
             // The loop ends on purpose: the watchdog must not call it a stall.
             self.over.store(true, Ordering::SeqCst);
+            self.robot.finish();
         }
         go_on
     }
@@ -638,7 +663,10 @@ pub fn run_session(
     let over = Arc::new(AtomicBool::new(false));
     let start = monotonic_ns();
     let end_ns = if cfg.duration_s.is_finite() { start + (cfg.duration_s * 1e9) as u64 } else { u64::MAX };
+    let clocked = cfg.robot.clocks_the_loop();
     let cycle = RtCycle {
+        clocked,
+        period_ns: cfg.period_ns,
         core,
         operator: op_slot.reader().ok_or("operator slot reader taken")?,
         obstacles: obs_slot.reader().ok_or("obstacle slot reader taken")?,
@@ -677,7 +705,12 @@ pub fn run_session(
         spawn_perception(obstacles, obs_slot, state_slot, obs_tx, cfg.perception_hz, start, stop_producers.clone())?;
 
     // The control thread and its watchdog.
-    let exec_cfg = ExecutorConfig { period_ns: cfg.period_ns, rt: cfg.rt.clone(), ..ExecutorConfig::default() };
+    let exec_cfg = ExecutorConfig {
+        period_ns: cfg.period_ns,
+        rt: cfg.rt.clone(),
+        clock: if clocked { LoopClock::External } else { LoopClock::Timer },
+        ..ExecutorConfig::default()
+    };
     let handle = Executor::spawn(&exec_cfg, cycle)?;
     let rt_report = handle.rt_report().clone();
     report_rt(&cfg.rt, &rt_report);
@@ -713,6 +746,7 @@ pub fn run_session(
     rep.recorder_error = err;
     rep.reseed_worker = reseed_report;
     rep.robot = cycle.robot.report();
+    rep.robot_failure = cycle.robot.failure();
     rep.rt = Some(rt_report);
     rep.max_cycle_gap_ns = cycle.max_gap_ns;
     Ok(rep)

@@ -435,6 +435,12 @@ pub struct ScenarioResult {
     pub reseed: Option<teleop_runtime::ReseedCounts>,
     /// The re-seeding worker's report (backend, adapter, solves); `None` when off.
     pub reseed_worker: Option<teleop_gpu_ik::reseed::ReseedWorkerReport>,
+    /// The robot's error flags by libfranka's names (FCI; empty otherwise).
+    pub robot_errors: Vec<&'static str>,
+    /// The robot link's account of its failure, if it failed.
+    pub robot_failure: Option<String>,
+    /// The FCI figures ([`fci_json`]; `null` for the in-process plant).
+    pub fci: serde_json::Value,
 }
 
 /// Builds the obstacle source (perception) of a scenario.
@@ -462,6 +468,10 @@ pub struct DemoConfig {
     /// The supervisor holds (SUP-02) and the simulated operator recovers
     /// ([`ScriptedOperator`]); `None`: no dropout.
     pub operator_dropout: Option<(f64, f64)>,
+    /// Drive a robot over FCI (the real one, or franka-sim) instead of the
+    /// in-process plant (`teleop demo --robot-link fci --fci-host HOST`);
+    /// each scenario first moves it to the ready pose.
+    pub fci: Option<teleop_robot_link::fci::FciConfig>,
 }
 
 /// The most the simulated operator's recoveries may add to a scenario,
@@ -562,9 +572,14 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
         core.solver.horizon.knots = h;
         core.solver.validate().map_err(|e| format!("--horizon: {e}"))?;
     }
-    let robot = PlantLink::InProcess(PlantConfig { block_width_m: 0.05, ..Default::default() })
-        .open(model, &q0)
-        .map_err(|e| e.to_string())?;
+    let link = match &cfg.fci {
+        Some(f) => {
+            teleop_robot_link::fci::move_to(f, model, &q0)?;
+            PlantLink::Fci(f.clone())
+        }
+        None => PlantLink::InProcess(PlantConfig { block_width_m: 0.05, ..Default::default() }),
+    };
+    let robot = link.open(model, &q0).map_err(|e| e.to_string())?;
     let mut session = SessionConfig {
         model: model.clone(),
         core,
@@ -698,6 +713,9 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
         operator_recoveries: recoveries.load(std::sync::atomic::Ordering::Relaxed),
         reseed: cfg.reseed.map(|_| rep.reseed),
         reseed_worker: rep.reseed_worker.clone(),
+        robot_errors: robot_error_names(&rep.robot),
+        robot_failure: rep.robot_failure.clone(),
+        fci: fci_json(&rep.robot),
     })
 }
 
@@ -997,5 +1015,42 @@ mod tests {
             t += DT;
         }
         assert_eq!(op.recoveries(), 0);
+    }
+}
+
+/// The robot's error flags seen in a session, by libfranka's names (FCI;
+/// empty for the simulated plant). Not real-time.
+pub fn robot_error_names(r: &teleop_runtime::RobotReport) -> Vec<&'static str> {
+    r.clocked.map(|c| teleop_robot_link::fci::error_names(c.robot_errors)).unwrap_or_default()
+}
+
+/// Whether the robot link was lost during the session (FCI: the robot
+/// stopped answering). Not real-time.
+pub fn robot_link_lost(rep: &SessionReport) -> bool {
+    rep.robot.clocked.is_some() && rep.robot_failure.as_deref().is_some_and(|f| f.contains("stopped answering"))
+}
+
+/// The FCI figures of a session as `--json` gives them (`null` for the
+/// simulated plant): `command_success_rate_min`, `cycle_us` (state received
+/// -> command sent: min, p50, p99, p99.9, max), `lost_cycles`, `states`,
+/// `server_version`, `robot_mode`. Not real-time.
+pub fn fci_json(r: &teleop_runtime::RobotReport) -> serde_json::Value {
+    match r.clocked {
+        None => serde_json::Value::Null,
+        Some(c) => serde_json::json!({
+            "server_version": c.server_version,
+            "command_success_rate_min": c.command_success_rate_min,
+            "cycle_us": {
+                "min": c.cycle_min_ns as f64 / 1e3,
+                "p50": c.cycle_ns.p50_ns as f64 / 1e3,
+                "p99": c.cycle_ns.p99_ns as f64 / 1e3,
+                "p99.9": c.cycle_ns.p999_ns as f64 / 1e3,
+                "max": c.cycle_ns.max_ns as f64 / 1e3,
+                "count": c.cycle_ns.count,
+            },
+            "lost_cycles": c.lost_cycles,
+            "states": c.states,
+            "robot_mode": c.robot_mode,
+        }),
     }
 }

@@ -44,7 +44,12 @@ fn soak_serve_with_the_live_link_perception_and_recording_stays_flat() {
     let (zport, hport) = (free(), free());
     let cal = concat!(env!("CARGO_MANIFEST_DIR"), "/../../calibration/example.toml");
     let rec = dir.join("soak.mcap");
-    let part_s = (secs / 3.0).clamp(20.0, 600.0);
+    // Parts of 60 s (`TELEOP_SOAK_PART_S`): each part's MCAP writer keeps
+    // its summary index (one chunk index per 1 MiB chunk, 2.6 chunks/s here,
+    // about 160 KiB over a 120 s part) until the part closes, so resident
+    // memory is a saw-tooth bounded by the part limits; short parts put many
+    // teeth inside the measured window, so its slope is the service's trend.
+    let part_s: f64 = std::env::var("TELEOP_SOAK_PART_S").ok().and_then(|s| s.parse().ok()).unwrap_or(60.0);
     let cfg = dir.join("soak.toml");
     std::fs::write(
         &cfg,
@@ -123,8 +128,18 @@ fn soak_serve_with_the_live_link_perception_and_recording_stays_flat() {
     assert!(steady.len() >= 20, "{} samples", steady.len());
     let slope = slope_bytes_per_s(&steady);
     let (lo, hi) = steady.iter().fold((u64::MAX, 0), |(l, h), s| (l.min(s.1), h.max(s.1)));
+    // The highest resident memory in each part-long window after warm-up:
+    // bounded memory shows as teeth of one height.
+    let mut peaks: Vec<u64> = Vec::new();
+    for &(t, k) in &steady {
+        let i = ((t - warm) / part_s) as usize;
+        if peaks.len() <= i {
+            peaks.resize(i + 1, 0);
+        }
+        peaks[i] = peaks[i].max(k);
+    }
     let report = format!(
-        "SOAK_JSON {{\"seconds\":{secs},\"rss_slope_bytes_per_s\":{slope:.1},\"rss_steady_min_kib\":{lo},\"rss_steady_max_kib\":{hi},\"messages_sent\":{sent},\"summary\":{summary}}}"
+        "SOAK_JSON {{\"seconds\":{secs},\"part_s\":{part_s},\"part_peaks_kib\":{peaks:?},\"rss_slope_bytes_per_s\":{slope:.1},\"rss_steady_min_kib\":{lo},\"rss_steady_max_kib\":{hi},\"messages_sent\":{sent},\"summary\":{summary}}}"
     );
     println!("{report}");
     let _ = writeln!(std::io::stderr(), "{report}");

@@ -49,6 +49,17 @@ pub struct DemoArgs {
     /// arm and carries on.
     #[arg(long, value_name = "START_S:LENGTH_S")]
     operator_dropout: Option<String>,
+    /// The robot: `plant` (the in-process simulated plant, the default) or
+    /// `fci` (a Franka over the Franka Control Interface, or franka-sim, at
+    /// `--fci-host`; each scenario first moves it to the ready pose).
+    #[arg(long, default_value = "plant")]
+    robot_link: String,
+    /// The FCI robot's address (with `--robot-link fci`).
+    #[arg(long, value_name = "HOST")]
+    fci_host: Option<String>,
+    /// FCI control: `joint_position` (default) or `joint_velocity`.
+    #[arg(long, default_value = "joint_position")]
+    fci_control: String,
 }
 
 /// Parses `--operator-dropout START_S:LENGTH_S`.
@@ -96,6 +107,26 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
         other => return Err(CliError::usage(format!("--reseed: '{other}' (expected auto, gpu, cpu or off)"))),
     };
     let operator_dropout = args.operator_dropout.as_deref().map(parse_dropout).transpose().map_err(CliError::usage)?;
+    let fci = match (args.robot_link.as_str(), &args.fci_host) {
+        ("plant", None) => None,
+        ("plant", Some(_)) => return Err(CliError::usage("--fci-host: only with --robot-link fci".to_string())),
+        ("fci", None) => return Err(CliError::usage("--robot-link fci: --fci-host is required".to_string())),
+        ("fci", Some(h)) => {
+            let mut c = teleop_robot_link::fci::FciConfig::new(h);
+            c.control = match args.fci_control.as_str() {
+                "joint_position" => teleop_robot_link::fci::FciControl::JointPosition,
+                "joint_velocity" => teleop_robot_link::fci::FciControl::JointVelocity,
+                o => {
+                    return Err(CliError::usage(format!(
+                        "--fci-control: '{o}' (expected joint_position or joint_velocity)"
+                    )))
+                }
+            };
+            c.test = teleop_robot_link::fci::TestHooks::from_env().map_err(CliError::usage)?;
+            Some(c)
+        }
+        (o, _) => return Err(CliError::usage(format!("--robot-link: '{o}' (expected plant or fci)"))),
+    };
     let model = demo_model().map_err(CliError::runtime)?;
     let perception = if args.ground_truth { None } else { crate::demo_perception::factory() };
     let cfg = DemoConfig {
@@ -107,6 +138,7 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
         horizon_knots: args.horizon,
         reseed,
         operator_dropout,
+        fci,
     };
     if let Some(t) = &args.operator_link {
         if t != "zmq" && t != "websocket" {

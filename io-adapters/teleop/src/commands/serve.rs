@@ -13,6 +13,7 @@
 //! | 3 | a real-time setting was refused under `policy = "enforce"` |
 //! | 4 | the robot could not be reached or loaded |
 //! | 5 | the session ended in Fault or the watchdog tripped |
+//! | 6 | the robot stopped answering during the session (FCI: connection lost) |
 //! | 1 | any other runtime failure |
 //!
 //! The configuration reference is `docs/configuration.md`.
@@ -80,6 +81,9 @@ pub enum PlantKind {
     InProcess,
     /// A plant or bridge over UDP.
     Udp,
+    /// The real robot (or an FCI simulator) over the Franka Control
+    /// Interface (`[robot] link = "fci"`).
+    Fci,
 }
 
 impl ServeConfig {
@@ -111,10 +115,20 @@ impl ServeConfig {
     }
     /// `plant.kind`, validated. Errors name the key.
     pub fn plant_kind(&self) -> Result<PlantKind, String> {
-        match self.plant.kind.as_str() {
-            "in-process" => Ok(PlantKind::InProcess),
-            "udp" => Ok(PlantKind::Udp),
-            other => Err(format!("plant.kind: '{other}' (expected \"in-process\" or \"udp\")")),
+        match (self.robot.link.as_deref(), &self.plant) {
+            (Some("fci"), None) => Ok(PlantKind::Fci),
+            (Some("fci"), Some(_)) => {
+                Err("plant: give no [plant] section with robot.link = \"fci\" (the robot is the plant)".into())
+            }
+            (Some("plant") | None, Some(p)) => match p.kind.as_str() {
+                "in-process" => Ok(PlantKind::InProcess),
+                "udp" => Ok(PlantKind::Udp),
+                other => Err(format!("plant.kind: '{other}' (expected \"in-process\" or \"udp\")")),
+            },
+            (Some("plant") | None, None) => {
+                Err("plant: a [plant] section is required unless robot.link = \"fci\"".into())
+            }
+            (Some(other), _) => Err(format!("robot.link: '{other}' (expected \"fci\" or \"plant\")")),
         }
     }
 }
@@ -128,7 +142,7 @@ pub struct ServeConfig {
     /// The robot.
     pub robot: RobotSection,
     /// The robot link.
-    pub plant: PlantSection,
+    pub plant: Option<PlantSection>,
     /// Real-time settings of the control thread.
     #[serde(default)]
     pub realtime: RealtimeSection,
@@ -168,6 +182,111 @@ pub struct RobotSection {
     pub spheres: Option<PathBuf>,
     /// Acceleration/jerk limits sidecar.
     pub limits: Option<PathBuf>,
+    /// `fci`: the real robot over the Franka Control Interface; `plant`
+    /// (the default): the `[plant]` section's.
+    pub link: Option<String>,
+    /// fci: the robot's address (`172.16.0.2`, or `host:port`).
+    pub host: Option<String>,
+    /// fci: `enforce` (the default: a PREEMPT_RT kernel, SCHED_FIFO and
+    /// locked memory, or no start) or `ignore` (run anyway: CI, simulators).
+    pub realtime: Option<String>,
+    /// fci: `joint_position` (the default) or `joint_velocity`.
+    pub control: Option<String>,
+    /// fci: collision thresholds, joint torques (Nm, 7 values).
+    pub collision_torque_nm: Option<Vec<f64>>,
+    /// fci: collision thresholds, Cartesian forces and torques (N, Nm, 6 values).
+    pub collision_force_n: Option<Vec<f64>>,
+    /// fci: the load's mass, kg (with `load_com_m`, `load_inertia_kg_m2`).
+    pub load_mass_kg: Option<f64>,
+    /// fci: the load's centre of mass in the flange frame, m (3 values).
+    pub load_com_m: Option<Vec<f64>>,
+    /// fci: the load's inertia, kg m^2 (9 values, column-major).
+    pub load_inertia_kg_m2: Option<Vec<f64>>,
+    /// fci: drive the Franka Hand from the gripper button (default true).
+    pub gripper: Option<bool>,
+}
+
+impl RobotSection {
+    /// The FCI link's configuration (for `link = "fci"`), validated; errors
+    /// name the key. Not real-time.
+    pub fn fci(&self) -> Result<teleop_robot_link::fci::FciConfig, String> {
+        use teleop_robot_link::fci::{CollisionThresholds, FciConfig, FciControl, Load, TestHooks};
+        let host =
+            self.host.as_deref().ok_or("robot.host: required with robot.link = \"fci\" (the robot's address)")?;
+        if host.trim().is_empty() || host.len() > 253 {
+            return Err(format!("robot.host: '{host}' is not an address"));
+        }
+        let mut c = FciConfig::new(host.trim());
+        c.control = match self.control.as_deref() {
+            None | Some("joint_position") => FciControl::JointPosition,
+            Some("joint_velocity") => FciControl::JointVelocity,
+            Some(o) => return Err(format!("robot.control: '{o}' (expected \"joint_position\" or \"joint_velocity\")")),
+        };
+        let fixed = |key: &str, v: &Option<Vec<f64>>, n: usize, max: f64| -> Result<Option<Vec<f64>>, String> {
+            match v {
+                None => Ok(None),
+                Some(v) if v.len() != n => Err(format!("robot.{key}: {} values given, {n} expected", v.len())),
+                Some(v) => match v.iter().position(|x| !(x.is_finite() && *x >= 0.0 && *x <= max)) {
+                    Some(i) => Err(format!("robot.{key}[{i}]: {} is outside [0, {max}]", v[i])),
+                    None => Ok(Some(v.clone())),
+                },
+            }
+        };
+        let tau = fixed("collision_torque_nm", &self.collision_torque_nm, 7, 1000.0)?;
+        let force = fixed("collision_force_n", &self.collision_force_n, 6, 1000.0)?;
+        c.collision = match (tau, force) {
+            (None, None) => None,
+            (Some(t), Some(f)) => Some(CollisionThresholds {
+                torque_nm: t.try_into().expect("7 values"),
+                force_n: f.try_into().expect("6 values"),
+            }),
+            _ => return Err("robot.collision_torque_nm and robot.collision_force_n: give both or neither".into()),
+        };
+        c.load = match self.load_mass_kg {
+            None => {
+                if self.load_com_m.is_some() || self.load_inertia_kg_m2.is_some() {
+                    return Err("robot.load_com_m / load_inertia_kg_m2: given without robot.load_mass_kg".into());
+                }
+                None
+            }
+            Some(m) if !(m.is_finite() && (0.0..=3.0).contains(&m)) => {
+                return Err(format!("robot.load_mass_kg: {m} is outside [0, 3] kg (the FR3's payload)"))
+            }
+            Some(m) => {
+                let com = self.load_com_m.clone().unwrap_or_else(|| vec![0.0; 3]);
+                if com.len() != 3 || com.iter().any(|x| !(x.is_finite() && x.abs() <= 1.0)) {
+                    return Err("robot.load_com_m: 3 values, each within 1 m".into());
+                }
+                let inertia = self.load_inertia_kg_m2.clone().unwrap_or_else(|| vec![0.0; 9]);
+                if inertia.len() != 9 || inertia.iter().any(|x| !(x.is_finite() && x.abs() <= 10.0)) {
+                    return Err("robot.load_inertia_kg_m2: 9 values, each within 10 kg m^2".into());
+                }
+                Some(Load {
+                    mass_kg: m,
+                    flange_x_com_m: com.try_into().expect("3"),
+                    inertia_kg_m2: inertia.try_into().expect("9"),
+                })
+            }
+        };
+        c.gripper = self.gripper.unwrap_or(true);
+        c.test = TestHooks::from_env()?;
+        Ok(c)
+    }
+
+    /// `robot.realtime` is `enforce` (the default). Errors name the key.
+    pub fn fci_realtime_enforced(&self) -> Result<bool, String> {
+        match self.realtime.as_deref() {
+            None | Some("enforce") => Ok(true),
+            Some("ignore") => Ok(false),
+            Some(o) => Err(format!("robot.realtime: '{o}' (expected \"enforce\" or \"ignore\")")),
+        }
+    }
+}
+
+/// Whether this kernel is PREEMPT_RT (`/sys/kernel/realtime` reads 1).
+/// Not real-time.
+pub fn kernel_is_preempt_rt() -> bool {
+    std::fs::read_to_string("/sys/kernel/realtime").map(|s| s.trim() == "1").unwrap_or(false)
 }
 
 /// `[plant]`.
@@ -493,11 +612,17 @@ pub fn load_config(path: &Path) -> Result<ServeConfig, CliError> {
     cfg.core.supervisor.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
     cfg.core.reseed.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
     cfg.reseed.worker().map_err(|e| cfg_err(path, e))?;
-    if cfg.plant_kind().map_err(|e| cfg_err(path, e))? == PlantKind::Udp {
-        let a =
-            cfg.plant.address.as_deref().ok_or_else(|| cfg_err(path, "plant.address: required for kind = \"udp\""))?;
+    let kind = cfg.plant_kind().map_err(|e| cfg_err(path, e))?;
+    if kind == PlantKind::Fci {
+        cfg.robot.fci().map_err(|e| cfg_err(path, e))?;
+        cfg.robot.fci_realtime_enforced().map_err(|e| cfg_err(path, e))?;
+    } else if cfg.robot.host.is_some() || cfg.robot.control.is_some() || cfg.robot.realtime.is_some() {
+        return Err(cfg_err(path, "robot.host / control / realtime: only with robot.link = \"fci\""));
+    }
+    if let (PlantKind::Udp, Some(plant)) = (kind, &cfg.plant) {
+        let a = plant.address.as_deref().ok_or_else(|| cfg_err(path, "plant.address: required for kind = \"udp\""))?;
         let addr: SocketAddr = a.parse().map_err(|e| cfg_err(path, format!("plant.address: '{a}': {e}")))?;
-        if !addr.ip().is_loopback() && !cfg.plant.allow_remote {
+        if !addr.ip().is_loopback() && !plant.allow_remote {
             return Err(cfg_err(
                 path,
                 format!("plant.address: {addr} is not loopback; set plant.allow_remote = true to use it"),
@@ -598,7 +723,30 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         cfg.scenario().map_err(CliError::usage)?,
     );
     let plant = match cfg.plant_kind().map_err(CliError::usage)? {
-        PlantKind::Udp => PlantLink::Udp(cfg.plant.address.as_deref().unwrap_or_default().parse().expect("validated")),
+        PlantKind::Fci => {
+            if cfg.robot.fci_realtime_enforced().map_err(CliError::usage)? {
+                if !kernel_is_preempt_rt() {
+                    return Err(CliError {
+                        code: 3,
+                        message: "robot.realtime = \"enforce\": this kernel is not PREEMPT_RT (/sys/kernel/realtime); \
+                                  the FCI loop would miss the robot's 1 ms deadlines (set robot.realtime = \"ignore\" \
+                                  only for a simulator)"
+                            .into(),
+                    });
+                }
+                if rt.policy != RtPolicy::Enforce || rt.fifo_priority.is_none() || !rt.lock_memory {
+                    return Err(CliError::usage(
+                        "robot.realtime = \"enforce\" needs realtime.policy = \"enforce\", a realtime.fifo_priority \
+                         and realtime.lock_memory = true"
+                            .to_string(),
+                    ));
+                }
+            }
+            PlantLink::Fci(cfg.robot.fci().map_err(CliError::usage)?)
+        }
+        PlantKind::Udp => PlantLink::Udp(
+            cfg.plant.as_ref().and_then(|p| p.address.as_deref()).unwrap_or_default().parse().expect("validated"),
+        ),
         PlantKind::InProcess => PlantLink::InProcess(PlantConfig {
             block_width_m: 0.05,
             dt_s: cfg.realtime.period_us.unwrap_or(DEFAULT_PERIOD_US) as f64 * 1e-6,
@@ -739,12 +887,27 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             "refused": teleop_runtime::session::rt_refusals(&rt_asked, r),
         })),
         "plant_reflex": rep.robot.reflex,
+        "robot_errors": crate::demo::robot_error_names(&rep.robot),
+        "robot_failure": rep.robot_failure,
+        "fci": crate::demo::fci_json(&rep.robot),
         "recording": cfg.recording.path.as_ref().map(|p| p.display().to_string()),
         "calibration": cfg.calibration.path.as_ref().map(|p| p.display().to_string()),
     });
     println!("{summary}");
     if let Some(e) = rep.recorder_error {
         return Err(CliError::runtime(format!("recorder: {e}")));
+    }
+    if let Some(f) = &rep.robot_failure {
+        eprintln!("teleop serve: {f}");
+    }
+    if crate::demo::robot_link_lost(&rep) {
+        return Err(CliError {
+            code: 6,
+            message: format!(
+                "the robot stopped answering: {} (the session ended in Fault)",
+                rep.robot_failure.as_deref().unwrap_or("no state")
+            ),
+        });
     }
     if rep.watchdog_tripped || rep.fault_cycles() > 0 || rep.robot.reflex != 0 {
         return Err(CliError { code: 5, message: "the session ended in Fault (see the summary)".into() });
