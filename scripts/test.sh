@@ -36,6 +36,10 @@ elif ! command -v dpkg >/dev/null; then
   echo "scripts/test.sh: not a Debian system; install Mesa's Vulkan drivers (lavapipe) yourself" >&2
 fi
 
+# franka-sim 1.1.7 (PyPI), the third-party FCI simulator of the FCI link's
+# test (io-adapters/teleop/tests/fci_sim.rs), in its own venv (.venv-fci).
+scripts/fci/franka-sim.sh setup
+
 cargo test --workspace --all-targets
 cargo test --workspace --doc
 scripts/loom.sh

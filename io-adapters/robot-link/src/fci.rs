@@ -357,6 +357,23 @@ pub fn move_to(cfg: &FciConfig, model: &RobotModel, q_target: &JointVector) -> R
     h.join().map_err(|_| "the move-to thread panicked".to_string())?
 }
 
+/// The robot's mode, error flags (by name) and joint positions, as a JSON
+/// text (`teleop fci state`). Not real-time.
+pub fn read_state(host: &str) -> Result<String, String> {
+    let robot = Robot::with_options(host, RobotOptions::new(RealtimeConfig::Ignore))
+        .map_err(|e| format!("FCI {host}: cannot connect: {e}"))?;
+    let s = robot.read_once().map_err(|e| format!("FCI {host}: cannot read the robot's state: {e}"))?;
+    let names = |m: u64| error_names(m).iter().map(|n| format!("\"{n}\"")).collect::<Vec<_>>().join(",");
+    Ok(format!(
+        "{{\"fci_host\":\"{host}\",\"server_version\":{},\"robot_mode\":\"{:?}\",\"current_errors\":[{}],\"last_motion_errors\":[{}],\"q_rad\":{:?}}}",
+        robot.server_version(),
+        s.robot_mode,
+        names(mask_of(&s.current_errors)),
+        names(mask_of(&s.last_motion_errors)),
+        s.q
+    ))
+}
+
 /// The real robot as the runtime's [`RobotInterface`]; see the module docs.
 pub struct FciRobot {
     /// The running motion (dropped before the robot: field order).
@@ -435,8 +452,8 @@ impl FciRobot {
         let errors = mask_of(&s.current_errors) | mask_of(&s.last_motion_errors);
         if s.robot_mode == RobotMode::Reflex || errors != 0 {
             return Err(format!(
-                "FCI {host}: the robot is in {:?} with errors [{}]: clear them (in Desk, or \
-                 with libfranka's automatic error recovery) before driving it",
+                "FCI {host}: the robot is in {:?} with errors [{}]: clear them (`teleop fci recover --fci-host {host}`, \
+                 or in Desk) before driving it",
                 s.robot_mode,
                 error_names(errors).join(", ")
             ));

@@ -345,7 +345,9 @@ impl rt_core::executor::Cycle for RtCycle {
         let (reads, n) = clock.take();
         rec.clock_reads = reads;
         rec.n_clock_reads = n;
-        rec.jitter_ns = if self.clocked {
+        rec.jitter_ns = if self.clocked && prev_woke_ns == 0 {
+            0
+        } else if self.clocked {
             // The state's lateness against one period after the previous one.
             now.saturating_sub(prev_woke_ns.saturating_add(self.period_ns))
         } else {

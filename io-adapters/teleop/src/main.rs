@@ -33,6 +33,9 @@ enum Command {
     Certify(commands::certify::CertifyArgs),
     /// Replay a recording through the core and check the commands are bit-identical.
     Replay(commands::replay::ReplayArgs),
+    /// The robot over FCI: clear its reflex (the explicit reset, SUP-09), read its state.
+    #[command(subcommand)]
+    Fci(commands::fci::FciCommand),
     /// Depth frames (a frames directory or an MCAP recording) to obstacle primitives, as JSON.
     Perceive(commands::perceive::PerceiveArgs),
 }
@@ -50,6 +53,7 @@ fn main() {
         Command::Demo(a) => commands::demo::run(a),
         Command::Certify(a) => commands::certify::run(a),
         Command::Serve(a) => commands::serve::run(a),
+        Command::Fci(a) => commands::fci::run(a),
     };
     if let Err(e) = result {
         eprintln!("teleop: {}", e.message);

@@ -6,6 +6,7 @@ pub mod bench_operator;
 pub mod calibrate;
 pub mod certify;
 pub mod demo;
+pub mod fci;
 pub mod fk;
 pub mod ik;
 pub mod perceive;
