@@ -105,8 +105,11 @@ pub struct HardLimits {
 }
 
 /// Velocity kept inside a position-based velocity limit, rad/s, on top of
-/// the hard fraction: headroom for the jerk-limited following of its curve.
-pub const ENVELOPE_MARGIN_RAD_S: f64 = 0.005;
+/// the hard fraction: headroom for the jerk-limited following of its curve
+/// and for the robot's own check of its *measured* velocity (0.1 rad/s over
+/// the limit is a reflex; against franka-sim the measured velocity strayed
+/// 0.11-0.16 rad/s from the command near a limit).
+pub const ENVELOPE_MARGIN_RAD_S: f64 = 0.1;
 
 /// The shaper's state: last emitted sample and its backward differences.
 #[derive(Clone, Copy, Debug)]

@@ -299,12 +299,29 @@ impl FciRecovery {
     }
 }
 
+/// The largest shaping `hard_fraction` used with an FCI robot: the robot
+/// also judges its *measured* joint velocity (`joint_velocity_violation`,
+/// 0.1 rad/s over the limit), and under joint impedance the measured
+/// velocity strays from the command. Measured against franka-sim on this
+/// VM: spikes of 0.11-0.16 rad/s over the command (joint 1 commanded at
+/// 0.98 x 2.62 rad/s was measured at 2.7285 rad/s: a reflex); 0.9 leaves
+/// 0.36 rad/s. The shaper keeps [`rt_core::shaping::ENVELOPE_MARGIN_RAD_S`]
+/// inside the position-based limits for the same reason.
+pub const FCI_MAX_HARD_FRACTION: f64 = 0.9;
+
+/// The shaping `hard_fraction` of [`move_to`] (1.57 rad/s on joints 1-4):
+/// a point-to-point move accelerates at the limit from rest, and against
+/// franka-sim the measured velocity then overshot the command by 0.36
+/// rad/s at the end of the acceleration (at 0.9: 2.72 rad/s measured, a
+/// `joint_velocity_violation`); at 0.6 it does not.
+pub const MOVE_TO_HARD_FRACTION: f64 = 0.6;
+
 /// Move the robot to `q_target` before a session (the demo's scenarios
 /// start at the ready pose): its own connection and motion, joint position
 /// commands from the core's shaper (so inside every limit, the FR3's
 /// position-based velocity limits among them), on a thread of its own at
-/// SCHED_FIFO where allowed, until the arm is at rest at the target (30 s
-/// at most). Errors name the robot and what failed. Not real-time (a
+/// SCHED_FIFO where allowed, until the arm is at rest at the target, or
+/// as near it as the limits allow (30 s at most). Errors name the robot and what failed. Not real-time (a
 /// set-up step; its loop allocates nothing).
 pub fn move_to(cfg: &FciConfig, model: &RobotModel, q_target: &JointVector) -> Result<(), String> {
     use rt_core::shaping::{CommandShaper, ShapeMode, ShapingConfig};
@@ -332,7 +349,8 @@ pub fn move_to(cfg: &FciConfig, model: &RobotModel, q_target: &JointVector) -> R
             if (0..7).all(|j| (q0[j] - q_target[j]).abs() < 1e-3) {
                 return Ok(());
             }
-            let mut shaper = CommandShaper::new(&model, ShapingConfig::default())
+            let shaping = ShapingConfig { hard_fraction: MOVE_TO_HARD_FRACTION, ..ShapingConfig::default() };
+            let mut shaper = CommandShaper::new(&model, shaping)
                 .ok_or_else(|| "the model has no acceleration and jerk limits".to_string())?;
             shaper.reset(&q0);
             let mut active = robot
@@ -343,7 +361,9 @@ pub fn move_to(cfg: &FciConfig, model: &RobotModel, q_target: &JointVector) -> R
                 active.read_once().map_err(|e| format!("FCI {host}: moving to the start: {e}"))?;
                 let q = shaper.step(&q_target, &[0.0; MAX_JOINTS], ShapeMode::Track);
                 q7.copy_from_slice(&q[..7]);
-                let done = k > 10 && shaper.at_rest(1e-9) && (0..7).all(|j| (q[j] - q_target[j]).abs() < 1e-6);
+                // At rest after moving: at the target, or as near a joint
+                // limit as the shaper goes when the target is beyond it.
+                let done = k > 10 && shaper.at_rest(1e-9);
                 let mut m = JointPositions::new(q7);
                 m.motion_finished = done;
                 active.write_once(&m, None).map_err(|e| format!("FCI {host}: moving to the start: {e}"))?;

@@ -574,6 +574,8 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
     }
     let link = match &cfg.fci {
         Some(f) => {
+            // The robot judges its measured velocity too (fci::FCI_MAX_HARD_FRACTION).
+            core.shaping.hard_fraction = core.shaping.hard_fraction.min(teleop_robot_link::fci::FCI_MAX_HARD_FRACTION);
             teleop_robot_link::fci::move_to(f, model, &q0)?;
             PlantLink::Fci(f.clone())
         }

@@ -826,6 +826,16 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     if !perception_on {
         core.supervisor.perception_required = false;
     }
+    if matches!(plant, PlantLink::Fci(_)) && core.shaping.hard_fraction > teleop_robot_link::fci::FCI_MAX_HARD_FRACTION
+    {
+        // The robot judges its measured velocity too (fci::FCI_MAX_HARD_FRACTION).
+        eprintln!(
+            "teleop serve: core.shaping.hard_fraction {} -> {} with the FCI link",
+            core.shaping.hard_fraction,
+            teleop_robot_link::fci::FCI_MAX_HARD_FRACTION
+        );
+        core.shaping.hard_fraction = teleop_robot_link::fci::FCI_MAX_HARD_FRACTION;
+    }
     let robot = plant.open(&model, &q0)?;
     let mut telemetry: Vec<Box<dyn TelemetrySink>> = Vec::new();
     if let Some(live) = live_endpoints.as_ref().map(|(_, l)| l.clone()).or(scripted_live) {
