@@ -70,6 +70,28 @@ pub struct CycleRecord {
     pub ik_request: Option<IkRequest>,
     /// In SafePosture: the safe path's status (`SafePathStatus as u8`).
     pub safe_path: Option<u8>,
+    /// What the robot reported beyond the core's state (FCI), for the
+    /// recording; not an input of the core (replay does not need it).
+    pub robot_detail: Option<RobotDetail>,
+}
+
+/// A robot's own state fields that the core does not use (FCI's): recorded
+/// on their own channel. Plain data.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RobotDetail {
+    /// The robot's time of the state, ms.
+    pub robot_time_ms: u64,
+    /// The desired position the robot's motion generator applied, rad (`q_d`).
+    pub q_d_rad: JointVector,
+    /// Measured joint torques, Nm (`tau_J`).
+    pub tau_j_nm: JointVector,
+    /// The robot's `control_command_success_rate` (0..1, last 100 cycles).
+    pub command_success_rate: f64,
+    /// The robot's mode (libfranka's `RobotMode` order: Other, Idle, Move,
+    /// Guiding, Reflex, UserStopped, AutomaticErrorRecovery).
+    pub robot_mode: u8,
+    /// `current_errors | last_motion_errors` (bit `i`: libfranka's flag `i`).
+    pub robot_errors: u64,
 }
 
 /// Most clock readings one cycle records.
@@ -180,6 +202,7 @@ impl CycleRecord {
             suggestion_verdict: out.suggestion_verdict,
             ik_request: out.ik_request,
             safe_path: out.safe_path.map(|s| s as u8),
+            robot_detail: None,
         }
     }
 
@@ -211,5 +234,6 @@ impl CycleRecord {
         suggestion_verdict: None,
         ik_request: None,
         safe_path: None,
+        robot_detail: None,
     };
 }

@@ -127,7 +127,7 @@ fn foxglove_schema(name: &str) -> String {
 }
 
 /// Topics and their schema names, in channel-id order.
-pub const CHANNELS: [(&str, &str); 13] = [
+pub const CHANNELS: [(&str, &str); 14] = [
     ("/meta", "teleop.SessionMeta"),
     ("/teleop/cycle", "teleop.CycleRecord"),
     ("/command", "teleop.JointCommand"),
@@ -141,6 +141,7 @@ pub const CHANNELS: [(&str, &str); 13] = [
     ("/supervisor/state", "teleop.SupervisorState"),
     ("/supervisor/transition", "teleop.Transition"),
     ("/timing", "teleop.CycleTiming"),
+    ("/robot/fci", "teleop.FciState"),
 ];
 
 /// Chunk compression of a recording (`none`, `lz4`, `zstd`; default zstd).
@@ -527,6 +528,8 @@ pub fn cycle_from(v: &Value) -> Option<CycleRecord> {
             None | Some(Value::Null) => None,
             Some(s) => Some(SafePathStatus::from_name(s.as_str()?)? as u8),
         },
+        // On its own channel (/robot/fci), not an input of the core.
+        robot_detail: None,
     })
 }
 
@@ -791,7 +794,21 @@ impl Recorder {
             t,
             &json!({"cycle": r.cycle, "jitter_ns": r.jitter_ns, "compute_ns": r.compute_ns, "iterations": r.iterations,
             "solver_status": status_name(r.solver_status)}),
-        )
+        )?;
+        // The robot's own state fields (FCI): every cycle, with the errors by name.
+        if let (Some(d), Some(s)) = (&r.robot_detail, &r.robot) {
+            let n = self.model.dof();
+            self.put(
+                13,
+                t,
+                &json!({"cycle": r.cycle, "robot_time_ms": d.robot_time_ms, "q_rad": &s.q[..n], "dq_rad_s": &s.qd[..n],
+                "q_d_rad": &d.q_d_rad[..n], "tau_j_nm": &d.tau_j_nm[..n],
+                "control_command_success_rate": d.command_success_rate,
+                "robot_mode": teleop_robot_link::fci::robot_mode_name(d.robot_mode),
+                "errors": teleop_robot_link::fci::error_names(d.robot_errors)}),
+            )?;
+        }
+        Ok(())
     }
 
     /// Finish the file (writes the summary). Returns the message count (all parts).

@@ -164,6 +164,15 @@ pub fn describe_fault_code(code: u32) -> Option<String> {
     }
 }
 
+/// The name of a robot mode code ([`ClockedLinkReport::robot_mode`],
+/// libfranka's `RobotMode` names). Not real-time.
+pub fn robot_mode_name(code: u8) -> &'static str {
+    ["Other", "Idle", "Move", "Guiding", "Reflex", "UserStopped", "AutomaticErrorRecovery"]
+        .get(code as usize)
+        .copied()
+        .unwrap_or("Unknown")
+}
+
 fn mask_of(e: &franka::Errors) -> u64 {
     e.0.iter().enumerate().fold(0u64, |m, (i, &set)| if set { m | (1u64 << i) } else { m })
 }
@@ -417,6 +426,7 @@ pub struct FciRobot {
     failure: Option<String>,
     cycles: u64,
     motion_cycles: u64,
+    detail: Option<rt_core::telemetry::RobotDetail>,
     report: ClockedLinkReport,
     cycle_hist: Box<TimingHistogram>,
 }
@@ -508,6 +518,7 @@ impl FciRobot {
             failure: None,
             cycles: 0,
             motion_cycles: 0,
+            detail: None,
             report,
             cycle_hist: Box::new(TimingHistogram::new()),
         };
@@ -538,6 +549,11 @@ impl FciRobot {
             FrankaError::Control(c) => {
                 let mask = mask_of(&c.last_motion_errors);
                 self.report.robot_errors |= mask;
+                // The reflex goes into the record of the faulted state too.
+                if let Some(d) = self.detail.as_mut() {
+                    d.robot_errors |= mask;
+                    d.robot_mode = mode_code(RobotMode::Reflex);
+                }
                 let code = if mask != 0 { FCI_ERROR_CODE_BASE + mask.trailing_zeros() } else { FCI_CODE_CONTROL };
                 let names = error_names(mask);
                 self.fail(
@@ -704,6 +720,18 @@ impl RobotInterface for FciRobot {
             command_seq: if self.cycles == 1 { 0 } else { answered },
             fault_code: self.fault_code,
         };
+        let mut q_d = [0.0; MAX_JOINTS];
+        let mut tau = [0.0; MAX_JOINTS];
+        q_d[..7].copy_from_slice(&s.q_d);
+        tau[..7].copy_from_slice(&s.tau_J);
+        self.detail = Some(rt_core::telemetry::RobotDetail {
+            robot_time_ms: ms,
+            q_d_rad: q_d,
+            tau_j_nm: tau,
+            command_success_rate: s.control_command_success_rate,
+            robot_mode: mode_code(s.robot_mode),
+            robot_errors: errors,
+        });
         self.last = Some(st);
         Some(st)
     }
@@ -793,6 +821,10 @@ impl RobotInterface for FciRobot {
         }
         self.active = None;
         self.active_v = None;
+    }
+
+    fn detail(&self) -> Option<rt_core::telemetry::RobotDetail> {
+        self.detail
     }
 
     /// The link failed (lost, aborted): no motion can run any more.

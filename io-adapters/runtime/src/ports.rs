@@ -108,6 +108,11 @@ pub trait RobotInterface: Send {
     /// sent as finished). Called once, on the control thread, after the last
     /// cycle. Not real-time.
     fn finish(&mut self) {}
+    /// The robot's own fields of the newest state (FCI), for the recording.
+    /// Real-time: wait-free, no allocation.
+    fn detail(&self) -> Option<rt_core::telemetry::RobotDetail> {
+        None
+    }
     /// The robot is gone for good (FCI: the connection was lost): the
     /// session winds down as on a stop request. Real-time: wait-free.
     fn gone(&self) -> bool {

@@ -342,6 +342,7 @@ impl rt_core::executor::Cycle for RtCycle {
         self.robot.write(now, out.command_seq, &out.q_cmd, op.map(|o| o.gripper).unwrap_or(false));
         let mut rec = CycleRecord::new(info.index, now, op.as_ref(), state.as_ref(), obstacles.seq, wd, &out);
         rec.recording_failed = recording_failed;
+        rec.robot_detail = self.robot.detail();
         let (reads, n) = clock.take();
         rec.clock_reads = reads;
         rec.n_clock_reads = n;

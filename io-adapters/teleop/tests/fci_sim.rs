@@ -152,6 +152,20 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
     let cmds: Vec<Vec<f64>> = inp.cycles.iter().map(|c| c.q_cmd[..7].to_vec()).collect();
     assert!((cmds.len() as u64).abs_diff(states) <= 1, "{} commands for {states} states", cmds.len());
     teleop::limit_check::check(&model, &cmds, 1e-3, None).unwrap_or_else(|v| panic!("limit violated {v:?}"));
+    // The recording replays the core's commands bit for bit from the
+    // recorded FCI states, and its /robot/fci channel (one message a state)
+    // reads back with the independent Python `mcap` reader.
+    assert_eq!(teleop_recording::replay(&bytes).unwrap().first_divergence, None);
+    let rd = Command::new("python3")
+        .arg(repo().join("scripts/read_mcap.py"))
+        .arg(a["recording"].as_str().unwrap())
+        .output()
+        .unwrap();
+    assert!(rd.status.success(), "{}", String::from_utf8_lossy(&rd.stderr));
+    let rd: serde_json::Value = serde_json::from_slice(&rd.stdout).unwrap();
+    assert_eq!((rd["sequence_gaps"].as_u64(), rd["json_errors"].as_u64()), (Some(0), Some(0)), "{rd}");
+    let n_fci = rd["channels"]["/robot/fci"]["messages"].as_u64().unwrap_or(0);
+    assert!(n_fci.abs_diff(states) <= 1, "{n_fci} /robot/fci messages for {states} states");
 
     // 1b. Joint 1 (the base yaw of the issue's measured sweep) driven into
     //     each of its limits by the shaper's own point-to-point motion at
@@ -182,6 +196,10 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
     // 2. A discontinuous command (0.02 rad on joint 1 at cycle 1500): the
     //    simulator's reflex, reported as Fault by its name, exit code 5.
     let cfg = serve_config(&dir, "step", 4.0);
+    let rec = dir.join("step.mcap");
+    let mut text = std::fs::read_to_string(&cfg).unwrap();
+    text.push_str(&format!("[recording]\npath = \"{}\"\n", rec.display()));
+    std::fs::write(&cfg, text).unwrap();
     let out = teleop(&["serve", "--config", cfg.to_str().unwrap()], &[("TELEOP_TEST_FCI_STEP", "1500:0.02")]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(5), "{err}");
@@ -193,6 +211,14 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
     );
     assert!(j["cycles_per_state"][4].as_u64().unwrap() >= 1, "{j}");
     assert!(j["cycles"].as_u64().unwrap() >= 1500, "{j}");
+    // The reflex by its name in the recording too (the /robot/fci channel), read by Python's mcap.
+    let py = "import sys,json\nfrom mcap.reader import make_reader\nr=make_reader(open(sys.argv[1],'rb'))\n\
+              names=set()\nfor _,c,m in r.iter_messages(topics=['/robot/fci']):\n    names.update(json.loads(m.data)['errors'])\n\
+              print(json.dumps(sorted(names)))";
+    let rd = Command::new("python3").args(["-c", py]).arg(&rec).output().unwrap();
+    assert!(rd.status.success(), "{}", String::from_utf8_lossy(&rd.stderr));
+    let names = String::from_utf8_lossy(&rd.stdout);
+    assert!(names.contains("joint_motion_generator_velocity_discontinuity"), "{names}");
 
     // 3. The explicit recovery (SUP-09), then the robot is Idle with no error.
     let out = teleop(&["fci", "recover", "--fci-host", "127.0.0.1"], &[]);
