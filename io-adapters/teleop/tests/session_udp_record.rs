@@ -127,6 +127,11 @@ fn udp_plant_session_records_every_channel_and_replays_bit_identically() {
     let bytes = read_file(&file).unwrap();
     let s = summarize(&bytes).unwrap();
     for (topic, schema) in CHANNELS {
+        // The FCI state's own channel: only a robot over FCI writes it.
+        if topic == "/robot/fci" {
+            assert_eq!(s.counts.get(topic).copied().unwrap_or(0), 0);
+            continue;
+        }
         assert!(s.counts.get(topic).copied().unwrap_or(0) > 0, "channel {topic} has messages");
         assert_eq!(s.schemas.get(topic).map(String::as_str), Some(schema));
     }
