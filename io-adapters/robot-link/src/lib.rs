@@ -34,7 +34,7 @@ pub enum PlantLink {
     /// A plant (simulated or real bridge) over UDP.
     Udp(SocketAddr),
     /// The real robot (or an FCI simulator) over the Franka Control Interface.
-    Fci(fci::FciConfig),
+    Fci(Box<fci::FciConfig>),
 }
 
 impl PlantLink {

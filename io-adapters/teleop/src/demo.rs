@@ -577,7 +577,7 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
             // The robot judges its measured velocity too (fci::FCI_MAX_HARD_FRACTION).
             core.shaping.hard_fraction = core.shaping.hard_fraction.min(teleop_robot_link::fci::FCI_MAX_HARD_FRACTION);
             teleop_robot_link::fci::move_to(f, model, &q0)?;
-            PlantLink::Fci(f.clone())
+            PlantLink::Fci(Box::new(f.clone()))
         }
         None => PlantLink::InProcess(PlantConfig { block_width_m: 0.05, ..Default::default() }),
     };
@@ -854,6 +854,43 @@ pub fn default_out() -> PathBuf {
     Path::new("out").join("demo")
 }
 
+/// The robot's error flags seen in a session, by libfranka's names (FCI;
+/// empty for the simulated plant). Not real-time.
+pub fn robot_error_names(r: &teleop_runtime::RobotReport) -> Vec<&'static str> {
+    r.clocked.map(|c| teleop_robot_link::fci::error_names(c.robot_errors)).unwrap_or_default()
+}
+
+/// Whether the robot link was lost during the session (FCI: the robot
+/// stopped answering). Not real-time.
+pub fn robot_link_lost(rep: &SessionReport) -> bool {
+    rep.robot.clocked.is_some() && rep.robot_failure.as_deref().is_some_and(|f| f.contains("stopped answering"))
+}
+
+/// The FCI figures of a session as `--json` gives them (`null` for the
+/// simulated plant): `command_success_rate_min`, `cycle_us` (state received
+/// -> command sent: min, p50, p99, p99.9, max), `lost_cycles`, `states`,
+/// `server_version`, `robot_mode`. Not real-time.
+pub fn fci_json(r: &teleop_runtime::RobotReport) -> serde_json::Value {
+    match r.clocked {
+        None => serde_json::Value::Null,
+        Some(c) => serde_json::json!({
+            "server_version": c.server_version,
+            "command_success_rate_min": c.command_success_rate_min,
+            "cycle_us": {
+                "min": c.cycle_min_ns as f64 / 1e3,
+                "p50": c.cycle_ns.p50_ns as f64 / 1e3,
+                "p99": c.cycle_ns.p99_ns as f64 / 1e3,
+                "p99.9": c.cycle_ns.p999_ns as f64 / 1e3,
+                "max": c.cycle_ns.max_ns as f64 / 1e3,
+                "count": c.cycle_ns.count,
+            },
+            "lost_cycles": c.lost_cycles,
+            "states": c.states,
+            "robot_mode": c.robot_mode,
+        }),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1017,42 +1054,5 @@ mod tests {
             t += DT;
         }
         assert_eq!(op.recoveries(), 0);
-    }
-}
-
-/// The robot's error flags seen in a session, by libfranka's names (FCI;
-/// empty for the simulated plant). Not real-time.
-pub fn robot_error_names(r: &teleop_runtime::RobotReport) -> Vec<&'static str> {
-    r.clocked.map(|c| teleop_robot_link::fci::error_names(c.robot_errors)).unwrap_or_default()
-}
-
-/// Whether the robot link was lost during the session (FCI: the robot
-/// stopped answering). Not real-time.
-pub fn robot_link_lost(rep: &SessionReport) -> bool {
-    rep.robot.clocked.is_some() && rep.robot_failure.as_deref().is_some_and(|f| f.contains("stopped answering"))
-}
-
-/// The FCI figures of a session as `--json` gives them (`null` for the
-/// simulated plant): `command_success_rate_min`, `cycle_us` (state received
-/// -> command sent: min, p50, p99, p99.9, max), `lost_cycles`, `states`,
-/// `server_version`, `robot_mode`. Not real-time.
-pub fn fci_json(r: &teleop_runtime::RobotReport) -> serde_json::Value {
-    match r.clocked {
-        None => serde_json::Value::Null,
-        Some(c) => serde_json::json!({
-            "server_version": c.server_version,
-            "command_success_rate_min": c.command_success_rate_min,
-            "cycle_us": {
-                "min": c.cycle_min_ns as f64 / 1e3,
-                "p50": c.cycle_ns.p50_ns as f64 / 1e3,
-                "p99": c.cycle_ns.p99_ns as f64 / 1e3,
-                "p99.9": c.cycle_ns.p999_ns as f64 / 1e3,
-                "max": c.cycle_ns.max_ns as f64 / 1e3,
-                "count": c.cycle_ns.count,
-            },
-            "lost_cycles": c.lost_cycles,
-            "states": c.states,
-            "robot_mode": c.robot_mode,
-        }),
     }
 }

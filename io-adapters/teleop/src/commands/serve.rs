@@ -742,7 +742,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
                     ));
                 }
             }
-            PlantLink::Fci(cfg.robot.fci().map_err(CliError::usage)?)
+            PlantLink::Fci(Box::new(cfg.robot.fci().map_err(CliError::usage)?))
         }
         PlantKind::Udp => PlantLink::Udp(
             cfg.plant.as_ref().and_then(|p| p.address.as_deref()).unwrap_or_default().parse().expect("validated"),
