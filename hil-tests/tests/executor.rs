@@ -381,3 +381,46 @@ fn the_watchdog_stop_action_stops_a_hung_executor() {
     assert!(wd.faulted());
     wd.stop();
 }
+
+/// `Cycle::prepare` runs once, on the executor's thread, before `spawn`
+/// returns (so before a watchdog started after `spawn` can judge the
+/// heartbeat), and the cycles follow it; an external clock never sleeps.
+#[test]
+fn prepare_runs_on_the_executor_thread_before_spawn_returns_and_an_external_clock_does_not_sleep() {
+    let _g = serial();
+    struct Prepared {
+        prepared_on: Arc<Mutex<Option<String>>>,
+        prepared_at_ns: Arc<AtomicU64>,
+        cycles: u64,
+    }
+    impl rt_core::executor::Cycle for Prepared {
+        fn prepare(&mut self) {
+            // A slow set-up (the FCI motion's TCP exchange on a real robot).
+            std::thread::sleep(std::time::Duration::from_millis(30));
+            *self.prepared_on.lock().unwrap() = std::thread::current().name().map(str::to_string);
+            self.prepared_at_ns.store(monotonic_ns(), Ordering::SeqCst);
+        }
+        fn cycle(&mut self, _info: &CycleInfo) -> bool {
+            self.cycles += 1;
+            self.cycles < 200
+        }
+    }
+    let on = Arc::new(Mutex::new(None));
+    let at = Arc::new(AtomicU64::new(0));
+    let cfg = ExecutorConfig { clock: rt_core::executor::LoopClock::External, ..ExecutorConfig::default() };
+    let t0 = monotonic_ns();
+    let h = Executor::spawn(&cfg, Prepared { prepared_on: on.clone(), prepared_at_ns: at.clone(), cycles: 0 }).unwrap();
+    let returned = monotonic_ns();
+    assert!(
+        at.load(Ordering::SeqCst) != 0 && at.load(Ordering::SeqCst) <= returned,
+        "prepare had not run when spawn returned"
+    );
+    assert_eq!(on.lock().unwrap().as_deref(), Some("rt-executor"));
+    let c = h.join().unwrap();
+    assert_eq!(c.cycles, 200);
+    // 200 cycles with an external clock and nothing to wait for: no 1 ms
+    // sleeps (230 ms in all at a 1 ms timer), just the 30 ms set-up and the
+    // cycles; 100 ms of slack for this shared VM's stalls (tens of ms seen).
+    let total_ms = (monotonic_ns() - t0) as f64 / 1e6;
+    assert!(total_ms < 30.0 + 100.0, "{total_ms} ms");
+}

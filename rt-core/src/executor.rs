@@ -216,6 +216,11 @@ pub struct CycleInfo {
 pub trait Cycle: Send + 'static {
     /// Run one cycle; return `false` to stop the executor after it.
     fn cycle(&mut self, info: &CycleInfo) -> bool;
+    /// Once, on the executor's thread, after the real-time settings and
+    /// before [`Executor::spawn`] returns (so before anything watches the
+    /// heartbeat): set-up that must happen on this thread (FCI: starting
+    /// the robot's motion). Not real-time.
+    fn prepare(&mut self) {}
 }
 
 impl<F: FnMut(&CycleInfo) -> bool + Send + 'static> Cycle for F {
@@ -373,6 +378,9 @@ impl Executor {
             .spawn(move || {
                 let report = rt_setup::apply(&rt);
                 let ok = report.is_ok();
+                if ok {
+                    boxed.prepare();
+                }
                 let _ = tx.send(report);
                 drop(tx);
                 if ok {

@@ -641,8 +641,8 @@ impl RobotInterface for FciRobot {
     }
 
     /// Waits for the robot's next state (`read_once`; franka-rs's own
-    /// receive timeout bounds the wait) and stamps it on arrival. The first
-    /// call starts the motion (a TCP exchange: set-up, once). After the link
+    /// receive timeout bounds the wait) and stamps it on arrival. The motion
+    /// was started by `prepare` (else the first call starts it). After the link
     /// failed it sleeps one period and returns the last state with the
     /// fault. Real-time: no allocation on the normal path.
     fn read(&mut self, _now_ns: u64) -> Option<RobotState> {
@@ -794,6 +794,14 @@ impl RobotInterface for FciRobot {
 
     fn clocks_the_loop(&self) -> bool {
         true
+    }
+
+    /// Starts the motion on the control thread before the watchdog runs
+    /// (its TCP exchange can take longer than the watchdog's bound).
+    fn prepare(&mut self) {
+        if !self.dead && self.active.is_none() && self.active_v.is_none() {
+            self.start_motion();
+        }
     }
 
     /// Ends the motion: the last command again, marked finished (the robot

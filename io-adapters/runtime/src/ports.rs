@@ -104,6 +104,10 @@ pub trait RobotInterface: Send {
     fn clocks_the_loop(&self) -> bool {
         false
     }
+    /// On the control thread, before the first cycle and before the
+    /// watchdog starts: what must happen there (FCI: start the robot's
+    /// motion, a TCP exchange). Not real-time.
+    fn prepare(&mut self) {}
     /// The loop is over: end the robot's motion (FCI: the last command is
     /// sent as finished). Called once, on the control thread, after the last
     /// cycle. Not real-time.

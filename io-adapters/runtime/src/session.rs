@@ -274,6 +274,10 @@ pub struct RtCycle {
 }
 
 impl rt_core::executor::Cycle for RtCycle {
+    fn prepare(&mut self) {
+        self.robot.prepare();
+    }
+
     fn cycle(&mut self, info: &CycleInfo) -> bool {
         // A robot that clocks the loop (FCI) is read first: the cycle starts
         // when its state arrives.
