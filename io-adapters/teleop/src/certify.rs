@@ -15,6 +15,8 @@ use rt_core::model::{JointVector, RobotModel, MAX_JOINTS};
 use rt_core::obstacles::ObstacleBuffer;
 use rt_core::supervisor::{Reason, SupervisorState as S};
 use std::cell::Cell;
+use teleop_robot_link::fci::{FciConfig, FciRobot};
+use teleop_runtime::RobotInterface;
 
 const PERIOD_NS: u64 = 1_000_000;
 
@@ -51,18 +53,64 @@ struct Sim {
     seq: u64,
     cmds: Vec<Vec<f64>>,
     q0: JointVector,
+    /// The robot over FCI (the suite's FCI section): clocks each step and
+    /// gets each command; its measured state is the core's input.
+    fci: Option<Box<FciRobot>>,
+}
+
+/// Which robot the suite's trials run against.
+#[derive(Clone, Debug)]
+pub enum Backend {
+    /// The ideal robot: each state is the last command, at rest.
+    Ideal,
+    /// A robot over FCI (franka-sim or a real one): each trial first moves
+    /// it to the ready pose, then runs the same stimuli against the core
+    /// while the robot clocks the loop and executes the commands.
+    Fci(Box<FciConfig>),
+}
+
+impl Drop for Sim {
+    fn drop(&mut self) {
+        self.end_motion();
+    }
 }
 
 impl Sim {
-    fn new(model: &RobotModel, cfg: CoreConfig) -> Self {
+    fn new(model: &RobotModel, cfg: CoreConfig, be: &Backend) -> Self {
         let mut q0 = [0.0; MAX_JOINTS];
         q0[..7].copy_from_slice(&READY_Q);
+        let mut cfg = cfg;
+        let mut fci = None;
+        if let Backend::Fci(f) = be {
+            teleop_robot_link::fci::move_to(f, model, &q0).unwrap_or_else(|e| panic!("certify over FCI: {e}"));
+            let r = FciRobot::connect(f, model).unwrap_or_else(|e| panic!("certify over FCI: {e}"));
+            q0 = r.initial_q();
+            // The robot judges its measured velocity too (fci::FCI_MAX_HARD_FRACTION).
+            cfg.shaping.hard_fraction = cfg.shaping.hard_fraction.min(teleop_robot_link::fci::FCI_MAX_HARD_FRACTION);
+            fci = Some(Box::new(r));
+        }
+        // The core is built before the motion starts: once it runs, the
+        // robot expects an answer every millisecond.
+        let core = ControlCore::new(model, cfg, &q0).expect("valid configuration");
+        let mut robot = Some(RobotState::at_rest(0, q0));
+        if let Some(r) = fci.as_mut() {
+            r.prepare();
+            // The first state, before the first command (libfranka's order).
+            match r.read(0) {
+                Some(st) if st.fault_code == 0 => robot = Some(RobotState { stamp_ns: 0, ..st }),
+                _ => panic!(
+                    "certify over FCI: the motion did not start: {}",
+                    r.failure().unwrap_or_else(|| "no state".into())
+                ),
+            }
+        }
         Self {
-            core: ControlCore::new(model, cfg, &q0).expect("valid configuration"),
+            fci,
+            core,
             model: model.clone(),
             cycle: 0,
             op: None,
-            robot: Some(RobotState::at_rest(0, q0)),
+            robot,
             obstacles: ObstacleBuffer::new(),
             publish_state: true,
             watchdog: false,
@@ -106,7 +154,15 @@ impl Sim {
         let out = self.core.cycle(&input, clock);
         self.cmds.push(out.q_cmd[..self.model.dof()].to_vec());
         self.cycle += 1;
-        if self.publish_state {
+        if let Some(r) = self.fci.as_mut() {
+            // The robot executes the command and its next state clocks the
+            // next step: measured, on the suite's clock.
+            r.write(0, out.command_seq, &out.q_cmd, false);
+            let st = r.read(0);
+            if self.publish_state {
+                self.robot = st.map(|s| RobotState { stamp_ns: self.now(), ..s });
+            }
+        } else if self.publish_state {
             self.robot = Some(RobotState::at_rest(self.now(), out.q_cmd).answering(out.command_seq));
         }
         out
@@ -120,8 +176,14 @@ impl Sim {
         k.world_t_tip
     }
     /// Engage, then move for `move_cycles` towards an offset (so the arm is in motion at the stimulus).
-    fn engaged_moving(model: &RobotModel, cfg: CoreConfig, move_cycles: u32, offset: Vec3) -> (Self, Transform) {
-        let mut s = Self::new(model, cfg);
+    fn engaged_moving(
+        model: &RobotModel,
+        cfg: CoreConfig,
+        be: &Backend,
+        move_cycles: u32,
+        offset: Vec3,
+    ) -> (Self, Transform) {
+        let mut s = Self::new(model, cfg, be);
         let p = s.pose();
         s.send(&p, false, false);
         s.perceive();
@@ -141,7 +203,17 @@ impl Sim {
         }
         (s, target)
     }
-    fn limits_ok(&self) -> bool {
+    /// Over FCI: end the motion and close the connection (the robot is
+    /// Idle again and free for the next trial's connection; franka-sim
+    /// serves one client at a time). The trial's stimuli are over: the
+    /// checks after it may take longer than the robot waits for an answer.
+    fn end_motion(&mut self) {
+        if let Some(mut r) = self.fci.take() {
+            r.finish();
+        }
+    }
+    fn limits_ok(&mut self) -> bool {
+        self.end_motion();
         crate::limit_check::check(&self.model, &self.cmds, PERIOD_NS as f64 * 1e-9, Some(&self.q0[..self.model.dof()]))
             .is_ok()
     }
@@ -164,6 +236,21 @@ fn offset(trial: u32) -> Vec3 {
 /// `teleop` executable, for the trial that stalls a whole `teleop serve`
 /// process (`None`: that trial is not run).
 pub fn run_suite(model: &RobotModel, trials: u32, teleop: Option<&std::path::Path>) -> Vec<RequirementResult> {
+    run_suite_on(model, trials, teleop, &Backend::Ideal)
+}
+
+/// The suite against `be`. With [`Backend::Fci`] the trials that stimulate
+/// the core (SUP-01..SUP-07, SUP-09) run through the FCI link, and the
+/// robot's own reflex is raised for real (a deliberate discontinuity, the
+/// link's test hook); the operator-link and executor trials (which do not
+/// involve the robot) run in the ideal suite only. Not real-time.
+pub fn run_suite_on(
+    model: &RobotModel,
+    trials: u32,
+    teleop: Option<&std::path::Path>,
+    be: &Backend,
+) -> Vec<RequirementResult> {
+    let ideal = matches!(be, Backend::Ideal);
     let mut cfg = CoreConfig::default();
     cfg.safe_q[0] = 0.3;
     let trials = trials.max(1);
@@ -187,7 +274,7 @@ pub fn run_suite(model: &RobotModel, trials: u32, teleop: Option<&std::path::Pat
     {
         let (mut worst, mut viol) = (0.0f64, 0);
         for k in 0..trials {
-            let (mut s, target) = Sim::engaged_moving(model, cfg, 50 + 37 * k, offset(k));
+            let (mut s, target) = Sim::engaged_moving(model, cfg, be, 50 + 37 * k, offset(k));
             let mut n = f64::INFINITY;
             for c in 0..50 {
                 s.send(&target, clutch, clutch);
@@ -210,7 +297,7 @@ pub fn run_suite(model: &RobotModel, trials: u32, teleop: Option<&std::path::Pat
     // SUP-02 / SUP-03 input timeouts (operator pause: input stops).
     let (mut w2, mut w3, mut viol) = (0.0f64, 0.0f64, 0);
     for k in 0..trials {
-        let (mut s, _) = Sim::engaged_moving(model, cfg, 40 + 29 * k, offset(k));
+        let (mut s, _) = Sim::engaged_moving(model, cfg, be, 40 + 29 * k, offset(k));
         let last = s.op.unwrap().stamp_ns;
         let (mut h, mut sp) = (f64::INFINITY, f64::INFINITY);
         for _ in 0..1200 {
@@ -237,7 +324,7 @@ pub fn run_suite(model: &RobotModel, trials: u32, teleop: Option<&std::path::Pat
     // SUP-04 perception loss.
     let (mut wa, mut wb, mut viol) = (0.0f64, 0.0f64, 0);
     for k in 0..trials {
-        let (mut s, target) = Sim::engaged_moving(model, cfg, 40 + 31 * k, offset(k));
+        let (mut s, target) = Sim::engaged_moving(model, cfg, be, 40 + 31 * k, offset(k));
         let last = s.obstacles.stamp_ns;
         let (mut slow, mut hold) = (f64::INFINITY, f64::INFINITY);
         for _ in 0..700 {
@@ -268,7 +355,7 @@ pub fn run_suite(model: &RobotModel, trials: u32, teleop: Option<&std::path::Pat
     // SUP-05 overrun.
     let (mut w, mut viol) = (0.0f64, 0);
     for k in 0..trials {
-        let (mut s, target) = Sim::engaged_moving(model, cfg, 200 + 17 * k, offset(k) * 2.0);
+        let (mut s, target) = Sim::engaged_moving(model, cfg, be, 200 + 17 * k, offset(k) * 2.0);
         let clock = RacingClock(Cell::new(0));
         s.send(&target, true, false);
         s.perceive();
@@ -294,7 +381,7 @@ pub fn run_suite(model: &RobotModel, trials: u32, teleop: Option<&std::path::Pat
     // SUP-06 robot state missing / inconsistent; SUP-09 latch.
     let (mut wm, mut wi, mut latch_fail, mut viol) = (0.0f64, 0.0f64, 0.0f64, 0);
     for k in 0..trials {
-        let (mut s, target) = Sim::engaged_moving(model, cfg, 40 + 23 * k, offset(k));
+        let (mut s, target) = Sim::engaged_moving(model, cfg, be, 40 + 23 * k, offset(k));
         s.publish_state = false;
         let last = s.robot.unwrap().stamp_ns;
         let mut n = f64::INFINITY;
@@ -308,7 +395,8 @@ pub fn run_suite(model: &RobotModel, trials: u32, teleop: Option<&std::path::Pat
         }
         wm = wm.max(n);
         viol += (!s.limits_ok()) as u32;
-        let (mut s, target) = Sim::engaged_moving(model, cfg, 40 + 23 * k, offset(k));
+        drop(s);
+        let (mut s, target) = Sim::engaged_moving(model, cfg, be, 40 + 23 * k, offset(k));
         let mut q = *s.core.last_command();
         q[(k % 7) as usize] += 0.1;
         s.publish_state = false;
@@ -341,7 +429,7 @@ pub fn run_suite(model: &RobotModel, trials: u32, teleop: Option<&std::path::Pat
     for k in 0..trials {
         // A robot whose state lags 5 + k commands behind (and matches the
         // command it answers) while the arm moves: consistent, no Fault.
-        let (mut s, target) = Sim::engaged_moving(model, cfg, 200, offset(k) * 2.0);
+        let (mut s, target) = Sim::engaged_moving(model, cfg, be, 200, offset(k) * 2.0);
         let lag = 5 + k as u64;
         s.publish_state = false;
         for c in 0..300 {
@@ -356,8 +444,9 @@ pub fn run_suite(model: &RobotModel, trials: u32, teleop: Option<&std::path::Pat
                 lag_bad = f64::INFINITY;
             }
         }
+        drop(s);
         // The robot reports a reflex of its own: Fault in the cycle that sees it.
-        let (mut s, target) = Sim::engaged_moving(model, cfg, 40 + 19 * k, offset(k));
+        let (mut s, target) = Sim::engaged_moving(model, cfg, be, 40 + 19 * k, offset(k));
         let mut st = RobotState::at_rest(s.now(), *s.core.last_command()).answering(s.core.command_seq());
         st.fault_code = 1 + k % 7;
         s.publish_state = false;
@@ -367,8 +456,9 @@ pub fn run_suite(model: &RobotModel, trials: u32, teleop: Option<&std::path::Pat
         let o = s.step();
         let ok = o.decision.state == S::Fault && o.decision.transition.map(|t| t.reason) == Some(Reason::RobotFault);
         wr = wr.max(if ok { 1.0 } else { f64::INFINITY });
+        drop(s);
         // Idle with a plant already in reflex: the operator never engages it.
-        let mut s = Sim::new(model, cfg);
+        let mut s = Sim::new(model, cfg, be);
         let p = s.pose();
         s.publish_state = false;
         for c in 0..100u64 {
@@ -404,7 +494,7 @@ pub fn run_suite(model: &RobotModel, trials: u32, teleop: Option<&std::path::Pat
     let (mut resumed_bad, mut viol) = (0.0f64, 0);
     for k in 0..trials {
         for gap in [150u64 + 7 * k as u64, 1100 + 13 * k as u64] {
-            let (mut s, _) = Sim::engaged_moving(model, cfg, 40 + 11 * k, offset(k));
+            let (mut s, _) = Sim::engaged_moving(model, cfg, be, 40 + 11 * k, offset(k));
             for _ in 0..gap {
                 s.perceive();
                 s.step();
@@ -450,28 +540,30 @@ pub fn run_suite(model: &RobotModel, trials: u32, teleop: Option<&std::path::Pat
 
     // The operator link's side of SUP-02 and SUP-07: a sender's clock or
     // numbers cannot move the target by a jump, nor lock the operator out.
-    let (walked, locked) = link_trials(trials);
-    push(
-        "SUP-07",
-        "operator link: a sender walking its stamps 0.9 s per message, 0.05-0.5 m steps 11 ms apart",
-        "no step beyond the arrival-clock budget accepted (steps accepted past it; 0 = as required)",
-        0.0,
-        walked,
-        0,
-    );
-    push(
-        "SUP-02",
-        "operator link: one valid message with seq or stamp_ns 2^64-1, then the honest sender at 90 Hz",
-        "refused, not adopted: honest messages refused after it (0 = as required)",
-        0.0,
-        locked,
-        0,
-    );
+    let (walked, locked) = if ideal { link_trials(trials) } else { (0.0, 0.0) };
+    if ideal {
+        push(
+            "SUP-07",
+            "operator link: a sender walking its stamps 0.9 s per message, 0.05-0.5 m steps 11 ms apart",
+            "no step beyond the arrival-clock budget accepted (steps accepted past it; 0 = as required)",
+            0.0,
+            walked,
+            0,
+        );
+        push(
+            "SUP-02",
+            "operator link: one valid message with seq or stamp_ns 2^64-1, then the honest sender at 90 Hz",
+            "refused, not adopted: honest messages refused after it (0 = as required)",
+            0.0,
+            locked,
+            0,
+        );
+    }
 
     // SUP-07 re-engage only when close.
     let mut bad = 0.0f64;
     for k in 0..trials {
-        let (mut s, _) = Sim::engaged_moving(model, cfg, 40, offset(k));
+        let (mut s, _) = Sim::engaged_moving(model, cfg, be, 40, offset(k));
         let p = s.pose();
         s.send(&p, false, false);
         s.step();
@@ -498,6 +590,84 @@ pub fn run_suite(model: &RobotModel, trials: u32, teleop: Option<&std::path::Pat
         bad,
         0,
     );
+
+    // Through FCI, the robot's own reflexes: raised for real, reported by
+    // name, Fault in the cycle whose state reports them; the explicit reset
+    // (SUP-09, automatic error recovery) between trials.
+    if let Backend::Fci(f) = be {
+        let host = f.host.clone();
+        let reflex_name = |s: &Sim| {
+            s.robot.map(|st| st.fault_code).and_then(teleop_robot_link::fci::describe_fault_code).unwrap_or_default()
+        };
+        // A deliberate 0.02 rad step in the command while tracking (the link's test hook).
+        let mut worst = 0.0f64;
+        for k in 0..trials {
+            let mut f = (**f).clone();
+            // After engaged_moving's 306 cycles (the link counts states from 1).
+            let at = 320 + 10 * k as u64;
+            f.test.step_at_cycle = Some((at, 0.02));
+            let (mut s, target) = Sim::engaged_moving(model, cfg, &Backend::Fci(Box::new(f)), 300, offset(k));
+            let mut n = f64::INFINITY;
+            for _ in 0..100u64 {
+                s.send(&target, true, false);
+                s.perceive();
+                let o = s.step();
+                if o.decision.state == S::Fault {
+                    // Cycles from the stepped command (sent from state `at`) to Fault.
+                    let since = (s.cycle + 1).saturating_sub(at) as f64;
+                    let named = reflex_name(&s).contains("joint_motion_generator_velocity_discontinuity");
+                    let by_robot = o.decision.transition.map(|t| t.reason) == Some(Reason::RobotFault);
+                    n = if named && by_robot { since } else { f64::INFINITY };
+                    break;
+                }
+            }
+            worst = worst.max(n);
+            drop(s);
+            teleop_robot_link::fci::FciRecovery::recover(&host).unwrap_or_else(|e| panic!("certify over FCI: {e}"));
+        }
+        push(
+            "SUP-06",
+            "FCI: the robot's reflex (a 0.02 rad command step while tracking)",
+            "Fault, stop, joint_motion_generator_velocity_discontinuity by name (cycles from the stepped command)",
+            3.0,
+            worst,
+            0,
+        );
+        // The control loop stalls 60 ms while tracking (no answer: the robot
+        // stops itself after 20 lost cycles, communication_constraints_violation).
+        let mut worst = 0.0f64;
+        for k in 0..trials {
+            let (mut s, target) = Sim::engaged_moving(model, cfg, be, 100 + 13 * k, offset(k));
+            std::thread::sleep(std::time::Duration::from_millis(60));
+            let mut n = f64::INFINITY;
+            for c in 0..20u32 {
+                s.send(&target, true, false);
+                s.perceive();
+                let o = s.step();
+                if o.decision.state == S::Fault {
+                    let named = reflex_name(&s).contains("communication_constraints_violation");
+                    let by_robot = o.decision.transition.map(|t| t.reason) == Some(Reason::RobotFault);
+                    n = if named && by_robot { c as f64 } else { f64::INFINITY };
+                    break;
+                }
+                if o.decision.state == S::Tracking && c > 0 {
+                    break;
+                }
+            }
+            worst = worst.max(n);
+            drop(s);
+            teleop_robot_link::fci::FciRecovery::recover(&host).unwrap_or_else(|e| panic!("certify over FCI: {e}"));
+        }
+        push(
+            "SUP-08",
+            "FCI: the control loop stalled 60 ms while tracking",
+            "the robot stops itself; Fault, communication_constraints_violation by name (cycles after the stall)",
+            1.0,
+            worst,
+            0,
+        );
+        return out;
+    }
 
     // SUP-08 watchdog on a real executor, and a whole stalled process.
     let wd_trials = trials.min(5);

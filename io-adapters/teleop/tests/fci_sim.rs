@@ -10,7 +10,8 @@
 //! the FR3's limits, the recording replayed and read by Python's mcap); a deliberately discontinuous command
 //! (the test hook `TELEOP_TEST_FCI_STEP`): the simulator's reflex, reported
 //! as Fault by its name; the explicit recovery; the simulator killed
-//! mid-run: Fault, a stop, a clear message and exit code 6.
+//! mid-run: Fault, a stop, a clear message and exit code 6. Between the
+//! last two, `teleop certify --robot-link fci` (its FCI section).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -135,9 +136,13 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
     assert_eq!(fci["server_version"], 10, "{a}");
     assert!(fci["command_success_rate_min"].as_f64().unwrap() >= 0.95, "{a}");
     let states = fci["states"].as_u64().unwrap();
-    // franka-sim runs a little slower than real time on this VM (3000
-    // states in 3.12 s measured): 10 s of wall time is over 9000 states.
-    assert!(states > 9000, "{a}");
+    // Every cycle was clocked by a robot state. franka-sim runs slower
+    // than real time on this VM, and by how much varies: 3000 states in
+    // 3.12 s measured once, 8721 and 7397 in the 10 s of two idle-machine
+    // runs of this debug build (the demo's perception shares the 2 cores);
+    // 5000 is half real time, a simulator that stalls is far below it.
+    assert_eq!(states, a["cycles"].as_u64().unwrap(), "{a}");
+    assert!(states > 5000, "{a}");
     assert!(fci["lost_cycles"].as_u64().unwrap() * 100 <= states, "{a}");
     // State received -> command sent. The goal (p99 <= 60 us, release
     // build) is measured in docs/results.md; here a bound no healthy run
@@ -209,7 +214,43 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
     assert_eq!(s["robot_mode"], "Idle", "{s}");
     assert_eq!(s["current_errors"], serde_json::json!([]), "{s}");
 
-    // 4. The simulator killed mid-run: Fault, a stop, a clear message, exit code 6.
+    // 4. The certification suite's FCI section (SUP-01..SUP-09 through the
+    // link, the robot's own reflexes raised for real), one trial each.
+    let cert_dir = dir.join("certify");
+    let out = teleop(
+        &[
+            "certify",
+            "--trials",
+            "1",
+            "--robot-link",
+            "fci",
+            "--fci-host",
+            "127.0.0.1",
+            "--fci-trials",
+            "1",
+            "--out",
+            cert_dir.to_str().unwrap(),
+        ],
+        &[],
+    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(cert_dir.join("certification.json")).unwrap()).unwrap();
+    let rows = c["requirements"].as_array().unwrap();
+    let fci: Vec<_> = rows.iter().filter(|r| r["stimulus"].as_str().unwrap().starts_with("FCI: ")).collect();
+    for id in ["SUP-01", "SUP-02", "SUP-03", "SUP-04a", "SUP-04b", "SUP-05", "SUP-06", "SUP-07", "SUP-08", "SUP-09"] {
+        assert!(fci.iter().any(|r| r["id"] == id), "no FCI row for {id}: {c}");
+    }
+    for r in &fci {
+        assert_eq!(r["pass"], true, "{r}");
+    }
+    assert!(fci
+        .iter()
+        .any(|r| r["response"].as_str().unwrap().contains("joint_motion_generator_velocity_discontinuity")));
+    let s = last_json(&teleop(&["fci", "state", "--fci-host", "127.0.0.1"], &[]));
+    assert_eq!(s["robot_mode"], "Idle", "the suite leaves the robot Idle: {s}");
+
+    // 5. The simulator killed mid-run: Fault, a stop, a clear message, exit code 6.
     let cfg = serve_config(&dir, "kill", 30.0);
     let child = Command::new(env!("CARGO_BIN_EXE_teleop"))
         .args(["serve", "--config", cfg.to_str().unwrap()])

@@ -17,6 +17,18 @@ pub struct CertifyArgs {
     /// Trials per requirement.
     #[arg(long, default_value_t = 20)]
     trials: u32,
+    /// `fci`: also run the FCI section, SUP-01..SUP-09 through the FCI link
+    /// against the robot (or franka-sim) at `--fci-host` (each trial first
+    /// moves it to the ready pose; the reflex trial resets it with
+    /// automatic error recovery).
+    #[arg(long, default_value = "none")]
+    robot_link: String,
+    /// The FCI robot's address (with `--robot-link fci`).
+    #[arg(long, value_name = "HOST")]
+    fci_host: Option<String>,
+    /// Trials per requirement of the FCI section (default: 2).
+    #[arg(long, default_value_t = 2)]
+    fci_trials: u32,
 }
 
 /// Run `teleop certify`.
@@ -27,7 +39,48 @@ pub fn run(args: &CertifyArgs) -> Result<(), CliError> {
     let model = demo_model().map_err(CliError::runtime)?;
     // The whole-process stall trial runs this executable as `teleop serve`.
     let exe = std::env::current_exe().ok();
-    let results = run_suite(&model, args.trials, exe.as_deref());
+    let fci = match (args.robot_link.as_str(), &args.fci_host) {
+        ("none", None) => None,
+        ("fci", Some(h)) => {
+            let mut c = teleop_robot_link::fci::FciConfig::new(h);
+            c.gripper = false;
+            Some(c)
+        }
+        ("fci", None) => return Err(CliError::usage("--robot-link fci: --fci-host is required".to_string())),
+        ("none", Some(_)) => return Err(CliError::usage("--fci-host: only with --robot-link fci".to_string())),
+        (o, _) => return Err(CliError::usage(format!("--robot-link: '{o}' (expected fci)"))),
+    };
+    if args.fci_trials == 0 || args.fci_trials > 100 {
+        return Err(CliError::usage("--fci-trials: between 1 and 100"));
+    }
+    let mut results = run_suite(&model, args.trials, exe.as_deref());
+    if let Some(c) = fci {
+        // A robot that cannot be reached or moved ends the section with its
+        // message (the trials stop at the first such failure).
+        let be = crate::certify::Backend::Fci(Box::new(c));
+        // The message is printed once, below, not as a panic with its backtrace.
+        let hook = std::panic::take_hook();
+        std::panic::set_hook(Box::new(|_| {}));
+        let section = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            crate::certify::run_suite_on(&model, args.fci_trials, None, &be)
+        }))
+        .map_err(|p| {
+            let msg = p
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "certify over FCI: a trial failed".into());
+            CliError::runtime(format!("the FCI section stopped: {msg}"))
+        });
+        std::panic::set_hook(hook);
+        let section = section?;
+        for mut r in section {
+            if !r.stimulus.starts_with("FCI: ") {
+                r.stimulus = format!("FCI: {}", r.stimulus);
+            }
+            results.push(r);
+        }
+    }
     std::fs::create_dir_all(&args.out).map_err(|e| CliError::runtime(format!("{}: {e}", args.out.display())))?;
     let md = markdown(&results);
     let json = serde_json::json!({"requirements": results, "all_pass": results.iter().all(|r| r.pass)});
