@@ -8,7 +8,8 @@
 #
 # Environment: FCI_VENV (default <repo>/.venv-fci), FCI_RUN_DIR (pid + log,
 # default /tmp/franka-sim), FR3_MJCF (default hil-tests/assets/fr3/fr3.xml),
-# FCI_SIM_PORT (default 1337), FCI_START_TIMEOUT_S (default 60). Extra ARGS go
+# FCI_SIM_PORT (default 1337), FCI_START_TIMEOUT_S (default 60), FCI_SIM_FIFO
+# (the simulator's SCHED_FIFO priority, default 40; 0: none). Extra ARGS go
 # to franka_sim.run_server (e.g. --no-gripper).
 #
 # The server runs with --enforce-motion-limits --enforce-comm-constraints and no
@@ -76,8 +77,25 @@ start() {
   fi
   [[ -f "$FR3_MJCF" ]] || { log "FR3_MJCF=$FR3_MJCF missing (scripts/fci/gen_fr3_mjcf.py writes it)"; return 1; }
   mkdir -p "$RUN_DIR"
+  # The robot's controller runs on its own computer; here the simulator
+  # shares the controller's cores, and starved of CPU its physics steps
+  # bunch up between states: the measured joint velocity then chatters
+  # (joint 3 measured -0.02 to -2.2 rad/s from one state to the next while
+  # commanded a steady -1.04 rad/s, scenario C, --horizon 8) and raises
+  # joint_velocity_violation. So it runs SCHED_FIFO (FCI_SIM_FIFO, default
+  # 40: below the control thread's 80) where the system allows it; 0 turns
+  # that off. Measured (`teleop demo --robot-link fci --scenario all
+  # --horizon 8`): without it scenario C raised that reflex in each of 2
+  # runs and command_success_rate_min was 0.88-0.94; with it, 2 runs, no
+  # reflex, 0.99-1.0.
+  local prio="${FCI_SIM_FIFO:-40}" rt=()
+  if [[ "$prio" != 0 ]] && command -v chrt >/dev/null && chrt -f "$prio" true 2>/dev/null; then
+    rt=(chrt -f "$prio")
+  elif [[ "$prio" != 0 ]]; then
+    log "SCHED_FIFO $prio refused: the simulator runs at normal priority"
+  fi
   # setsid: own process group, so `stop` can signal exactly this server.
-  PYTHONUNBUFFERED=1 setsid "$VENV/bin/python" -c '
+  PYTHONUNBUFFERED=1 setsid "${rt[@]}" "$VENV/bin/python" -c '
 import sys
 from franka_sim.franka_sim_server import FrankaSimServer
 d = list(FrankaSimServer.__init__.__defaults__); d[0] = "127.0.0.1"

@@ -60,6 +60,20 @@
       </body>
     </body>
   </worldbody>
+  <!-- Links two apart never touch within the FR3's joint ranges, but these
+       coarse capsules do (link1/link3 at joint 2 = 1.32 rad, which stopped
+       the arm 0.46 rad short of that joint's limit): their contacts are
+       excluded. franka-sim's self-collision reflex measures distances of
+       links three or more apart and is unaffected. MuJoCo already excludes
+       parent/child contacts. -->
+  <contact>
+    <exclude body1="fr3_link0" body2="fr3_link2"/>
+    <exclude body1="fr3_link1" body2="fr3_link3"/>
+    <exclude body1="fr3_link2" body2="fr3_link4"/>
+    <exclude body1="fr3_link3" body2="fr3_link5"/>
+    <exclude body1="fr3_link4" body2="fr3_link6"/>
+    <exclude body1="fr3_link5" body2="fr3_link7"/>
+  </contact>
   <actuator>
     <position name="fr3_actuator1" joint="fr3_joint1" kp="4500" kv="450" ctrlrange="-2.7501 2.7501" forcerange="-87 87"/>
     <position name="fr3_actuator2" joint="fr3_joint2" kp="4500" kv="450" ctrlrange="-1.7918 1.7918" forcerange="-87 87"/>

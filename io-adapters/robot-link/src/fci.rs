@@ -313,10 +313,12 @@ impl FciRecovery {
 /// 0.1 rad/s over the limit), and under joint impedance the measured
 /// velocity strays from the command. Measured against franka-sim on this
 /// VM: spikes of 0.11-0.16 rad/s over the command (joint 1 commanded at
-/// 0.98 x 2.62 rad/s was measured at 2.7285 rad/s: a reflex); 0.9 leaves
-/// 0.36 rad/s. The shaper keeps [`rt_core::shaping::ENVELOPE_MARGIN_RAD_S`]
+/// 0.98 x 2.62 rad/s was measured at 2.7285 rad/s: a reflex). In horizon
+/// mode, which tracks harder, 0.9 (2.357 rad/s) was not enough: joint 3
+/// was measured at -2.732 rad/s (scenario A, `--horizon 8`), 0.375 over its
+/// command; 0.8 (2.096 rad/s) leaves 0.52 rad/s to the reflex. The shaper keeps [`rt_core::shaping::ENVELOPE_MARGIN_RAD_S`]
 /// inside the position-based limits for the same reason.
-pub const FCI_MAX_HARD_FRACTION: f64 = 0.9;
+pub const FCI_MAX_HARD_FRACTION: f64 = 0.8;
 
 /// The shaping `hard_fraction` of [`move_to`] (1.57 rad/s on joints 1-4):
 /// a point-to-point move accelerates at the limit from rest, and against
@@ -333,7 +335,24 @@ pub const MOVE_TO_HARD_FRACTION: f64 = 0.6;
 /// as near it as the limits allow (30 s at most). Errors name the robot and what failed. Not real-time (a
 /// set-up step; its loop allocates nothing).
 pub fn move_to(cfg: &FciConfig, model: &RobotModel, q_target: &JointVector) -> Result<(), String> {
+    move_to_at(cfg, model, q_target, MOVE_TO_HARD_FRACTION)
+}
+
+/// [`move_to`] with the shaper's `hard_fraction` given, in (0,
+/// [`FCI_MAX_HARD_FRACTION`]] (outside it: an error naming it): the
+/// fastest the link commands is `FCI_MAX_HARD_FRACTION`, and a joint
+/// driven at it into a limit (a target beyond it) shows that the shaper
+/// brakes inside the robot's position-based velocity limits. Not real-time.
+pub fn move_to_at(
+    cfg: &FciConfig,
+    model: &RobotModel,
+    q_target: &JointVector,
+    hard_fraction: f64,
+) -> Result<(), String> {
     use rt_core::shaping::{CommandShaper, ShapeMode, ShapingConfig};
+    if !(hard_fraction > 0.0 && hard_fraction <= FCI_MAX_HARD_FRACTION) {
+        return Err(format!("move_to: hard_fraction {hard_fraction} is outside (0, {FCI_MAX_HARD_FRACTION}]"));
+    }
     let host = cfg.host.clone();
     let model = model.clone();
     let q_target = *q_target;
@@ -358,7 +377,7 @@ pub fn move_to(cfg: &FciConfig, model: &RobotModel, q_target: &JointVector) -> R
             if (0..7).all(|j| (q0[j] - q_target[j]).abs() < 1e-3) {
                 return Ok(());
             }
-            let shaping = ShapingConfig { hard_fraction: MOVE_TO_HARD_FRACTION, ..ShapingConfig::default() };
+            let shaping = ShapingConfig { hard_fraction, ..ShapingConfig::default() };
             let mut shaper = CommandShaper::new(&model, shaping)
                 .ok_or_else(|| "the model has no acceleration and jerk limits".to_string())?;
             shaper.reset(&q0);
