@@ -11,11 +11,43 @@
 //! (the test hook `TELEOP_TEST_FCI_STEP`): the simulator's reflex, reported
 //! as Fault by its name; the explicit recovery; the simulator killed
 //! mid-run: Fault, a stop, a clear message and exit code 6. Between the
-//! last two, `teleop certify --robot-link fci` (its FCI section).
+//! last two, the link's per-cycle path under a counting allocator (no
+//! allocation in 2000 cycles) and `teleop certify --robot-link fci` (its
+//! FCI section).
 
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
+use teleop_runtime::RobotInterface;
+
+// Counts allocations (and frees) made on a thread that switched counting on:
+// the FCI link's per-cycle path, read -> write, below.
+struct Counting;
+thread_local! {
+    static COUNT_HERE: Cell<bool> = const { Cell::new(false) };
+}
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNT_HERE.with(Cell::get) {
+            ALLOCS.fetch_add(1, Ordering::SeqCst);
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        if COUNT_HERE.with(Cell::get) {
+            ALLOCS.fetch_add(1, Ordering::SeqCst);
+        }
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
@@ -213,6 +245,44 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
     let s = last_json(&teleop(&["fci", "state", "--fci-host", "127.0.0.1"], &[]));
     assert_eq!(s["robot_mode"], "Idle", "{s}");
     assert_eq!(s["current_errors"], serde_json::json!([]), "{s}");
+
+    // 3b. The link's per-cycle path allocates nothing: 2000 cycles of
+    // read (the robot's state) -> write (the command, holding still)
+    // against franka-sim, counted by the allocator above, after 100 cycles
+    // of warm-up (the motion's start and the first packets may allocate).
+    {
+        let fci =
+            teleop_robot_link::fci::FciConfig { gripper: false, ..teleop_robot_link::fci::FciConfig::new("127.0.0.1") };
+        let mut r = teleop_robot_link::fci::FciRobot::connect(&fci, &model).expect("connect");
+        let q0 = r.initial_q();
+        r.prepare();
+        let mut seq = 0u64;
+        for _ in 0..100 {
+            assert!(r.read(0).is_some_and(|st| st.fault_code == 0), "{:?}", r.failure());
+            seq += 1;
+            r.write(0, seq, &q0, false);
+        }
+        // The counter counts (an allocation and its free).
+        let probe = ALLOCS.load(Ordering::SeqCst);
+        COUNT_HERE.with(|c| c.set(true));
+        drop(std::hint::black_box(vec![1u8; 16]));
+        COUNT_HERE.with(|c| c.set(false));
+        assert_eq!(ALLOCS.load(Ordering::SeqCst) - probe, 2);
+        let before = ALLOCS.load(Ordering::SeqCst);
+        let mut faulted = false;
+        COUNT_HERE.with(|c| c.set(true));
+        for _ in 0..2000 {
+            let st = r.read(0);
+            faulted |= st.is_none_or(|st| st.fault_code != 0);
+            seq += 1;
+            r.write(0, seq, &q0, false);
+        }
+        COUNT_HERE.with(|c| c.set(false));
+        let allocs = ALLOCS.load(Ordering::SeqCst) - before;
+        assert!(!faulted, "the robot faulted: {:?}", r.failure());
+        r.finish();
+        assert_eq!(allocs, 0, "the FCI link allocated {allocs} times in 2000 cycles");
+    }
 
     // 4. The certification suite's FCI section (SUP-01..SUP-09 through the
     // link, the robot's own reflexes raised for real), one trial each.
