@@ -540,8 +540,8 @@ pub fn run_suite_on(
 
     // The operator link's side of SUP-02 and SUP-07: a sender's clock or
     // numbers cannot move the target by a jump, nor lock the operator out.
-    let (walked, locked) = if ideal { link_trials(trials) } else { (0.0, 0.0) };
     if ideal {
+        let (walked, locked) = link_trials(trials);
         push(
             "SUP-07",
             "operator link: a sender walking its stamps 0.9 s per message, 0.05-0.5 m steps 11 ms apart",
@@ -596,8 +596,11 @@ pub fn run_suite_on(
     // (SUP-09, automatic error recovery) between trials.
     if let Backend::Fci(f) = be {
         let host = f.host.clone();
-        let reflex_name = |s: &Sim| {
-            s.robot.map(|st| st.fault_code).and_then(teleop_robot_link::fci::describe_fault_code).unwrap_or_default()
+        // A Fault by the robot's own report (SUP-06), naming `error`.
+        let robot_fault_named = |s: &Sim, o: &CycleOutput, error: &str| {
+            let name = s.robot.map(|st| st.fault_code).and_then(teleop_robot_link::fci::describe_fault_code);
+            o.decision.transition.map(|t| t.reason) == Some(Reason::RobotFault)
+                && name.is_some_and(|n| n.contains(error))
         };
         // A deliberate 0.02 rad step in the command while tracking (the link's test hook).
         let mut worst = 0.0f64;
@@ -615,9 +618,8 @@ pub fn run_suite_on(
                 if o.decision.state == S::Fault {
                     // Cycles from the stepped command (sent from state `at`) to Fault.
                     let since = (s.cycle + 1).saturating_sub(at) as f64;
-                    let named = reflex_name(&s).contains("joint_motion_generator_velocity_discontinuity");
-                    let by_robot = o.decision.transition.map(|t| t.reason) == Some(Reason::RobotFault);
-                    n = if named && by_robot { since } else { f64::INFINITY };
+                    let ok = robot_fault_named(&s, &o, "joint_motion_generator_velocity_discontinuity");
+                    n = if ok { since } else { f64::INFINITY };
                     break;
                 }
             }
@@ -645,9 +647,8 @@ pub fn run_suite_on(
                 s.perceive();
                 let o = s.step();
                 if o.decision.state == S::Fault {
-                    let named = reflex_name(&s).contains("communication_constraints_violation");
-                    let by_robot = o.decision.transition.map(|t| t.reason) == Some(Reason::RobotFault);
-                    n = if named && by_robot { c as f64 } else { f64::INFINITY };
+                    let ok = robot_fault_named(&s, &o, "communication_constraints_violation");
+                    n = if ok { c as f64 } else { f64::INFINITY };
                     break;
                 }
                 if o.decision.state == S::Tracking && c > 0 {
