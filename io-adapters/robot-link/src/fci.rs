@@ -422,6 +422,25 @@ pub fn read_state(host: &str) -> Result<String, String> {
     ))
 }
 
+/// Whether a session may drive a robot found in `mode` with error flags
+/// `errors` at start-up: never one in Reflex or with any flag set (the
+/// link does not recover it: SUP-09's explicit reset does), nor one that is
+/// not Idle or Move (guiding, user-stopped, recovering). Errors name the
+/// mode, the flags and what to do. Not real-time.
+fn check_startable(host: &str, mode: RobotMode, errors: u64) -> Result<(), String> {
+    if mode == RobotMode::Reflex || errors != 0 {
+        return Err(format!(
+            "FCI {host}: the robot is in {mode:?} with errors [{}]: clear them (`teleop fci recover --fci-host {host}`, \
+             or in Desk) before driving it",
+            error_names(errors).join(", ")
+        ));
+    }
+    if !matches!(mode, RobotMode::Idle | RobotMode::Move) {
+        return Err(format!("FCI {host}: the robot is in {mode:?}, not Idle: it cannot be driven now"));
+    }
+    Ok(())
+}
+
 /// The real robot as the runtime's [`RobotInterface`]; see the module docs.
 pub struct FciRobot {
     /// The running motion (dropped before the robot: field order).
@@ -498,18 +517,7 @@ impl FciRobot {
                 .map_err(|e| format!("FCI {host}: set_load: {e}"))?;
         }
         let s = robot.read_once().map_err(|e| format!("FCI {host}: cannot read the robot's state: {e}"))?;
-        let errors = mask_of(&s.current_errors) | mask_of(&s.last_motion_errors);
-        if s.robot_mode == RobotMode::Reflex || errors != 0 {
-            return Err(format!(
-                "FCI {host}: the robot is in {:?} with errors [{}]: clear them (`teleop fci recover --fci-host {host}`, \
-                 or in Desk) before driving it",
-                s.robot_mode,
-                error_names(errors).join(", ")
-            ));
-        }
-        if !matches!(s.robot_mode, RobotMode::Idle | RobotMode::Move) {
-            return Err(format!("FCI {host}: the robot is in {:?}, not Idle: it cannot be driven now", s.robot_mode));
-        }
+        check_startable(host, s.robot_mode, mask_of(&s.current_errors) | mask_of(&s.last_motion_errors))?;
         let mut q_start = [0.0; MAX_JOINTS];
         q_start[..7].copy_from_slice(&s.q);
         let gripper = if cfg.gripper { Some(spawn_gripper(host)?) } else { None };
@@ -895,6 +903,29 @@ impl Drop for FciRobot {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_robot_in_reflex_or_with_an_error_flag_is_never_started() {
+        // franka-sim starts each connection with a fresh robot, so this
+        // start-up refusal cannot be reached through it.
+        let disc =
+            1u64 << ERROR_NAMES.iter().position(|n| *n == "joint_motion_generator_velocity_discontinuity").unwrap();
+        // The reflex with its flag, the flag alone (in Idle), Reflex with no flag named.
+        for (mode, errors) in [(RobotMode::Reflex, disc), (RobotMode::Idle, disc), (RobotMode::Reflex, 0)] {
+            let e = check_startable("h", mode, errors).unwrap_err();
+            assert!(e.contains("teleop fci recover --fci-host h"), "{e}");
+            assert!(e.contains(&format!("{mode:?}")), "{e}");
+            if errors != 0 {
+                assert!(e.contains("joint_motion_generator_velocity_discontinuity"), "{e}");
+            }
+        }
+        for mode in [RobotMode::Guiding, RobotMode::UserStopped, RobotMode::AutomaticErrorRecovery, RobotMode::Other] {
+            assert!(check_startable("h", mode, 0).unwrap_err().contains("not Idle"));
+        }
+        for mode in [RobotMode::Idle, RobotMode::Move] {
+            assert_eq!(check_startable("h", mode, 0), Ok(()));
+        }
+    }
+
     use super::*;
     use rt_core::model::JointLimits;
 
