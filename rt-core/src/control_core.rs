@@ -83,12 +83,48 @@ pub struct RobotState {
     /// Fault at once (SUP-06): the controller never drives a robot that has
     /// stopped itself.
     pub fault_code: u32,
+    /// The reference the robot applied, given only when it is not the
+    /// core's newest command: the robot missed cycles and extrapolated them
+    /// (FCI: "keep acceleration constant and integrate", reported in `q_d`,
+    /// `dq_d`, `ddq_d`). The next command must continue from it, not from the
+    /// core's last sample (a step back by the whole gap, which the robot
+    /// refuses as a discontinuity). `None`: the robot applied the newest
+    /// command, or the link cannot tell.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub reference: Option<CommandReference>,
 }
+
+/// A robot's applied joint reference and its backward-difference
+/// derivatives ([`RobotState::reference`]).
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CommandReference {
+    /// The applied waypoint (rad).
+    pub q_rad: JointVector,
+    /// Its velocity (rad/s).
+    pub qd_rad_s: JointVector,
+    /// Its acceleration (rad/s^2).
+    pub qdd_rad_s2: JointVector,
+}
+
+/// The most cycles a robot extrapolates before it stops the motion (FCI:
+/// 20 consecutive lost cycles): a [`RobotState::reference`] farther than
+/// this many cycles at the velocity limit from the core's last command is
+/// not an extrapolation of it, and the state is inconsistent (SUP-06).
+pub const REFERENCE_GAP_MAX_CYCLES: f64 = 20.0;
 
 impl RobotState {
     /// A state at rest at `q`, answering no command yet, without a fault.
     pub const fn at_rest(stamp_ns: u64, q: JointVector) -> Self {
-        Self { stamp_ns, q, qd: [0.0; MAX_JOINTS], gripper_width_m: 0.0, command_seq: 0, fault_code: 0 }
+        Self {
+            stamp_ns,
+            q,
+            qd: [0.0; MAX_JOINTS],
+            gripper_width_m: 0.0,
+            command_seq: 0,
+            fault_code: 0,
+            reference: None,
+        }
     }
 
     /// The same state, answering the command numbered `command_seq`.
@@ -251,10 +287,28 @@ pub struct ControlCore {
     sent: [JointVector; COMMAND_HISTORY],
     start_q: JointVector,
     safe_path: SafePath,
+    /// States whose [`RobotState::reference`] the command continued from.
+    references_followed: u64,
 }
 
 fn within_limits(model: &RobotModel, q: &JointVector) -> bool {
     model.joints().iter().enumerate().all(|(i, j)| q[i].is_finite() && q[i] >= j.limits.q_min && q[i] <= j.limits.q_max)
+}
+
+/// A robot's extrapolated reference is believable: finite, inside the
+/// position, velocity and acceleration limits, and within
+/// [`REFERENCE_GAP_MAX_CYCLES`] at the velocity limit of `last_cmd`.
+fn reference_plausible(model: &RobotModel, r: &CommandReference, last_cmd: &JointVector, dt_s: f64) -> bool {
+    within_limits(model, &r.q_rad)
+        && model.joints().iter().enumerate().all(|(i, j)| {
+            let l = &j.limits;
+            let (v, a) = (r.qd_rad_s[i], r.qdd_rad_s2[i]);
+            v.is_finite()
+                && a.is_finite()
+                && v.abs() <= l.qd_max
+                && a.abs() <= l.qdd_max
+                && (r.q_rad[i] - last_cmd[i]).abs() <= l.qd_max * dt_s * REFERENCE_GAP_MAX_CYCLES
+        })
 }
 
 impl ControlCore {
@@ -293,9 +347,16 @@ impl ControlCore {
             reseed,
             command_seq: 0,
             sent: [*q_measured; COMMAND_HISTORY],
+            references_followed: 0,
             start_q: *q_measured,
             safe_path: SafePath::new(cfg.safe_path),
         })
+    }
+
+    /// How many states carried a robot reference ([`RobotState::reference`])
+    /// that the command continued from. Wait-free, O(1).
+    pub fn references_followed(&self) -> u64 {
+        self.references_followed
     }
 
     /// The model.
@@ -391,11 +452,24 @@ impl ControlCore {
             Some(s) => {
                 // SUP-06: judged against the command this state answers.
                 let tol = self.cfg.supervisor.state_tolerance_rad;
-                let consistent = within_limits(&self.model, &s.q)
+                let mut consistent = within_limits(&self.model, &s.q)
                     && s.qd.iter().all(|v| v.is_finite())
                     && self
                         .answered_command(s.command_seq)
                         .is_some_and(|c| (0..self.model.dof()).all(|i| (s.q[i] - c[i]).abs() <= tol));
+                // The robot extrapolated missed cycles: the command continues
+                // from its reference (its derivatives included). One that is
+                // not an extrapolation of the last command is inconsistent.
+                if let Some(r) = &s.reference {
+                    if reference_plausible(&self.model, r, &self.last_cmd, self.cfg.shaping.dt_s)
+                        && self.controller.rebase_shaper(&r.q_rad, &r.qd_rad_s, &r.qdd_rad_s2)
+                    {
+                        self.last_cmd = r.q_rad;
+                        self.references_followed += 1;
+                    } else {
+                        consistent = false;
+                    }
+                }
                 (Some(consistent), s.stamp_ns, s.fault_code != 0)
             }
         };
@@ -635,6 +709,76 @@ mod tests {
             t += MS;
         }
         (cmds, t)
+    }
+
+    #[test]
+    fn after_the_robot_extrapolates_missed_cycles_the_command_continues_from_its_reference() {
+        let mut c = core();
+        let (_, mut t) = moving(&mut c);
+        let dt = c.config().shaping.dt_s;
+        let sh = c.controller_mut().shaper();
+        let (q, v, a) = (*sh.position(), *sh.velocity(), *sh.acceleration());
+        assert!(v.iter().any(|x| x.abs() > 0.05), "moving: {v:?}");
+        // The robot missed 3 cycles: v += a dt, q += v dt, acceleration frozen.
+        let mut r = CommandReference { q_rad: q, qd_rad_s: v, qdd_rad_s2: a };
+        for _ in 0..3 {
+            for i in 0..7 {
+                r.qd_rad_s[i] += a[i] * dt;
+                r.q_rad[i] += r.qd_rad_s[i] * dt;
+            }
+        }
+        let op0 = at_arm(&c, 1000, t, true);
+        let mut st = RobotState::at_rest(t, r.q_rad);
+        st.command_seq = COMMAND_SEQ_UNKNOWN;
+        st.reference = Some(r);
+        let out = cycle_with(&mut c, t, &op0, &st);
+        assert_eq!(out.decision.state, SupervisorState::Tracking);
+        assert_eq!(c.references_followed(), 1);
+        // From the robot's reference on, every command is inside the limits
+        // as the robot differences them.
+        let m = fr3();
+        let (mut qp, mut vp, mut ap) = (r.q_rad, r.qd_rad_s, r.qdd_rad_s2);
+        let mut q_cmd = out.q_cmd;
+        for k in 0..300u64 {
+            for i in 0..7 {
+                let l = m.joints()[i].limits;
+                let v = (q_cmd[i] - qp[i]) / dt;
+                let a = (v - vp[i]) / dt;
+                let j = (a - ap[i]) / dt;
+                assert!(
+                    v.abs() < l.qd_max && a.abs() < l.qdd_max && j.abs() < l.jerk_max,
+                    "cycle {k} joint {i}: {v} {a} {j}"
+                );
+                (qp[i], vp[i], ap[i]) = (q_cmd[i], v, a);
+            }
+            t += MS;
+            q_cmd = run(&mut c, t, &OperatorSample { seq: 1001 + k, stamp_ns: t, ..op0 }).q_cmd;
+        }
+        // A reference the robot cannot have extrapolated from the last
+        // command (0.5 rad away; a non-finite one) is inconsistent: Fault.
+        for bad in [0.5, f64::NAN] {
+            let mut c2 = core();
+            let (_, t2) = moving(&mut c2);
+            let mut r2 = CommandReference {
+                q_rad: *c2.last_command(),
+                qd_rad_s: [0.0; MAX_JOINTS],
+                qdd_rad_s2: [0.0; MAX_JOINTS],
+            };
+            r2.q_rad[1] += if bad.is_nan() { 0.0 } else { bad };
+            r2.qd_rad_s[1] = if bad.is_nan() { bad } else { 0.0 };
+            let st = RobotState {
+                reference: Some(r2),
+                ..RobotState::at_rest(t2, *c2.last_command()).answering(c2.command_seq())
+            };
+            let op2 = at_arm(&c2, 2000, t2, true);
+            let out = cycle_with(&mut c2, t2, &op2, &st);
+            assert_eq!(
+                out.decision.transition.map(|t| t.reason),
+                Some(crate::supervisor::Reason::StateInconsistent),
+                "reference off by {bad}"
+            );
+            assert_eq!(c2.references_followed(), 0);
+        }
     }
 
     #[test]

@@ -159,6 +159,13 @@ impl Controller {
         self.horizon.set_manipulability_weight(w);
     }
 
+    /// Continue the command from the robot's applied reference (see
+    /// [`CommandShaper::rebase`]); false (nothing changed) for a non-finite
+    /// one. Wait-free, O(dof).
+    pub fn rebase_shaper(&mut self, q: &JointVector, v: &JointVector, a: &JointVector) -> bool {
+        self.shaper.rebase(q, v, a)
+    }
+
     /// The shaper.
     pub fn shaper(&self) -> &CommandShaper {
         &self.shaper

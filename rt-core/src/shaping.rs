@@ -222,6 +222,28 @@ impl CommandShaper {
         self.initialised = false;
     }
 
+    /// Continue from the command history the robot reports it applied
+    /// (libfranka's `q_d`, `dq_d`, `ddq_d`: the last applied waypoint and its
+    /// backward-difference velocity and acceleration). After a cycle the
+    /// robot extrapolated ("keep acceleration constant and integrate") its
+    /// reference is ahead of the last sample emitted here; the next sample
+    /// must be one cycle from the robot's reference, not from this shaper's,
+    /// or the robot differences a step backwards the size of the gap (a
+    /// `joint_motion_generator_velocity_discontinuity`). Joints past the
+    /// model's are ignored. Refused (false, nothing changed) when an entry
+    /// is not finite. Wait-free, O(dof), no allocation.
+    pub fn rebase(&mut self, q: &JointVector, v: &JointVector, a: &JointVector) -> bool {
+        let n = self.dof;
+        if !(q[..n].iter().chain(&v[..n]).chain(&a[..n]).all(|x| x.is_finite())) {
+            return false;
+        }
+        self.q[..n].copy_from_slice(&q[..n]);
+        self.v[..n].copy_from_slice(&v[..n]);
+        self.a[..n].copy_from_slice(&a[..n]);
+        self.initialised = true;
+        true
+    }
+
     /// The last emitted sample.
     pub fn position(&self) -> &JointVector {
         &self.q
@@ -389,6 +411,62 @@ mod tests {
             assert!((q_prev[i] - q_des[i]).abs() < 1e-6, "joint {i}: {} vs {}", q_prev[i], q_des[i]);
         }
         assert!(sh.at_rest(1e-6));
+    }
+
+    #[test]
+    fn after_a_rebase_on_an_extrapolated_reference_the_next_sample_is_one_cycle_from_it() {
+        let m = fr3();
+        let cfg = ShapingConfig::default();
+        let dt = cfg.dt_s;
+        let mut sh = CommandShaper::new(&m, cfg).unwrap();
+        let q0 = ready();
+        sh.reset(&q0);
+        let mut q_des = q0;
+        q_des[0] += 1.0;
+        for _ in 0..200 {
+            sh.step(&q_des, &[0.0; MAX_JOINTS], ShapeMode::Track);
+        }
+        let (q, v, a) = (*sh.position(), *sh.velocity(), *sh.acceleration());
+        assert!(v[0] > 0.3 && a[0].abs() > 1.0, "moving and accelerating: v {} a {}", v[0], a[0]);
+        // The robot missed three cycles and extrapolated them at constant
+        // acceleration (v += a dt, then q += v dt).
+        let (mut qr, mut vr) = (q, v);
+        for _ in 0..3 {
+            for i in 0..7 {
+                vr[i] += a[i] * dt;
+                qr[i] += vr[i] * dt;
+            }
+        }
+        assert!(!sh.rebase(&qr, &vr, &[f64::NAN; MAX_JOINTS]), "a non-finite history is refused");
+        assert_eq!(*sh.position(), q, "and changes nothing");
+        assert!(sh.rebase(&qr, &vr, &a));
+        let lim = *sh.limits();
+        let (mut q_prev, mut v_prev, mut a_prev) = (qr, vr, a);
+        for k in 0..3000 {
+            let qn = sh.step(&q_des, &[0.0; MAX_JOINTS], ShapeMode::Track);
+            for i in 0..7 {
+                // The robot's differences, from its own (extrapolated) reference.
+                let v = (qn[i] - q_prev[i]) / dt;
+                let a = (v - v_prev[i]) / dt;
+                let j = (a - a_prev[i]) / dt;
+                assert!(v.abs() <= lim.v_max[i] * (1.0 + 1e-9), "sample {k} joint {i}: v {v}");
+                assert!(a.abs() <= lim.a_max[i] * (1.0 + 1e-6), "sample {k} joint {i}: a {a}");
+                assert!(j.abs() <= lim.j_max[i] * (1.0 + 1e-6), "sample {k} joint {i}: jerk {j}");
+                (v_prev[i], a_prev[i]) = (v, a);
+            }
+            q_prev = qn;
+        }
+        assert!((q_prev[0] - q_des[0]).abs() < 1e-6 && sh.at_rest(1e-6));
+        // Without the rebase the next sample, differenced against the
+        // robot's reference, steps backwards: far past the acceleration limit.
+        let mut sh2 = CommandShaper::new(&m, cfg).unwrap();
+        sh2.reset(&q0);
+        for _ in 0..200 {
+            sh2.step(&q_des, &[0.0; MAX_JOINTS], ShapeMode::Track);
+        }
+        let qn = sh2.step(&q_des, &[0.0; MAX_JOINTS], ShapeMode::Track);
+        let acc = ((qn[0] - qr[0]) / dt - vr[0]) / dt;
+        assert!(acc.abs() > 10.0 * lim.a_max[0], "{acc}");
     }
 
     #[test]

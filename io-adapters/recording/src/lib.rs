@@ -368,12 +368,18 @@ fn jv(v: &Value) -> Option<JointVector> {
 
 /// Robot state as JSON.
 pub fn state_json(s: &RobotState) -> Value {
-    json!({"stamp_ns": s.stamp_ns, "q_rad": s.q, "qd_rad_s": s.qd, "gripper_width_m": s.gripper_width_m,
-        "command_seq": s.command_seq, "fault_code": s.fault_code})
+    let mut v = json!({"stamp_ns": s.stamp_ns, "q_rad": s.q, "qd_rad_s": s.qd, "gripper_width_m": s.gripper_width_m,
+        "command_seq": s.command_seq, "fault_code": s.fault_code});
+    if let Some(r) = &s.reference {
+        v["reference"] = json!({"q_rad": r.q_rad, "qd_rad_s": r.qd_rad_s, "qdd_rad_s2": r.qdd_rad_s2});
+    }
+    v
 }
 
 /// Format 3 added `command_seq` and `fault_code`; older recordings have
 /// neither (their states answered the newest command and carried no fault).
+/// Format 5 added `reference` (present only on a state after which the
+/// robot had extrapolated: [`RobotState::reference`]).
 fn state_from(v: &Value) -> Option<RobotState> {
     Some(RobotState {
         stamp_ns: v.get("stamp_ns")?.as_u64()?,
@@ -387,6 +393,14 @@ fn state_from(v: &Value) -> Option<RobotState> {
         fault_code: match v.get("fault_code") {
             None => 0,
             Some(x) => u32::try_from(x.as_u64()?).ok()?,
+        },
+        reference: match v.get("reference") {
+            None => None,
+            Some(r) => Some(rt_core::control_core::CommandReference {
+                q_rad: jv(r.get("q_rad")?)?,
+                qd_rad_s: jv(r.get("qd_rad_s")?)?,
+                qdd_rad_s2: jv(r.get("qdd_rad_s2")?)?,
+            }),
         },
     })
 }
@@ -910,8 +924,11 @@ pub struct ReplayInputs {
 /// `recording_failed` flag it saw (SUP-10). 4: a recording may be split into
 /// parts (`part_path`), each a complete MCAP file whose `/meta` adds `part`
 /// (0, 1, ...), `session_id` (the same in every part of a session) and
-/// `started_unix_ns`; chunks may be compressed (zstd by default, lz4).
-pub const RECORDING_FORMAT: u32 = 4;
+/// `started_unix_ns`; chunks may be compressed (zstd by default, lz4). 5: a
+/// robot state may carry `reference` (`q_rad`, `qd_rad_s`, `qdd_rad_s2`: the
+/// reference the robot extrapolated missed cycles to, which the command
+/// continued from).
+pub const RECORDING_FORMAT: u32 = 5;
 
 /// The key of a box's exact rotation in `/obstacles/raw` (format 2).
 const ROT_KEY: &str = "rot_row_major";

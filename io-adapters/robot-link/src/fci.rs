@@ -86,27 +86,48 @@ pub struct Load {
 
 /// What a test may inject (test-only: `TELEOP_TEST_FCI_STEP=CYCLE:RAD`
 /// adds `RAD` to joint 1's command at cycle `CYCLE`, a deliberate
-/// discontinuity that the robot must answer with its reflex).
+/// discontinuity that the robot must answer with its reflex;
+/// `TELEOP_TEST_FCI_STALL=CYCLE:MS` stalls the loop `MS` after it answers
+/// cycle `CYCLE`, so the robot misses and extrapolates cycles).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct TestHooks {
     /// `(cycle, rad)`.
     pub step_at_cycle: Option<(u64, f64)>,
+    /// `(cycle, ms)`: the link sleeps `ms` after answering its state
+    /// number `cycle`.
+    pub stall_after_cycle: Option<(u64, u64)>,
+    /// `(cycle, ms)`: [`move_to`] sleeps `ms` after answering its state
+    /// number `cycle`, so the robot misses and extrapolates cycles while the
+    /// arm moves (set by tests, not from the environment).
+    pub move_stall_after_cycle: Option<(u32, u64)>,
 }
 
 impl TestHooks {
-    /// Read `TELEOP_TEST_FCI_STEP` (unset: none). Errors name the variable.
+    /// Read `TELEOP_TEST_FCI_STEP` and `TELEOP_TEST_FCI_STALL` (unset:
+    /// none). Errors name the variable.
     pub fn from_env() -> Result<Self, String> {
-        let Ok(v) = std::env::var("TELEOP_TEST_FCI_STEP") else {
-            return Ok(Self::default());
-        };
-        let bad = || format!("TELEOP_TEST_FCI_STEP='{v}': expected CYCLE:RAD (a cycle number and a step in rad)");
-        let (c, r) = v.split_once(':').ok_or_else(bad)?;
-        let c: u64 = c.trim().parse().map_err(|_| bad())?;
-        let r: f64 = r.trim().parse().map_err(|_| bad())?;
-        if !r.is_finite() || r.abs() > 0.5 {
-            return Err(bad());
+        let mut h = Self::default();
+        if let Ok(v) = std::env::var("TELEOP_TEST_FCI_STEP") {
+            let bad = || format!("TELEOP_TEST_FCI_STEP='{v}': expected CYCLE:RAD (a cycle number and a step in rad)");
+            let (c, r) = v.split_once(':').ok_or_else(bad)?;
+            let c: u64 = c.trim().parse().map_err(|_| bad())?;
+            let r: f64 = r.trim().parse().map_err(|_| bad())?;
+            if !r.is_finite() || r.abs() > 0.5 {
+                return Err(bad());
+            }
+            h.step_at_cycle = Some((c, r));
         }
-        Ok(Self { step_at_cycle: Some((c, r)) })
+        if let Ok(v) = std::env::var("TELEOP_TEST_FCI_STALL") {
+            let bad = || format!("TELEOP_TEST_FCI_STALL='{v}': expected CYCLE:MS (a cycle number and 1-100 ms)");
+            let (c, m) = v.split_once(':').ok_or_else(bad)?;
+            let c: u64 = c.trim().parse().map_err(|_| bad())?;
+            let m: u64 = m.trim().parse().map_err(|_| bad())?;
+            if !(1..=100).contains(&m) {
+                return Err(bad());
+            }
+            h.stall_after_cycle = Some((c, m));
+        }
+        Ok(h)
     }
 }
 
@@ -327,14 +348,39 @@ pub const FCI_MAX_HARD_FRACTION: f64 = 0.8;
 /// `joint_velocity_violation`); at 0.6 it does not.
 pub const MOVE_TO_HARD_FRACTION: f64 = 0.6;
 
+/// What [`move_to`] did: the states it answered, the cycles the robot's
+/// clock advanced beyond them (missed and extrapolated by the robot, or
+/// states it did not send), and how often its shaper continued from the
+/// robot's reported reference instead of its own last sample.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct MoveReport {
+    /// States read and answered.
+    pub cycles: u32,
+    /// Robot-clock milliseconds beyond one per state.
+    pub lost_cycles: u64,
+    /// States whose `q_d` was not the last command sent: the robot
+    /// extrapolated its reference, and the shaper was rebased on it.
+    pub rebases: u32,
+}
+
 /// Move the robot to `q_target` before a session (the demo's scenarios
 /// start at the ready pose): its own connection and motion, joint position
 /// commands from the core's shaper (so inside every limit, the FR3's
 /// position-based velocity limits among them), on a thread of its own at
 /// SCHED_FIFO where allowed, until the arm is at rest at the target, or
-/// as near it as the limits allow (30 s at most). Errors name the robot and what failed. Not real-time (a
-/// set-up step; its loop allocates nothing).
-pub fn move_to(cfg: &FciConfig, model: &RobotModel, q_target: &JointVector) -> Result<(), String> {
+/// as near it as the limits allow (30 s at most).
+///
+/// A cycle this thread answers late (a busy machine) the robot
+/// extrapolates at constant acceleration and reports in `q_d`/`dq_d`/
+/// `ddq_d`. Whenever the reported `q_d` is not the last command sent, the
+/// shaper continues from the robot's reference ([`CommandShaper::rebase`]):
+/// resuming from its own last sample is a step back by the whole gap, which
+/// the robot refuses (`joint_motion_generator_velocity_discontinuity`).
+/// Errors name the robot and what failed. Not real-time (a set-up step; its
+/// loop allocates nothing).
+///
+/// [`CommandShaper::rebase`]: rt_core::shaping::CommandShaper::rebase
+pub fn move_to(cfg: &FciConfig, model: &RobotModel, q_target: &JointVector) -> Result<MoveReport, String> {
     move_to_at(cfg, model, q_target, MOVE_TO_HARD_FRACTION)
 }
 
@@ -348,17 +394,18 @@ pub fn move_to_at(
     model: &RobotModel,
     q_target: &JointVector,
     hard_fraction: f64,
-) -> Result<(), String> {
+) -> Result<MoveReport, String> {
     use rt_core::shaping::{CommandShaper, ShapeMode, ShapingConfig};
     if !(hard_fraction > 0.0 && hard_fraction <= FCI_MAX_HARD_FRACTION) {
         return Err(format!("move_to: hard_fraction {hard_fraction} is outside (0, {FCI_MAX_HARD_FRACTION}]"));
     }
     let host = cfg.host.clone();
+    let stall = cfg.test.move_stall_after_cycle;
     let model = model.clone();
     let q_target = *q_target;
     let h = std::thread::Builder::new()
         .name("fci-move-to".into())
-        .spawn(move || -> Result<(), String> {
+        .spawn(move || -> Result<MoveReport, String> {
             let _ = rt_core::rt_setup::apply(&rt_core::rt_setup::RtSettings::realtime(
                 80,
                 rt_core::rt_setup::RtPolicy::Warn,
@@ -374,8 +421,9 @@ pub fn move_to_at(
             }
             let mut q0 = [0.0; MAX_JOINTS];
             q0[..7].copy_from_slice(&s.q);
+            let mut report = MoveReport::default();
             if (0..7).all(|j| (q0[j] - q_target[j]).abs() < 1e-3) {
-                return Ok(());
+                return Ok(report);
             }
             let shaping = ShapingConfig { hard_fraction, ..ShapingConfig::default() };
             let mut shaper = CommandShaper::new(&model, shaping)
@@ -385,8 +433,32 @@ pub fn move_to_at(
                 .start_joint_position_control(MoveControllerMode::JointImpedance)
                 .map_err(|e| format!("FCI {host}: cannot start the move to the start: {e}"))?;
             let mut q7 = [0.0; 7];
+            // The last two commands sent (the robot may lag one behind).
+            let mut sent: [Option<[f64; 7]>; 2] = [None, None];
+            let mut last_ms: Option<u64> = None;
+            let (mut q_d, mut dq_d, mut ddq_d) = ([0.0; MAX_JOINTS], [0.0; MAX_JOINTS], [0.0; MAX_JOINTS]);
             for k in 0..30_000u32 {
-                active.read_once().map_err(|e| format!("FCI {host}: moving to the start: {e}"))?;
+                let (st, _) = active.read_once().map_err(|e| format!("FCI {host}: moving to the start: {e}"))?;
+                report.cycles += 1;
+                let ms = st.time.as_millis();
+                if let Some(p) = last_ms {
+                    report.lost_cycles += ms.saturating_sub(p).saturating_sub(1);
+                }
+                last_ms = Some(ms);
+                // The robot applied neither of the last two commands: it
+                // extrapolated (float32 on the wire: 1e-6 rad is ~8 of its
+                // steps at 2 rad).
+                let differs = |c: &Option<[f64; 7]>| c.is_none_or(|c| (0..7).any(|j| (c[j] - st.q_d[j]).abs() > 1e-6));
+                if sent[0].is_some() && differs(&sent[0]) && differs(&sent[1]) {
+                    {
+                        q_d[..7].copy_from_slice(&st.q_d);
+                        dq_d[..7].copy_from_slice(&st.dq_d);
+                        ddq_d[..7].copy_from_slice(&st.ddq_d);
+                        if shaper.rebase(&q_d, &dq_d, &ddq_d) {
+                            report.rebases += 1;
+                        }
+                    }
+                }
                 let q = shaper.step(&q_target, &[0.0; MAX_JOINTS], ShapeMode::Track);
                 q7.copy_from_slice(&q[..7]);
                 // At rest after moving: at the target, or as near a joint
@@ -395,8 +467,14 @@ pub fn move_to_at(
                 let mut m = JointPositions::new(q7);
                 m.motion_finished = done;
                 active.write_once(&m, None).map_err(|e| format!("FCI {host}: moving to the start: {e}"))?;
+                sent = [Some(q7), sent[0]];
                 if done {
-                    return Ok(());
+                    return Ok(report);
+                }
+                if let Some((c, ms)) = stall {
+                    if report.cycles == c {
+                        std::thread::sleep(Duration::from_millis(ms));
+                    }
                 }
             }
             Err(format!("FCI {host}: the move to the start did not finish within 30 s"))
@@ -739,6 +817,22 @@ impl RobotInterface for FciRobot {
             self.fault_code = fault_code;
         }
         let width = self.gripper.as_ref().map_or(0.0, |(g, _)| f64::from_bits(g.width_bits.load(Ordering::Relaxed)));
+        // A `q_d` that is neither of the last two commands: the robot missed
+        // cycles and extrapolated them; the core continues from it.
+        let reference = if self.cycles > 1 && answered == COMMAND_SEQ_UNKNOWN {
+            let mut r = rt_core::control_core::CommandReference {
+                q_rad: [0.0; MAX_JOINTS],
+                qd_rad_s: [0.0; MAX_JOINTS],
+                qdd_rad_s2: [0.0; MAX_JOINTS],
+            };
+            r.q_rad[..7].copy_from_slice(&s.q_d);
+            r.qd_rad_s[..7].copy_from_slice(&s.dq_d);
+            r.qdd_rad_s2[..7].copy_from_slice(&s.ddq_d);
+            self.report.references += 1;
+            Some(r)
+        } else {
+            None
+        };
         let st = RobotState {
             stamp_ns: t,
             q,
@@ -746,6 +840,7 @@ impl RobotInterface for FciRobot {
             gripper_width_m: width,
             command_seq: if self.cycles == 1 { 0 } else { answered },
             fault_code: self.fault_code,
+            reference,
         };
         let mut q_d = [0.0; MAX_JOINTS];
         let mut tau = [0.0; MAX_JOINTS];
@@ -806,6 +901,11 @@ impl RobotInterface for FciRobot {
                 }
             }
             Err(e) => self.fail_with(e, "sending the command"),
+        }
+        if let Some((c, ms)) = self.cfg.test.stall_after_cycle {
+            if self.cycles == c {
+                std::thread::sleep(Duration::from_millis(ms));
+            }
         }
     }
 
@@ -984,5 +1084,12 @@ mod tests {
         std::env::set_var("TELEOP_TEST_FCI_STEP", "x:1");
         assert!(TestHooks::from_env().unwrap_err().contains("TELEOP_TEST_FCI_STEP"));
         std::env::remove_var("TELEOP_TEST_FCI_STEP");
+        std::env::set_var("TELEOP_TEST_FCI_STALL", "2500:4");
+        assert_eq!(TestHooks::from_env().unwrap().stall_after_cycle, Some((2500, 4)));
+        for bad in ["2500:0", "2500:1000", "2500"] {
+            std::env::set_var("TELEOP_TEST_FCI_STALL", bad);
+            assert!(TestHooks::from_env().unwrap_err().contains("TELEOP_TEST_FCI_STALL"), "{bad}");
+        }
+        std::env::remove_var("TELEOP_TEST_FCI_STALL");
     }
 }

@@ -366,6 +366,8 @@ impl SimPlant {
             // The link that carries the commands knows their numbers.
             command_seq: 0,
             fault_code: self.reflex.map_or(0, |r| r.code() as u32),
+            // The plant holds a missed command; it never extrapolates one.
+            reference: None,
         }
     }
 }

@@ -267,6 +267,7 @@ pub fn to_robot_state(p: &StatePacket, local_stamp_ns: u64, command_seq: u64) ->
         gripper_width_m: p.gripper_width_m,
         command_seq,
         fault_code: p.reflex as u32,
+        reference: None,
     }
 }
 

@@ -57,6 +57,10 @@ pub struct ClockedLinkReport {
     pub robot_mode: u8,
     /// States received.
     pub states: u64,
+    /// States whose applied reference was neither of the last two commands
+    /// (the robot extrapolated missed cycles), handed to the core as
+    /// [`rt_core::control_core::RobotState::reference`].
+    pub references: u64,
 }
 
 /// What the robot reported by the end of a session.

@@ -869,7 +869,9 @@ pub fn robot_link_lost(rep: &SessionReport) -> bool {
 /// The FCI figures of a session as `--json` gives them (`null` for the
 /// simulated plant): `command_success_rate_min`, `cycle_us` (state received
 /// -> command sent: min, p50, p99, p99.9, max), `lost_cycles`, `states`,
-/// `server_version`, `robot_mode`. Not real-time.
+/// `references` (states after which the robot had extrapolated and the
+/// core continued from its reference), `server_version`, `robot_mode`.
+/// Not real-time.
 pub fn fci_json(r: &teleop_runtime::RobotReport) -> serde_json::Value {
     match r.clocked {
         None => serde_json::Value::Null,
@@ -886,6 +888,7 @@ pub fn fci_json(r: &teleop_runtime::RobotReport) -> serde_json::Value {
             },
             "lost_cycles": c.lost_cycles,
             "states": c.states,
+            "references": c.references,
             "robot_mode": c.robot_mode,
         }),
     }

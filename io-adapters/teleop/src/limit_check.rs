@@ -63,6 +63,21 @@ pub fn check(
     dt_s: f64,
     first_equals: Option<&[f64]>,
 ) -> Result<LimitUse, Violation> {
+    check_following(model, samples, &[], dt_s, first_equals)
+}
+
+/// [`check`] of commands sent to a robot that extrapolated missed cycles:
+/// where `references[k]` is given (the robot's applied reference in the
+/// state that sample `k` answers, [`rt_core::control_core::RobotState::reference`]),
+/// sample `k` is differenced against it, as the robot differences it, not
+/// against sample `k - 1`. `references` may be shorter than `samples`.
+pub fn check_following(
+    model: &RobotModel,
+    samples: &[Vec<f64>],
+    references: &[Option<rt_core::control_core::CommandReference>],
+    dt_s: f64,
+    first_equals: Option<&[f64]>,
+) -> Result<LimitUse, Violation> {
     let n = model.dof();
     let mut peak = LimitUse { position_clearance: f64::INFINITY, ..Default::default() };
     if samples.is_empty() {
@@ -85,6 +100,11 @@ pub fn check(
     let mut prev_v = vec![0.0; n];
     let mut prev_a = vec![0.0; n];
     for (k, s) in samples.iter().enumerate() {
+        if let Some(Some(r)) = references.get(k) {
+            prev_q.copy_from_slice(&r.q_rad[..n]);
+            prev_v.copy_from_slice(&r.qd_rad_s[..n]);
+            prev_a.copy_from_slice(&r.qdd_rad_s2[..n]);
+        }
         for j in 0..n {
             let l = &model.joints()[j].limits;
             let q = s[j];
@@ -160,5 +180,43 @@ mod tests {
             .model;
         assert!((0..7).all(|j| panda.velocity_envelope(j).is_none()));
         assert!((0..7).all(|j| fr3.velocity_envelope(j).is_some()));
+    }
+
+    #[test]
+    fn after_missed_cycles_a_command_is_judged_against_the_robots_reference() {
+        let fr3 =
+            load_builtin(BuiltinRobot::Fr3, &LoadOptions::kinematics(&BuiltinRobot::Fr3.default_tip())).unwrap().model;
+        // Joint 1 at a constant 2 rad/s^2: what the robot extrapolates
+        // missed cycles at is then exactly the stream it missed.
+        let (dt, acc) = (1e-3, 2.0);
+        let mut q = rt_core::model::READY_Q.to_vec();
+        let mut v = 0.0;
+        let mut all = vec![q.clone()];
+        let mut state = vec![(q[0], 0.0)];
+        for _ in 0..500 {
+            v += acc * dt;
+            q[0] += v * dt;
+            all.push(q.clone());
+            state.push((q[0], v));
+        }
+        assert!(check(&fr3, &all, dt, None).is_ok());
+        // Samples 300-302 never reached the robot; it extrapolated them, and
+        // the state sample 303 answers reports the reference at 302.
+        let mut sent = all.clone();
+        sent.drain(300..303);
+        let mut r = rt_core::control_core::CommandReference {
+            q_rad: [0.0; rt_core::model::MAX_JOINTS],
+            qd_rad_s: [0.0; rt_core::model::MAX_JOINTS],
+            qdd_rad_s2: [0.0; rt_core::model::MAX_JOINTS],
+        };
+        r.q_rad[..7].copy_from_slice(&all[302]);
+        r.qd_rad_s[0] = state[302].1;
+        r.qdd_rad_s2[0] = acc;
+        let mut refs = vec![None; 300];
+        refs.push(Some(r));
+        let v = check(&fr3, &sent, dt, None).unwrap_err();
+        assert_eq!((v.sample, v.kind), (300, LimitKind::Acceleration), "{v:?}");
+        let u = check_following(&fr3, &sent, &refs, dt, None).unwrap();
+        assert!(u.acceleration < 0.5 && u.acceleration > 0.1, "{u:?}");
     }
 }

@@ -133,7 +133,11 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
     std::fs::create_dir_all(&dir).unwrap();
     let sim = Sim::start(&dir.join("sim"));
 
-    // 1. Scenario A for 10 s through FCI.
+    // 1. Scenario A for 10 s through FCI; the loop stalls 4 ms 2.5 s in
+    // (TELEOP_TEST_FCI_STALL: the arm tracking, the robot extrapolates the
+    // cycles it misses, and the core's command continues from the robot's
+    // reference instead of stepping back by the gap: a velocity
+    // discontinuity reflex, as CI raised on a busy VM before).
     let out_dir = dir.join("demo");
     let out = teleop(
         &[
@@ -151,7 +155,7 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
             "--out",
             out_dir.to_str().unwrap(),
         ],
-        &[],
+        &[("TELEOP_TEST_FCI_STALL", "2500:4")],
     );
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let j = last_json(&out);
@@ -176,6 +180,7 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
     assert_eq!(states, a["cycles"].as_u64().unwrap(), "{a}");
     assert!(states > 5000, "{a}");
     assert!(fci["lost_cycles"].as_u64().unwrap() * 100 <= states, "{a}");
+    assert!(fci["lost_cycles"].as_u64().unwrap() >= 2 && fci["references"].as_u64().unwrap() >= 1, "{a}");
     // State received -> command sent. The goal (p99 <= 60 us, release
     // build) is measured in docs/results.md; here a bound no healthy run
     // of this debug build comes near (59 us p99 measured), only a broken
@@ -188,7 +193,13 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
     let inp = teleop_recording::replay_inputs(&bytes).unwrap();
     let cmds: Vec<Vec<f64>> = inp.cycles.iter().map(|c| c.q_cmd[..7].to_vec()).collect();
     assert!((cmds.len() as u64).abs_diff(states) <= 1, "{} commands for {states} states", cmds.len());
-    teleop::limit_check::check(&model, &cmds, 1e-3, None).unwrap_or_else(|v| panic!("limit violated {v:?}"));
+    // Where the robot extrapolated missed cycles (a busy machine), the
+    // command after the gap is judged against the robot's reference, as the
+    // robot judges it; the recording has each one.
+    let refs: Vec<_> = inp.cycles.iter().map(|c| c.robot.and_then(|r| r.reference)).collect();
+    assert_eq!(refs.iter().flatten().count() as u64, fci["references"].as_u64().unwrap(), "{a}");
+    teleop::limit_check::check_following(&model, &cmds, &refs, 1e-3, None)
+        .unwrap_or_else(|v| panic!("limit violated {v:?}"));
     // The recording replays the core's commands bit for bit from the
     // recorded FCI states, and its /robot/fci channel (one message a state)
     // reads back with the independent Python `mcap` reader.
@@ -282,6 +293,37 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
         assert!(!faulted, "the robot faulted: {:?}", r.failure());
         r.finish();
         assert_eq!(allocs, 0, "the FCI link allocated {allocs} times in 2000 cycles");
+    }
+
+    // 3c. A late answer while the arm moves fast: move_to sleeps 4 ms after
+    // its 250th state (accelerating joint 1 by 0.6 rad), the robot misses
+    // and extrapolates those cycles, and the move goes on from the robot's
+    // reference without a reflex. (Resuming from its own last sample instead,
+    // as move_to did before, raised joint_motion_generator_velocity_discontinuity
+    // in CI.)
+    {
+        let s: serde_json::Value =
+            serde_json::from_str(&teleop_robot_link::fci::read_state("127.0.0.1").unwrap()).unwrap();
+        let mut target = [0.0; rt_core::model::MAX_JOINTS];
+        for (j, q) in s["q_rad"].as_array().unwrap().iter().enumerate() {
+            target[j] = q.as_f64().unwrap();
+        }
+        target[0] += if target[0] > 0.0 { -0.6 } else { 0.6 };
+        let mut fci = teleop_robot_link::fci::FciConfig::new("127.0.0.1");
+        fci.test.move_stall_after_cycle = Some((250, 4));
+        let rep = teleop_robot_link::fci::move_to(&fci, &model, &target).unwrap_or_else(|e| panic!("{e}"));
+        eprintln!("FCI_MOVE_STALL {rep:?}");
+        assert!(rep.lost_cycles >= 2 && rep.rebases >= 1, "the stall made the robot extrapolate: {rep:?}");
+        std::thread::sleep(Duration::from_secs(1));
+        let s: serde_json::Value =
+            serde_json::from_str(&teleop_robot_link::fci::read_state("127.0.0.1").unwrap()).unwrap();
+        assert_eq!(s["robot_mode"], "Idle", "{s}");
+        assert_eq!(s["last_motion_errors"], serde_json::json!([]), "{s}");
+        let q1 = s["q_rad"][0].as_f64().unwrap();
+        // At the target, as franka-sim's joint impedance holds it: the
+        // measured joint 1 rests 17 mrad past the commanded end of a 0.6 rad
+        // move, with and without the stall (measured 1 s after the move).
+        assert!((q1 - target[0]).abs() < 0.03, "joint 1 at {q1}, target {}", target[0]);
     }
 
     // 4. The certification suite's FCI section (SUP-01..SUP-09 through the
