@@ -337,9 +337,14 @@ impl FciRecovery {
 /// 0.98 x 2.62 rad/s was measured at 2.7285 rad/s: a reflex). In horizon
 /// mode, which tracks harder, 0.9 (2.357 rad/s) was not enough: joint 3
 /// was measured at -2.732 rad/s (scenario A, `--horizon 8`), 0.375 over its
-/// command; 0.8 (2.096 rad/s) leaves 0.52 rad/s to the reflex. The shaper keeps [`rt_core::shaping::ENVELOPE_MARGIN_RAD_S`]
+/// command; 0.8 (2.096 rad/s) was not enough either where the shaper
+/// brakes a joint into its limit: joint 4 driven at 0.8 into its upper
+/// limit was measured at 1.390 rad/s against the position-based limit's
+/// 1.177 (the command 0.1 inside it), in one of two runs of the 14 drives.
+/// At 0.6 (1.57 rad/s on joints 1-4) the 14 drives raised nothing in the
+/// runs since. The shaper keeps [`rt_core::shaping::ENVELOPE_MARGIN_RAD_S`]
 /// inside the position-based limits for the same reason.
-pub const FCI_MAX_HARD_FRACTION: f64 = 0.8;
+pub const FCI_MAX_HARD_FRACTION: f64 = 0.6;
 
 /// The shaping `hard_fraction` of [`move_to`] (1.57 rad/s on joints 1-4):
 /// a point-to-point move accelerates at the limit from rest, and against
@@ -361,6 +366,8 @@ pub struct MoveReport {
     /// States whose `q_d` was not the last command sent: the robot
     /// extrapolated its reference, and the shaper was rebased on it.
     pub rebases: u32,
+    /// States read late after a gap and left unanswered.
+    pub resyncs: u32,
 }
 
 /// Move the robot to `q_target` before a session (the demo's scenarios
@@ -438,7 +445,12 @@ pub fn move_to_at(
             let mut last_ms: Option<u64> = None;
             let (mut q_d, mut dq_d, mut ddq_d) = ([0.0; MAX_JOINTS], [0.0; MAX_JOINTS], [0.0; MAX_JOINTS]);
             for k in 0..30_000u32 {
-                let (st, _) = active.read_once().map_err(|e| format!("FCI {host}: moving to the start: {e}"))?;
+                let (mut st, _) = active.read_once().map_err(|e| format!("FCI {host}: moving to the start: {e}"))?;
+                // Read late after a gap: answer the next state instead (see FciRobot::read).
+                if last_ms.is_some_and(|p| st.time.as_millis() > p + 1) {
+                    st = active.read_once().map_err(|e| format!("FCI {host}: moving to the start: {e}"))?.0;
+                    report.resyncs += 1;
+                }
                 report.cycles += 1;
                 let ms = st.time.as_millis();
                 if let Some(p) = last_ms {
@@ -763,17 +775,39 @@ impl RobotInterface for FciRobot {
                 ..RobotState::at_rest(self.last_arrival_ns, self.q_start)
             }));
         }
-        let r = match (&mut self.active, &mut self.active_v) {
-            (Some(a), _) => a.read_once(),
-            (None, Some(a)) => a.read_once(),
-            (None, None) => unreachable!("a motion runs unless the link is dead"),
-        };
-        let (s, _) = match r {
-            Ok(v) => v,
-            Err(e) => {
-                self.fail_with(e, "reading the state");
-                return self.faulted();
+        // A state that follows a gap in the robot's clock was read late (the
+        // loop was stalled and the receive drained to the newest state), so
+        // it may be near the end of its cycle: an answer that arrives after
+        // the next state is judged against the reference the robot
+        // extrapolated meanwhile, a step back (measured against franka-sim:
+        // a 4 ms stall while tracking raised
+        // joint_motion_generator_velocity_discontinuity this way even with
+        // the reference followed). So such a state is left unanswered, once,
+        // and the next one, answered at its arrival, is the cycle's.
+        let mut resynced = false;
+        let s = loop {
+            let r = match (&mut self.active, &mut self.active_v) {
+                (Some(a), _) => a.read_once(),
+                (None, Some(a)) => a.read_once(),
+                (None, None) => {
+                    self.fail(FCI_CODE_CONTROL, "no motion is running".to_string());
+                    return self.faulted();
+                }
+            };
+            let (s, _) = match r {
+                Ok(v) => v,
+                Err(e) => {
+                    self.fail_with(e, "reading the state");
+                    return self.faulted();
+                }
+            };
+            let gap = self.last_robot_ms.is_some_and(|p| s.time.as_millis() > p + 1);
+            if gap && !resynced && s.robot_mode == RobotMode::Move {
+                resynced = true;
+                self.report.resyncs += 1;
+                continue;
             }
+            break s;
         };
         let t = monotonic_ns();
         self.last_arrival_ns = t;

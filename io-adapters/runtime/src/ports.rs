@@ -61,6 +61,9 @@ pub struct ClockedLinkReport {
     /// (the robot extrapolated missed cycles), handed to the core as
     /// [`rt_core::control_core::RobotState::reference`].
     pub references: u64,
+    /// States read after a gap in the robot's clock and left unanswered
+    /// (the next state answered instead, at its arrival).
+    pub resyncs: u64,
 }
 
 /// What the robot reported by the end of a session.

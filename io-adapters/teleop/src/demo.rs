@@ -870,7 +870,8 @@ pub fn robot_link_lost(rep: &SessionReport) -> bool {
 /// simulated plant): `command_success_rate_min`, `cycle_us` (state received
 /// -> command sent: min, p50, p99, p99.9, max), `lost_cycles`, `states`,
 /// `references` (states after which the robot had extrapolated and the
-/// core continued from its reference), `server_version`, `robot_mode`.
+/// core continued from its reference), `resyncs` (states read late after
+/// a gap and left unanswered), `server_version`, `robot_mode`.
 /// Not real-time.
 pub fn fci_json(r: &teleop_runtime::RobotReport) -> serde_json::Value {
     match r.clocked {
@@ -889,6 +890,7 @@ pub fn fci_json(r: &teleop_runtime::RobotReport) -> serde_json::Value {
             "lost_cycles": c.lost_cycles,
             "states": c.states,
             "references": c.references,
+            "resyncs": c.resyncs,
             "robot_mode": c.robot_mode,
         }),
     }

@@ -135,9 +135,10 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
 
     // 1. Scenario A for 10 s through FCI; the loop stalls 4 ms 2.5 s in
     // (TELEOP_TEST_FCI_STALL: the arm tracking, the robot extrapolates the
-    // cycles it misses, and the core's command continues from the robot's
-    // reference instead of stepping back by the gap: a velocity
-    // discontinuity reflex, as CI raised on a busy VM before).
+    // cycles it misses; the link leaves the late-read state unanswered and
+    // answers the next at its arrival, and the core's command continues
+    // from the robot's reference instead of stepping back by the gap: a
+    // velocity discontinuity reflex, as CI raised on a busy VM before).
     let out_dir = dir.join("demo");
     let out = teleop(
         &[
@@ -180,7 +181,12 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
     assert_eq!(states, a["cycles"].as_u64().unwrap(), "{a}");
     assert!(states > 5000, "{a}");
     assert!(fci["lost_cycles"].as_u64().unwrap() * 100 <= states, "{a}");
-    assert!(fci["lost_cycles"].as_u64().unwrap() >= 2 && fci["references"].as_u64().unwrap() >= 1, "{a}");
+    assert!(
+        fci["lost_cycles"].as_u64().unwrap() >= 2
+            && fci["references"].as_u64().unwrap() >= 1
+            && fci["resyncs"].as_u64().unwrap() >= 1,
+        "{a}"
+    );
     // State received -> command sent. The goal (p99 <= 60 us, release
     // build) is measured in docs/results.md; here a bound no healthy run
     // of this debug build comes near (59 us p99 measured), only a broken
@@ -313,7 +319,10 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
         fci.test.move_stall_after_cycle = Some((250, 4));
         let rep = teleop_robot_link::fci::move_to(&fci, &model, &target).unwrap_or_else(|e| panic!("{e}"));
         eprintln!("FCI_MOVE_STALL {rep:?}");
-        assert!(rep.lost_cycles >= 2 && rep.rebases >= 1, "the stall made the robot extrapolate: {rep:?}");
+        assert!(
+            rep.lost_cycles >= 2 && rep.rebases >= 1 && rep.resyncs >= 1,
+            "the stall made the robot extrapolate: {rep:?}"
+        );
         std::thread::sleep(Duration::from_secs(1));
         let s: serde_json::Value =
             serde_json::from_str(&teleop_robot_link::fci::read_state("127.0.0.1").unwrap()).unwrap();
@@ -324,6 +333,47 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
         // measured joint 1 rests 17 mrad past the commanded end of a 0.6 rad
         // move, with and without the stall (measured 1 s after the move).
         assert!((q1 - target[0]).abs() < 0.03, "joint 1 at {q1}, target {}", target[0]);
+    }
+
+    // 3d. Each joint driven into each of its limits at the link's full
+    // speed (fci::FCI_MAX_HARD_FRACTION), from the ready pose to a target
+    // 1 rad beyond the limit, by the shaper's point-to-point motion: it
+    // brakes inside the FR3's position-based velocity limits (franka-sim
+    // enforces them, and every other motion limit), stops within 5 cm of
+    // the limit, and no reflex is raised.
+    {
+        let fci =
+            teleop_robot_link::fci::FciConfig { gripper: false, ..teleop_robot_link::fci::FciConfig::new("127.0.0.1") };
+        let mut ready = [0.0; rt_core::model::MAX_JOINTS];
+        ready[..7].copy_from_slice(&rt_core::model::READY_Q);
+        let full = teleop_robot_link::fci::FCI_MAX_HARD_FRACTION;
+        // From the ready pose, joint 2 at its upper limit folds the arm into
+        // its base (franka-sim's self-collision reflex, 50 mm: the capsules of
+        // hil-tests/assets/fr3 come 17 mm into each other); from this
+        // straighter pose they stay 128 mm apart at either of its limits.
+        let mut joint2_base = ready;
+        joint2_base[..7].copy_from_slice(&[0.0, -0.5, 0.0, -1.6, 0.0, 1.6, std::f64::consts::FRAC_PI_4]);
+        let mut lost = 0;
+        for j in 0..7 {
+            let l = model.joints()[j].limits;
+            let base = if j == 1 { joint2_base } else { ready };
+            for (beyond, toward_max) in [(l.q_max + 1.0, true), (l.q_min - 1.0, false)] {
+                teleop_robot_link::fci::move_to_at(&fci, &model, &base, full)
+                    .unwrap_or_else(|e| panic!("joint {}: to its start: {e}", j + 1));
+                let mut q = base;
+                q[j] = beyond;
+                let rep = teleop_robot_link::fci::move_to_at(&fci, &model, &q, full)
+                    .unwrap_or_else(|e| panic!("joint {} toward {beyond:.3}: {e}", j + 1));
+                lost += rep.lost_cycles;
+                let s = last_json(&teleop(&["fci", "state", "--fci-host", "127.0.0.1"], &[]));
+                let at = s["q_rad"][j].as_f64().unwrap();
+                let gap = if toward_max { l.q_max - at } else { at - l.q_min };
+                assert!(gap > 0.0 && gap < 0.05, "joint {}: stopped {gap:.4} rad from its limit ({s})", j + 1);
+                assert_eq!(s["last_motion_errors"], serde_json::json!([]), "joint {}: {s}", j + 1);
+            }
+        }
+        eprintln!("FCI_LIMIT_DRIVES 14 drives, {lost} lost cycles");
+        teleop_robot_link::fci::move_to_at(&fci, &model, &ready, full).unwrap_or_else(|e| panic!("back to ready: {e}"));
     }
 
     // 4. The certification suite's FCI section (SUP-01..SUP-09 through the
