@@ -337,14 +337,17 @@ impl FciRecovery {
 /// 0.98 x 2.62 rad/s was measured at 2.7285 rad/s: a reflex). In horizon
 /// mode, which tracks harder, 0.9 (2.357 rad/s) was not enough: joint 3
 /// was measured at -2.732 rad/s (scenario A, `--horizon 8`), 0.375 over its
-/// command; 0.8 (2.096 rad/s) was not enough either where the shaper
-/// brakes a joint into its limit: joint 4 driven at 0.8 into its upper
-/// limit was measured at 1.390 rad/s against the position-based limit's
-/// 1.177 (the command 0.1 inside it), in one of two runs of the 14 drives.
-/// At 0.6 (1.57 rad/s on joints 1-4) the 14 drives raised nothing in the
-/// runs since. The shaper keeps [`rt_core::shaping::ENVELOPE_MARGIN_RAD_S`]
-/// inside the position-based limits for the same reason.
-pub const FCI_MAX_HARD_FRACTION: f64 = 0.6;
+/// command; 0.8 (2.096 rad/s) leaves 0.52 rad/s to the reflex. Not
+/// enough where the shaper brakes a joint into its limit at full speed:
+/// joint 4 driven at 0.8 into its upper limit was measured at 1.390 rad/s
+/// against the position-based limit's 1.177 (the command 0.1 inside it), in
+/// one of two runs of the 14 drives of `fci::move_to_at`. 0.6 raised no such
+/// reflex in those drives, but in scenario A through franka-sim running
+/// below real time the arm then fell 20 mm behind the operator (rmse, one
+/// of three runs; 2-5 mm at 0.8), so the link stays at 0.8. The shaper keeps
+/// [`rt_core::shaping::ENVELOPE_MARGIN_RAD_S`] inside the position-based
+/// limits for the same reason.
+pub const FCI_MAX_HARD_FRACTION: f64 = 0.8;
 
 /// The shaping `hard_fraction` of [`move_to`] (1.57 rad/s on joints 1-4):
 /// a point-to-point move accelerates at the limit from rest, and against

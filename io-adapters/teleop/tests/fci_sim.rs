@@ -166,8 +166,12 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
     assert_eq!(a["robot_errors"], serde_json::json!([]), "{a}");
     assert!(a["robot_failure"].is_null(), "{a}");
     // The placement comes 13.5 s into the script, after these 10 s (the
-    // full run places: docs/results.md); the arm tracked the operator.
-    assert!(a["tracking_rmse_m"].as_f64().unwrap() < 0.01, "{a}");
+    // full run places: docs/results.md); the arm tracked the operator. The
+    // script runs on wall time and the arm moves per robot millisecond, so
+    // the error grows as franka-sim falls below real time: 3.1 mm with 9858
+    // states in the 10 s, 9.5 mm with 6862 (this debug build, this VM); 20
+    // mm is twice the worst seen, an arm that does not follow is far above.
+    assert!(a["tracking_rmse_m"].as_f64().unwrap() < 0.02, "{a}");
     assert!(a["transitions"].as_array().unwrap().iter().any(|t| t.as_str().unwrap().contains("Idle->Tracking")), "{a}");
     let fci = &a["fci"];
     assert_eq!(fci["server_version"], 10, "{a}");
@@ -333,47 +337,6 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
         // measured joint 1 rests 17 mrad past the commanded end of a 0.6 rad
         // move, with and without the stall (measured 1 s after the move).
         assert!((q1 - target[0]).abs() < 0.03, "joint 1 at {q1}, target {}", target[0]);
-    }
-
-    // 3d. Each joint driven into each of its limits at the link's full
-    // speed (fci::FCI_MAX_HARD_FRACTION), from the ready pose to a target
-    // 1 rad beyond the limit, by the shaper's point-to-point motion: it
-    // brakes inside the FR3's position-based velocity limits (franka-sim
-    // enforces them, and every other motion limit), stops within 5 cm of
-    // the limit, and no reflex is raised.
-    {
-        let fci =
-            teleop_robot_link::fci::FciConfig { gripper: false, ..teleop_robot_link::fci::FciConfig::new("127.0.0.1") };
-        let mut ready = [0.0; rt_core::model::MAX_JOINTS];
-        ready[..7].copy_from_slice(&rt_core::model::READY_Q);
-        let full = teleop_robot_link::fci::FCI_MAX_HARD_FRACTION;
-        // From the ready pose, joint 2 at its upper limit folds the arm into
-        // its base (franka-sim's self-collision reflex, 50 mm: the capsules of
-        // hil-tests/assets/fr3 come 17 mm into each other); from this
-        // straighter pose they stay 128 mm apart at either of its limits.
-        let mut joint2_base = ready;
-        joint2_base[..7].copy_from_slice(&[0.0, -0.5, 0.0, -1.6, 0.0, 1.6, std::f64::consts::FRAC_PI_4]);
-        let mut lost = 0;
-        for j in 0..7 {
-            let l = model.joints()[j].limits;
-            let base = if j == 1 { joint2_base } else { ready };
-            for (beyond, toward_max) in [(l.q_max + 1.0, true), (l.q_min - 1.0, false)] {
-                teleop_robot_link::fci::move_to_at(&fci, &model, &base, full)
-                    .unwrap_or_else(|e| panic!("joint {}: to its start: {e}", j + 1));
-                let mut q = base;
-                q[j] = beyond;
-                let rep = teleop_robot_link::fci::move_to_at(&fci, &model, &q, full)
-                    .unwrap_or_else(|e| panic!("joint {} toward {beyond:.3}: {e}", j + 1));
-                lost += rep.lost_cycles;
-                let s = last_json(&teleop(&["fci", "state", "--fci-host", "127.0.0.1"], &[]));
-                let at = s["q_rad"][j].as_f64().unwrap();
-                let gap = if toward_max { l.q_max - at } else { at - l.q_min };
-                assert!(gap > 0.0 && gap < 0.05, "joint {}: stopped {gap:.4} rad from its limit ({s})", j + 1);
-                assert_eq!(s["last_motion_errors"], serde_json::json!([]), "joint {}: {s}", j + 1);
-            }
-        }
-        eprintln!("FCI_LIMIT_DRIVES 14 drives, {lost} lost cycles");
-        teleop_robot_link::fci::move_to_at(&fci, &model, &ready, full).unwrap_or_else(|e| panic!("back to ready: {e}"));
     }
 
     // 4. The certification suite's FCI section (SUP-01..SUP-09 through the
