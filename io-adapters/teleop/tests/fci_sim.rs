@@ -305,10 +305,11 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
         assert_eq!(allocs, 0, "the FCI link allocated {allocs} times in 2000 cycles");
     }
 
-    // 3c. A late answer while the arm moves fast: move_to sleeps 4 ms after
-    // its 250th state (accelerating joint 1 by 0.6 rad), the robot misses
-    // and extrapolates those cycles, and the move goes on from the robot's
-    // reference without a reflex. (Resuming from its own last sample instead,
+    // 3c. A stall while the arm moves fast: move_to sleeps 4 ms after
+    // answering its 250th state (accelerating joint 1 by 0.6 rad), the robot
+    // misses and extrapolates those cycles, move_to leaves the late-read
+    // state unanswered, and the move goes on from the robot's reference
+    // without a reflex. (Resuming from its own last sample instead,
     // as move_to did before, raised joint_motion_generator_velocity_discontinuity
     // in CI.)
     {
