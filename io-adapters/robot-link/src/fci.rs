@@ -465,13 +465,11 @@ pub fn move_to_at(
                 // steps at 2 rad).
                 let differs = |c: &Option<[f64; 7]>| c.is_none_or(|c| (0..7).any(|j| (c[j] - st.q_d[j]).abs() > 1e-6));
                 if sent[0].is_some() && differs(&sent[0]) && differs(&sent[1]) {
-                    {
-                        q_d[..7].copy_from_slice(&st.q_d);
-                        dq_d[..7].copy_from_slice(&st.dq_d);
-                        ddq_d[..7].copy_from_slice(&st.ddq_d);
-                        if shaper.rebase(&q_d, &dq_d, &ddq_d) {
-                            report.rebases += 1;
-                        }
+                    q_d[..7].copy_from_slice(&st.q_d);
+                    dq_d[..7].copy_from_slice(&st.dq_d);
+                    ddq_d[..7].copy_from_slice(&st.ddq_d);
+                    if shaper.rebase(&q_d, &dq_d, &ddq_d) {
+                        report.rebases += 1;
                     }
                 }
                 let q = shaper.step(&q_target, &[0.0; MAX_JOINTS], ShapeMode::Track);
