@@ -145,6 +145,9 @@ pub struct HorizonSolver {
     lb_ref: [JointVector; MAX_KNOTS + 1],
     /// The obstacles as given (each knot predicts its own) and their lookahead.
     obs: ObstacleInput,
+    /// Each obstacle's speed, m/s (an upper bound on its closing speed
+    /// along any direction), from the last [`Self::update_obstacles`].
+    obs_speed: [f64; MAX_OBSTACLES],
     /// The last QP's multipliers: the next QP's warm start.
     duals: RowDuals,
     lambda: f64,
@@ -189,6 +192,7 @@ impl HorizonSolver {
             cand_frame: [0; MAX_HORIZON_CANDIDATES],
             lb_ref: [*q_start; MAX_KNOTS + 1],
             obs: ObstacleInput::new(),
+            obs_speed: [0.0; MAX_OBSTACLES],
             duals: RowDuals::ZERO,
             lambda: cfg.damping,
             target: Transform::IDENTITY,
@@ -621,6 +625,9 @@ impl HorizonSolver {
         if !self.obs.update(input.obstacles, dt) {
             return false;
         }
+        for (speed, o) in self.obs_speed.iter_mut().zip(self.obs.buffer.as_slice()) {
+            *speed = sqrt(o.velocity.norm_squared());
+        }
         for k in 0..=MAX_KNOTS {
             self.pred[k] = self.cfg.horizon.prediction(self.cfg.lookahead_s, dt, k);
         }
@@ -846,21 +853,59 @@ impl HorizonSolver {
         };
         let mut cost = 0.0;
         let mut skipped_min = f64::INFINITY;
-        // The twists are needed only once a pair is within the influence distance.
+        // Knots 2..: a pair matters only below its penalty band or its
+        // barrier; `quiet_from` bounds both from above (see `Quiet`), so a
+        // pair whose distance (or its lower bound) is at least that adds
+        // nothing to any term, and is skipped without changing the result.
+        // Knot 1 measures every pair within the influence distance (its
+        // rows and its reported clearance need them).
+        // The twists are needed only once a pair is within the influence
+        // distance (knots 2.. with a barrier: for the arm's approach).
         let mut twist = None;
+        let quiet = if k >= 2 {
+            let mut frame_twist = [[0.0f64; 6]; MAX_FRAMES];
+            if w_b > 0.0 {
+                let s = twist.get_or_insert_with(|| joint_twists(model, &self.kin));
+                let dt = self.t[k] - self.t[k - 1];
+                let mut acc = [0.0f64; 6];
+                for j in 0..n.min(MAX_FRAMES - 1) {
+                    let v = (self.plan[k][j] - self.plan[k - 1][j]) / dt;
+                    for a in 0..6 {
+                        acc[a] += s[j][a] * v;
+                    }
+                    frame_twist[j + 1] = acc;
+                }
+                // Frames past the chain's joints move with all of them.
+                for t in frame_twist.iter_mut().skip(n + 1) {
+                    *t = acc;
+                }
+            }
+            Some(Quiet::new(cfg, d_hard, w_b > 0.0, frame_twist))
+        } else {
+            None
+        };
         let mut wrenches = FrameWrenches::new();
         for ci in 0..self.n_candidates {
             let fr = self.cand_frame[ci] as usize;
-            let bound = lb_m(self.lb[k - 1][ci]) - mv[fr];
-            if bound >= infl {
-                if first {
+            let c = self.candidates[ci];
+            let quiet_from = match &quiet {
+                Some(qt) => qt.from(
+                    self.obs_speed.get(c.obstacle as usize).copied().unwrap_or(f64::INFINITY),
+                    fr,
+                    &self.centres[c.sphere as usize],
+                ),
+                None => infl,
+            };
+            let moved = mv[fr];
+            let bound = lb_m(self.lb[k - 1][ci]) - moved;
+            if bound >= quiet_from {
+                if first && moved > 0.0 {
                     // Still a lower bound at the new reference (this iterate).
                     self.lb[k - 1][ci] = lower_q(bound);
                 }
                 skipped_min = skipped_min.min(bound);
                 continue;
             }
-            let c = self.candidates[ci];
             let s = &spheres[c.sphere as usize];
             let Some(o) = obstacles.get(c.obstacle as usize) else { continue };
             let p = self.centres[c.sphere as usize];
@@ -874,7 +919,7 @@ impl HorizonSolver {
             if k == 1 {
                 ev.m.min_dist = ev.m.min_dist.min(d);
             }
-            if d >= infl {
+            if d >= quiet_from {
                 continue;
             }
             let twist = twist.get_or_insert_with(|| joint_twists(model, &self.kin));
@@ -943,13 +988,79 @@ impl HorizonSolver {
 /// A distance lower bound in units of 0.1 mm, rounded down (lower bounds
 /// stay lower bounds; beyond 3.2 m it saturates, which only lowers it).
 fn lower_q(v: f64) -> i16 {
-    let u = libm::floor(v * 1e4);
+    let u = v * 1e4;
     if u >= i16::MAX as f64 {
         i16::MAX
     } else if u <= i16::MIN as f64 {
         i16::MIN
     } else {
-        u as i16
+        // `floor` by truncation, exact on this range (`libm::floor` is a
+        // software routine on the baseline x86-64 target, which has no
+        // SSE4.1 `roundsd`, and was a visible share of a horizon cycle).
+        // NaN gives 0, as `floor` then `as` did.
+        let t = u as i32;
+        (if t as f64 > u { t - 1 } else { t }) as i16
+    }
+}
+
+/// Where a pair of knot `k >= 2` stops mattering: its penalty band
+/// (`d_hard + band + lead * closing`, at most the influence distance) and
+/// its barrier (`d_hard + barrier_lead * closing + arm_lead * approach`),
+/// each bounded from above: the obstacle's speed for its closing speed, and
+/// the speed of the sphere centre under the knot's joint rates for the
+/// arm's approach (the approach is that velocity along the distance's unit
+/// gradient). A pair at or beyond it adds nothing to the cost, gradient or
+/// Hessian. A plain value, built once per knot evaluation.
+struct Quiet {
+    /// `d_hard + band`, the penalty's lead (s), the influence distance.
+    band_m: f64,
+    lead_s: f64,
+    infl_m: f64,
+    /// `d_hard`, the barrier's two leads (s) (`None`: no barrier).
+    d_hard_m: f64,
+    barrier: Option<(f64, f64)>,
+    /// Per frame: its spatial velocity under the knot's joint rates
+    /// (origin velocity, angular velocity; the twists summed).
+    frame_twist: [[f64; 6]; MAX_FRAMES],
+}
+
+impl Quiet {
+    /// Above the bounds by this (metres), for the rounding of the exact terms.
+    const SLACK_M: f64 = 1e-9;
+
+    fn new(cfg: &SolverConfig, d_hard: f64, barrier: bool, frame_twist: [[f64; 6]; MAX_FRAMES]) -> Self {
+        Self {
+            band_m: d_hard + cfg.collision_penalty_band_m,
+            lead_s: cfg.collision_penalty_lead_s,
+            infl_m: cfg.collision_influence_m,
+            d_hard_m: d_hard,
+            barrier: barrier
+                .then_some((cfg.horizon.collision_barrier_lead_s, cfg.horizon.collision_barrier_arm_lead_s)),
+            frame_twist,
+        }
+    }
+
+    /// The distance from which a pair of a sphere centred at `p` on frame
+    /// `f` and an obstacle of speed `v_o` (m/s) adds nothing: at most the
+    /// influence distance (NaN gives the influence distance). Wait-free, O(1).
+    #[inline(always)]
+    fn from(&self, v_o: f64, f: usize, p: &Vec3) -> f64 {
+        let pen = (self.band_m + self.lead_s * v_o).min(self.infl_m);
+        let bar = match (self.barrier, self.frame_twist.get(f)) {
+            (Some((lead, arm_lead)), Some(s)) => {
+                let (v, w) = (Vec3::new(s[0], s[1], s[2]), Vec3::new(s[3], s[4], s[5]));
+                let speed = sqrt((v + w.cross(p)).norm_squared());
+                self.d_hard_m + lead * v_o + arm_lead * speed
+            }
+            (Some(_), None) => f64::INFINITY,
+            (None, _) => f64::NEG_INFINITY,
+        };
+        let q = if bar.is_nan() { self.infl_m } else { pen.max(bar) + Self::SLACK_M };
+        if q < self.infl_m {
+            q
+        } else {
+            self.infl_m
+        }
     }
 }
 
