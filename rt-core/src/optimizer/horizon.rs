@@ -862,7 +862,7 @@ impl HorizonSolver {
         // The twists are needed only once a pair is within the influence
         // distance (knots 2.. with a barrier: for the arm's approach).
         let mut twist = None;
-        let quiet = if k >= 2 {
+        let mut quiet = if k >= 2 {
             let mut frame_twist = [[0.0f64; 6]; MAX_FRAMES];
             if w_b > 0.0 {
                 let s = twist.get_or_insert_with(|| joint_twists(model, &self.kin));
@@ -888,16 +888,15 @@ impl HorizonSolver {
         for ci in 0..self.n_candidates {
             let fr = self.cand_frame[ci] as usize;
             let c = self.candidates[ci];
-            let quiet_from = match &quiet {
-                Some(qt) => qt.from(
-                    self.obs_speed.get(c.obstacle as usize).copied().unwrap_or(f64::INFINITY),
-                    fr,
-                    &self.centres[c.sphere as usize],
-                ),
-                None => infl,
-            };
             let moved = mv[fr];
             let bound = lb_m(self.lb[k - 1][ci]) - moved;
+            let quiet_from = match &mut quiet {
+                Some(qt) if bound < infl => {
+                    let v_o = self.obs_speed.get(c.obstacle as usize).copied().unwrap_or(f64::INFINITY);
+                    qt.from(v_o, fr, c.sphere as usize, &self.centres)
+                }
+                _ => infl,
+            };
             if bound >= quiet_from {
                 if first && moved > 0.0 {
                     // Still a lower bound at the new reference (this iterate).
@@ -1022,6 +1021,8 @@ struct Quiet {
     /// Per frame: its spatial velocity under the knot's joint rates
     /// (origin velocity, angular velocity; the twists summed).
     frame_twist: [[f64; 6]; MAX_FRAMES],
+    /// Per sphere: its centre's speed, m/s, once measured (NaN: not yet).
+    sphere_speed: [f64; MAX_SPHERES],
 }
 
 impl Quiet {
@@ -1037,23 +1038,27 @@ impl Quiet {
             barrier: barrier
                 .then_some((cfg.horizon.collision_barrier_lead_s, cfg.horizon.collision_barrier_arm_lead_s)),
             frame_twist,
+            sphere_speed: [f64::NAN; MAX_SPHERES],
         }
     }
 
-    /// The distance from which a pair of a sphere centred at `p` on frame
-    /// `f` and an obstacle of speed `v_o` (m/s) adds nothing: at most the
-    /// influence distance (NaN gives the influence distance). Wait-free, O(1).
+    /// The distance from which a pair of sphere `si` (on frame `f`, centres
+    /// `centres`) and an obstacle of speed `v_o` (m/s) adds nothing: at most
+    /// the influence distance (NaN gives the influence distance).
+    /// Wait-free, O(1).
     #[inline(always)]
-    fn from(&self, v_o: f64, f: usize, p: &Vec3) -> f64 {
+    fn from(&mut self, v_o: f64, f: usize, si: usize, centres: &[Vec3; MAX_SPHERES]) -> f64 {
         let pen = (self.band_m + self.lead_s * v_o).min(self.infl_m);
-        let bar = match (self.barrier, self.frame_twist.get(f)) {
-            (Some((lead, arm_lead)), Some(s)) => {
-                let (v, w) = (Vec3::new(s[0], s[1], s[2]), Vec3::new(s[3], s[4], s[5]));
-                let speed = sqrt((v + w.cross(p)).norm_squared());
-                self.d_hard_m + lead * v_o + arm_lead * speed
+        let bar = match (self.barrier, self.frame_twist.get(f), self.sphere_speed.get_mut(si), centres.get(si)) {
+            (Some((lead, arm_lead)), Some(s), Some(speed), Some(p)) => {
+                if speed.is_nan() {
+                    let (v, w) = (Vec3::new(s[0], s[1], s[2]), Vec3::new(s[3], s[4], s[5]));
+                    *speed = sqrt((v + w.cross(p)).norm_squared());
+                }
+                self.d_hard_m + lead * v_o + arm_lead * *speed
             }
-            (Some(_), None) => f64::INFINITY,
-            (None, _) => f64::NEG_INFINITY,
+            (Some(_), ..) => f64::INFINITY,
+            (None, ..) => f64::NEG_INFINITY,
         };
         let q = if bar.is_nan() { self.infl_m } else { pen.max(bar) + Self::SLACK_M };
         if q < self.infl_m {
