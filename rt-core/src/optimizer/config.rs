@@ -300,7 +300,7 @@ impl Default for HorizonConfig {
             target_hold_after_s: 0.05,
             target_max_speed_m_per_s: 1.5,
             acceleration_fraction: 0.5,
-            max_iterations: 2,
+            max_iterations: 1,
             time_budget_ns: 400_000,
         }
     }

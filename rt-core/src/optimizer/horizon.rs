@@ -156,6 +156,12 @@ pub struct HorizonSolver {
     target_since_s: f64,
     target_v: Vec3,
     target_w: Vec3,
+    /// Tests: measure every pair at every knot (no quiet skipping), and
+    /// count the pairs that were skipped.
+    #[cfg(test)]
+    measure_every_pair: bool,
+    #[cfg(test)]
+    quiet_skips: u64,
 }
 
 impl HorizonSolver {
@@ -200,6 +206,10 @@ impl HorizonSolver {
             target_since_s: 0.0,
             target_v: Vec3::zeros(),
             target_w: Vec3::zeros(),
+            #[cfg(test)]
+            measure_every_pair: false,
+            #[cfg(test)]
+            quiet_skips: 0,
         })
     }
 
@@ -890,6 +900,10 @@ impl HorizonSolver {
             let c = self.candidates[ci];
             let moved = mv[fr];
             let bound = lb_m(self.lb[k - 1][ci]) - moved;
+            #[cfg(test)]
+            if self.measure_every_pair {
+                quiet = None;
+            }
             let quiet_from = match &mut quiet {
                 Some(qt) if bound < infl => {
                     let v_o = self.obs_speed.get(c.obstacle as usize).copied().unwrap_or(f64::INFINITY);
@@ -898,6 +912,10 @@ impl HorizonSolver {
                 _ => infl,
             };
             if bound >= quiet_from {
+                #[cfg(test)]
+                if bound < infl {
+                    self.quiet_skips += 1;
+                }
                 if first && moved > 0.0 {
                     // Still a lower bound at the new reference (this iterate).
                     self.lb[k - 1][ci] = lower_q(bound);
@@ -919,6 +937,10 @@ impl HorizonSolver {
                 ev.m.min_dist = ev.m.min_dist.min(d);
             }
             if d >= quiet_from {
+                #[cfg(test)]
+                if d < infl {
+                    self.quiet_skips += 1;
+                }
                 continue;
             }
             let twist = twist.get_or_insert_with(|| joint_twists(model, &self.kin));
@@ -1386,6 +1408,68 @@ mod tests {
         assert!(peak > 0.5, "the box was used: {peak}");
         let moved: f64 = (0..7).map(|i| (q_cmd[i] - q0[i]).abs()).sum();
         assert!(moved > 0.05, "moved {moved} rad");
+    }
+
+    #[test]
+    fn skipping_the_quiet_pairs_of_the_future_knots_changes_no_bit_of_the_plan() {
+        // A moving target, a sphere sweeping across the arm, a capsule and a
+        // box closing in and a table: pairs inside the influence distance but
+        // outside their penalty band and barrier, at knots 2.., are skipped;
+        // measuring every one of them instead must give the same plan, bit
+        // for bit, every cycle.
+        let m = crate::fixtures::fr3();
+        let q0 = crate::fixtures::ready();
+        let cfg = cfg_h(8);
+        let mut kin = Kinematics::new();
+        forward_kinematics(&m, &q0, &mut kin);
+        let tip = kin.world_t_tip.pos;
+        let mut fast = HorizonSolver::new(&m, cfg, &q0).unwrap();
+        let mut every = HorizonSolver::new(&m, cfg, &q0).unwrap();
+        every.measure_every_pair = true;
+        let mut q_cmd = q0;
+        let mut v_cmd = [0.0; MAX_JOINTS];
+        for c in 0..600u32 {
+            let t = c as f64 * 1e-3;
+            let target = Transform::new(kin.world_t_tip.rot, tip + Vec3::new(0.0, 0.1 * t, -0.05 * t));
+            let mut obstacles = ObstacleBuffer::new();
+            let table =
+                Primitive::HalfSpace(crate::geometry::HalfSpace { normal: Vec3::new(0.0, 0.0, 1.0), offset: 0.0 });
+            let sweep = Primitive::Sphere(Sphere { center: tip + Vec3::new(0.15, -0.3 + 0.5 * t, 0.0), radius: 0.04 });
+            let cap = Primitive::Capsule(Capsule {
+                a: tip + Vec3::new(-0.1, 0.12 - 0.05 * t, -0.1),
+                b: tip + Vec3::new(-0.1, 0.12 - 0.05 * t, 0.1),
+                radius: 0.02,
+            });
+            for (id, p, v) in
+                [(0, table, Vec3::zeros()), (1, sweep, Vec3::new(0.0, 0.5, 0.0)), (2, cap, Vec3::new(0.0, -0.05, 0.0))]
+            {
+                obstacles.push(Obstacle { id, primitive: p, velocity: v }).unwrap();
+            }
+            let input = StepInput {
+                target: &target,
+                q_cmd: &q_cmd,
+                v_cmd: &v_cmd,
+                obstacles: &obstacles,
+                speed_scale: 1.0,
+                obstacle_lookahead_s: 0.05,
+            };
+            let (qa, ra) = fast.step(&m, &input, &NoClock);
+            let (qb, rb) = every.step(&m, &input, &NoClock);
+            assert_eq!(ra.cost.to_bits(), rb.cost.to_bits(), "cycle {c}: cost");
+            for (k, (a, b)) in fast.plan().iter().zip(every.plan()).enumerate() {
+                for i in 0..MAX_JOINTS {
+                    assert_eq!(a[i].to_bits(), b[i].to_bits(), "cycle {c} knot {k} joint {i}: {} vs {}", a[i], b[i]);
+                }
+            }
+            assert_eq!(qa, qb);
+            let a = fast.first_interval_acceleration(&q_cmd, &v_cmd);
+            for i in 0..MAX_JOINTS {
+                v_cmd[i] += a[i] * cfg.cycle_s;
+                q_cmd[i] += v_cmd[i] * cfg.cycle_s;
+            }
+        }
+        assert_eq!(every.quiet_skips, 0);
+        assert!(fast.quiet_skips > 10_000, "the skip was exercised: {} pairs", fast.quiet_skips);
     }
 
     #[test]
