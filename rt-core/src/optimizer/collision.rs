@@ -260,7 +260,22 @@ pub(super) struct Scene<'a> {
     bounds: [(Vec3, f64); MAX_OBSTACLES],
 }
 
+/// Each obstacle's bounding sphere, as a [`Scene`] keeps them.
+pub(super) type SceneBounds = [(Vec3, f64); MAX_OBSTACLES];
+
 impl<'a> Scene<'a> {
+    /// The bounding spheres of this scene (to build it again with
+    /// [`Self::with_bounds`]). Wait-free, O(1).
+    pub(super) fn bounds(&self) -> &SceneBounds {
+        &self.bounds
+    }
+
+    /// The scene of `obstacles` with the `bounds` that [`Self::new`] gave
+    /// them. Wait-free, O(obstacle capacity) (a copy).
+    pub(super) fn with_bounds(obstacles: &'a [Obstacle], bounds: &SceneBounds) -> Self {
+        Self { obstacles, bounds: *bounds }
+    }
+
     /// The scene of `obstacles`. Wait-free, O(obstacles).
     pub(super) fn new(obstacles: &'a [Obstacle]) -> Self {
         let mut bounds = [(Vec3::zeros(), -1.0f64); MAX_OBSTACLES];

@@ -48,7 +48,7 @@
 
 use super::collision::{
     damper_target, exact_clearance, first_distance, hard_violation, joint_twists, penalty_residual, wrench_rate,
-    Candidate, DamperRows, FrameWrenches, ObstacleInput, Scene, SphereLayout, BROAD_PHASE_SLACK_M,
+    Candidate, DamperRows, FrameWrenches, ObstacleInput, Scene, SceneBounds, SphereLayout, BROAD_PHASE_SLACK_M,
 };
 use super::config::{ConfigError, KnotPrediction, SolverConfig, MAX_KNOTS};
 use super::costs::{limit_and_posture, manipulability_term, pose_tracking};
@@ -131,6 +131,8 @@ pub struct HorizonSolver {
     layout: SphereLayout,
     candidates: [Candidate; MAX_HORIZON_CANDIDATES],
     n_candidates: usize,
+    /// Candidates right after the last whole broad phase (rescans add to them).
+    n_candidates_full: usize,
     candidates_dropped: u32,
     /// `pair_index[sphere * MAX_OBSTACLES + obstacle]`: candidate index + 1 (0: none).
     pair_index: [u16; MAX_SPHERES * MAX_OBSTACLES],
@@ -162,6 +164,12 @@ pub struct HorizonSolver {
     measure_every_pair: bool,
     #[cfg(test)]
     quiet_skips: u64,
+    /// Tests: the whole broad phase whenever a knot leaves its slack, and
+    /// the rescans done instead.
+    #[cfg(test)]
+    whole_broad_phase_only: bool,
+    #[cfg(test)]
+    rescans: u64,
 }
 
 impl HorizonSolver {
@@ -190,6 +198,7 @@ impl HorizonSolver {
             layout: SphereLayout::new(model),
             candidates: [Candidate::default(); MAX_HORIZON_CANDIDATES],
             n_candidates: 0,
+            n_candidates_full: 0,
             candidates_dropped: 0,
             pair_index: [0; MAX_SPHERES * MAX_OBSTACLES],
             bp_ref: [*q_start; MAX_KNOTS + 1],
@@ -210,6 +219,10 @@ impl HorizonSolver {
             measure_every_pair: false,
             #[cfg(test)]
             quiet_skips: 0,
+            #[cfg(test)]
+            whole_broad_phase_only: false,
+            #[cfg(test)]
+            rescans: 0,
         })
     }
 
@@ -347,12 +360,13 @@ impl HorizonSolver {
         }
         self.project(model, input.speed_scale);
         let changed = self.update_obstacles(input);
-        if changed || !self.bp_valid || !self.plan_covered(model) {
+        if changed || !self.bp_valid {
             self.broad_phase(model);
         } else {
             for c in self.candidates[..self.n_candidates].iter_mut() {
                 c.d0 = f64::NAN;
             }
+            self.cover(model);
         }
         let mut report = SolveReport { candidates_dropped: self.candidates_dropped, ..SolveReport::EMPTY };
         let mut cur = 0;
@@ -466,10 +480,8 @@ impl HorizonSolver {
                 self.plan[1][i] = self.plan[1][i].clamp(relaxed_lb[i], relaxed_ub[i]);
             }
             self.project(model, input.speed_scale);
-            if !self.plan_covered(model) {
-                // The trial left the candidates' reach: collect them around it.
-                self.broad_phase(model);
-            }
+            // Knots of the trial that left the candidates' reach: collect them around it.
+            self.cover(model);
             // The Gauss-Newton model's decrease for the step actually taken
             // (after the clamp and the projection; cost = sum of w r^2, g and H halved).
             let mut predicted = 0.0;
@@ -644,18 +656,83 @@ impl HorizonSolver {
         true
     }
 
-    /// Whether every knot stays within the broad phase's slack of where it was.
-    fn plan_covered(&self, model: &RobotModel) -> bool {
+    /// Bring the candidates to the current plan: nothing while every knot
+    /// stays within the broad phase's slack of where it was last scanned;
+    /// else a rescan of the knots that left it ([`Self::rescan`]), or the
+    /// whole broad phase when the candidates are not valid or the rescans
+    /// have doubled them since it last ran. Wait-free, O(H dof^2) when
+    /// covered.
+    fn cover(&mut self, model: &RobotModel) {
         if !self.bp_valid {
-            return false;
+            self.broad_phase(model);
+            return;
         }
+        let mut left = 0u32;
         for k in 1..=self.n_knots {
             let mv = self.layout.motion(model.dof(), &self.bp_ref[k], &self.plan[k]);
             if mv.iter().any(|m| *m > BROAD_PHASE_SLACK_M) {
-                return false;
+                left |= 1 << k;
             }
         }
-        true
+        if left == 0 {
+            return;
+        }
+        #[cfg(test)]
+        if self.whole_broad_phase_only {
+            self.broad_phase(model);
+            return;
+        }
+        if self.n_candidates * 8 > 9 * self.n_candidates_full + 8 {
+            self.broad_phase(model);
+        } else {
+            #[cfg(test)]
+            {
+                self.rescans += 1;
+            }
+            self.rescan(model, left);
+        }
+    }
+
+    /// The broad phase of the knots in `knots` (bit `k`: knot `k`) only,
+    /// adding the pairs they find to the candidates (none is removed until
+    /// the whole broad phase runs again). A pair not among the candidates
+    /// was at least the broad phase's reach away at every other knot `j`
+    /// when `j` was last scanned, so it starts with that bound less how far
+    /// `j` has moved since (to `lb_ref[j]`). Wait-free, O(knots rescanned
+    /// * frames * obstacles).
+    fn rescan(&mut self, model: &RobotModel, knots: u32) {
+        let obstacles = self.obs.buffer.as_slice();
+        let reach = self.cfg.collision_influence_m + BROAD_PHASE_SLACK_M;
+        let dof = model.dof();
+        let h_n = self.n_knots;
+        let rescanned = |k: usize| knots & (1 << k) != 0;
+        // `unseen[k - 1][f]`: the bound of a new pair of frame `f` at knot `k`.
+        let mut unseen = [[lower_q(reach); MAX_FRAMES]; MAX_KNOTS];
+        for k in 1..=h_n {
+            if !rescanned(k) {
+                let mv = self.layout.motion(dof, &self.bp_ref[k], &self.lb_ref[k]);
+                for f in 0..MAX_FRAMES {
+                    unseen[k - 1][f] = lower_q(reach - mv[f]);
+                }
+            }
+        }
+        let bounds = *Scene::new(obstacles).bounds();
+        for k in 1..=h_n {
+            if !rescanned(k) {
+                continue;
+            }
+            self.bp_ref[k] = self.plan[k];
+            self.lb_ref[k] = self.plan[k];
+            // Not kept by this scan: at least `reach` away.
+            for b in self.lb[k - 1][..self.n_candidates].iter_mut() {
+                *b = lower_q(reach);
+            }
+            if self.obs.buffer.as_slice().is_empty() || model.spheres().is_empty() {
+                continue;
+            }
+            self.scan_knot(model, &bounds, k, reach, &unseen);
+        }
+        self.bp_valid = self.candidates_dropped == 0;
     }
 
     /// Collect (sphere, obstacle) pairs within the influence distance plus
@@ -678,38 +755,56 @@ impl HorizonSolver {
             return;
         }
         let reach = self.cfg.collision_influence_m + BROAD_PHASE_SLACK_M;
-        let scene = Scene::new(obstacles);
+        let bounds = *Scene::new(obstacles).bounds();
+        // Not within reach at the other knots (so far): at least `reach` away there.
+        let unseen = [[lower_q(reach); MAX_FRAMES]; MAX_KNOTS];
         for k in 1..=self.n_knots {
-            let q = self.plan[k];
-            forward_kinematics(model, &q, &mut self.kin);
-            sphere_centers(model, &self.kin, &mut self.centres);
-            let pred = self.pred[k];
-            for f in 1..=model.dof() {
-                self.layout.frame_pairs(model, &self.kin, &self.centres, f, &scene, reach, &pred, |si, oi, lb| {
-                    let idx = si * MAX_OBSTACLES + oi;
-                    let Some(slot) = self.pair_index.get(idx).copied() else { return };
-                    if slot > 0 {
-                        let b = &mut self.lb[k - 1][slot as usize - 1];
-                        *b = (*b).min(lower_q(lb));
-                    } else if self.n_candidates < MAX_HORIZON_CANDIDATES {
-                        self.candidates[self.n_candidates] =
-                            Candidate { sphere: si as u8, obstacle: oi as u8, d0: f64::NAN };
-                        // Not within reach at the other knots (so far): at least `reach` away there.
-                        for kk in 0..MAX_KNOTS {
-                            self.lb[kk][self.n_candidates] = lower_q(reach);
-                        }
-                        self.lb[k - 1][self.n_candidates] = lower_q(lb);
-                        self.cand_frame[self.n_candidates] = (f as u8).min(MAX_FRAMES as u8 - 1);
-                        self.n_candidates += 1;
-                        self.pair_index[idx] = self.n_candidates as u16;
-                    } else {
-                        self.candidates_dropped += 1;
-                    }
-                });
-            }
+            self.scan_knot(model, &bounds, k, reach, &unseen);
         }
+        self.n_candidates_full = self.n_candidates;
         // Too many pairs: the reach is not guaranteed; rebuild next cycle.
         self.bp_valid = self.candidates_dropped == 0;
+    }
+
+    /// Knot `k`'s broad phase at the current plan: every pair within
+    /// `reach` there lowers its bound at `k`, or becomes a candidate with
+    /// the bounds `unseen[j - 1][frame]` at the other knots `j`.
+    fn scan_knot(
+        &mut self,
+        model: &RobotModel,
+        bounds: &SceneBounds,
+        k: usize,
+        reach: f64,
+        unseen: &[[i16; MAX_FRAMES]; MAX_KNOTS],
+    ) {
+        let scene = Scene::with_bounds(self.obs.buffer.as_slice(), bounds);
+        let q = self.plan[k];
+        forward_kinematics(model, &q, &mut self.kin);
+        sphere_centers(model, &self.kin, &mut self.centres);
+        let pred = self.pred[k];
+        for f in 1..=model.dof() {
+            let fi = f.min(MAX_FRAMES - 1);
+            self.layout.frame_pairs(model, &self.kin, &self.centres, f, &scene, reach, &pred, |si, oi, lb| {
+                let idx = si * MAX_OBSTACLES + oi;
+                let Some(slot) = self.pair_index.get(idx).copied() else { return };
+                if slot > 0 {
+                    let b = &mut self.lb[k - 1][slot as usize - 1];
+                    *b = (*b).min(lower_q(lb));
+                } else if self.n_candidates < MAX_HORIZON_CANDIDATES {
+                    self.candidates[self.n_candidates] =
+                        Candidate { sphere: si as u8, obstacle: oi as u8, d0: f64::NAN };
+                    for kk in 0..MAX_KNOTS {
+                        self.lb[kk][self.n_candidates] = unseen[kk][fi];
+                    }
+                    self.lb[k - 1][self.n_candidates] = lower_q(lb);
+                    self.cand_frame[self.n_candidates] = fi as u8;
+                    self.n_candidates += 1;
+                    self.pair_index[idx] = self.n_candidates as u16;
+                } else {
+                    self.candidates_dropped += 1;
+                }
+            });
+        }
     }
 
     /// Costs, gradients, the banded Gauss-Newton Hessian and knot 1's rows
@@ -1470,6 +1565,67 @@ mod tests {
         }
         assert_eq!(every.quiet_skips, 0);
         assert!(fast.quiet_skips > 10_000, "the skip was exercised: {} pairs", fast.quiet_skips);
+    }
+
+    #[test]
+    fn rescanning_the_knots_that_left_their_slack_plans_as_the_whole_broad_phase_does() {
+        // Static obstacles near the arm and a target circling for 3 s: knots
+        // leave the broad phase's slack one by one. Rescanning only those
+        // must find every pair the whole broad phase finds; the plans may
+        // differ only by the order the pairs are summed in.
+        let m = crate::fixtures::fr3();
+        let q0 = crate::fixtures::ready();
+        let cfg = cfg_h(8);
+        let mut kin = Kinematics::new();
+        forward_kinematics(&m, &q0, &mut kin);
+        let tip = kin.world_t_tip.pos;
+        let mut obstacles = ObstacleBuffer::new();
+        let table = Primitive::HalfSpace(crate::geometry::HalfSpace { normal: Vec3::new(0.0, 0.0, 1.0), offset: 0.0 });
+        let ball = Primitive::Sphere(Sphere { center: tip + Vec3::new(0.0, 0.16, 0.0), radius: 0.04 });
+        let bar = Primitive::Capsule(Capsule {
+            a: tip + Vec3::new(-0.15, -0.1, -0.2),
+            b: tip + Vec3::new(-0.15, -0.1, 0.1),
+            radius: 0.03,
+        });
+        for (id, p) in [(0, table), (1, ball), (2, bar)] {
+            obstacles.push(Obstacle { id, primitive: p, velocity: Vec3::zeros() }).unwrap();
+        }
+        let mut partial = HorizonSolver::new(&m, cfg, &q0).unwrap();
+        let mut whole = HorizonSolver::new(&m, cfg, &q0).unwrap();
+        whole.whole_broad_phase_only = true;
+        let mut q_cmd = q0;
+        let mut v_cmd = [0.0; MAX_JOINTS];
+        for c in 0..3000u32 {
+            let a = c as f64 * 1e-3 * 0.25 / 0.06;
+            let target = Transform::new(
+                kin.world_t_tip.rot,
+                tip + Vec3::new(0.06 * (libm::cos(a) - 1.0), 0.06 * libm::sin(a), 0.0),
+            );
+            let input = StepInput {
+                target: &target,
+                q_cmd: &q_cmd,
+                v_cmd: &v_cmd,
+                obstacles: &obstacles,
+                speed_scale: 1.0,
+                obstacle_lookahead_s: 0.05,
+            };
+            let (_, ra) = partial.step(&m, &input, &NoClock);
+            let (_, rb) = whole.step(&m, &input, &NoClock);
+            assert!((ra.min_clearance_m - rb.min_clearance_m).abs() < 1e-9, "cycle {c}: clearance");
+            for (k, (x, y)) in partial.plan().iter().zip(whole.plan()).enumerate() {
+                for i in 0..MAX_JOINTS {
+                    assert!((x[i] - y[i]).abs() < 1e-9, "cycle {c} knot {k} joint {i}: {} vs {}", x[i], y[i]);
+                }
+            }
+            let acc = partial.first_interval_acceleration(&q_cmd, &v_cmd);
+            for i in 0..MAX_JOINTS {
+                v_cmd[i] += acc[i] * cfg.cycle_s;
+                q_cmd[i] += v_cmd[i] * cfg.cycle_s;
+            }
+        }
+        assert_eq!(whole.rescans, 0);
+        assert!(partial.rescans > 50, "knots were rescanned: {}", partial.rescans);
+        assert!(partial.candidate_count() > 0);
     }
 
     #[test]
