@@ -79,6 +79,30 @@ pub(super) fn pose_tracking(
     (e_p.norm(), e_r.norm())
 }
 
+/// [`pose_tracking`]'s cost and errors alone (no Jacobian): the same cost
+/// to the bit. Wait-free, O(1), no allocation.
+#[inline(always)]
+pub(super) fn pose_cost(cfg: &SolverConfig, kin: &Kinematics, target: &Transform, cost: &mut f64) -> (f64, f64) {
+    let tip = &kin.world_t_tip;
+    let e_p = tip.pos - target.pos;
+    let e_r = so3_log(&(tip.rot * target.rot.transpose()));
+    *cost += cfg.w_position * e_p.norm_squared() + cfg.w_orientation * e_r.norm_squared();
+    (e_p.norm(), e_r.norm())
+}
+
+/// [`manipulability_term`]'s cost and measure alone (no gradient): the same
+/// cost to the bit. Wait-free, O(1), no allocation.
+#[inline(always)]
+pub(super) fn manipulability_cost(cfg: &SolverConfig, jac: &Jacobian, cost: &mut f64) -> Option<f64> {
+    let (_, m) = manipulability(jac)?;
+    if cfg.w_manipulability > 0.0 && m < cfg.manipulability_threshold {
+        let inv_m = 1.0 / m.max(1e-9);
+        let r = inv_m - 1.0 / cfg.manipulability_threshold;
+        *cost += cfg.w_manipulability * r * r;
+    }
+    Some(m)
+}
+
 /// Manipulability (cost 6): below `manipulability_threshold`, the inverse of
 /// the Yoshikawa measure as a residual with its analytic gradient, added to
 /// `h`, `g` and `cost`. Returns the measure (`None`: exactly singular; the

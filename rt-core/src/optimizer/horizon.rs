@@ -51,7 +51,7 @@ use super::collision::{
     Candidate, DamperRows, FrameWrenches, ObstacleInput, Scene, SceneBounds, SphereLayout, BROAD_PHASE_SLACK_M,
 };
 use super::config::{ConfigError, KnotPrediction, SolverConfig, MAX_KNOTS};
-use super::costs::{limit_and_posture, manipulability_term, pose_tracking};
+use super::costs::{limit_and_posture, manipulability_cost, manipulability_term, pose_cost, pose_tracking};
 use super::cycle::{cycle_box, SolveReport, SolveStatus, StepInput};
 use super::damping::{
     budget_spent, cycle_converged, cycle_schedule, diagonal_damping, model_change, model_exact, Measured, RowDuals,
@@ -374,7 +374,7 @@ impl HorizonSolver {
         // per cycle, so they live on this call's stack, not in the state.
         let mut evs = [Eval::empty(), Eval::empty()];
         let mut chol = BandedCholesky::new();
-        self.evaluate(model, input.q_cmd, true, &mut evs[cur]);
+        self.evaluate(model, input.q_cmd, true, true, &mut evs[cur]);
         if !evs[cur].m.cost.is_finite() {
             self.plan = backup;
             report.iterations = 1;
@@ -497,7 +497,10 @@ impl HorizonSolver {
                     }
                 }
             }
-            self.evaluate(model, input.q_cmd, false, &mut evs[1 - cur]);
+            // The last iteration's trial is only judged (merit) and
+            // reported: its Gauss-Newton model is not formed.
+            let last = it >= self.cfg.horizon.max_iterations;
+            self.evaluate(model, input.q_cmd, false, !last, &mut evs[1 - cur]);
             if !evs[1 - cur].m.cost.is_finite() {
                 self.plan = accepted_plan;
                 status = SolveStatus::NonFinite;
@@ -809,7 +812,12 @@ impl HorizonSolver {
 
     /// Costs, gradients, the banded Gauss-Newton Hessian and knot 1's rows
     /// at the current plan.
-    fn evaluate(&mut self, model: &RobotModel, q_cmd: &JointVector, first: bool, ev: &mut Eval) {
+    ///
+    /// With `gauss_newton` false only what is measured is (cost, violation,
+    /// knot 1's errors, rows and clearance): the blocks and gradients of the
+    /// pose, manipulability and collision terms are left out, the cost is
+    /// the same to the bit.
+    fn evaluate(&mut self, model: &RobotModel, q_cmd: &JointVector, first: bool, gauss_newton: bool, ev: &mut Eval) {
         let n = model.dof();
         let h_n = self.n_knots;
         let cfg = self.cfg;
@@ -838,7 +846,11 @@ impl HorizonSolver {
             }
             // 1. Pose tracking on the extrapolated target.
             let target = self.target_at(self.t[k]);
-            let (pos_err, rot_err) = pose_tracking(&cfg, &self.kin, &self.jac, &target, &mut h, &mut g, &mut cost);
+            let (pos_err, rot_err) = if gauss_newton {
+                pose_tracking(&cfg, &self.kin, &self.jac, &target, &mut h, &mut g, &mut cost)
+            } else {
+                pose_cost(&cfg, &self.kin, &target, &mut cost)
+            };
             if k == 1 {
                 ev.m.pos_err = pos_err;
                 ev.m.rot_err = rot_err;
@@ -848,14 +860,19 @@ impl HorizonSolver {
                 limit_and_posture(&cfg, joint, i, q[i], cfg.w_joint_limit, cfg.w_posture, &mut h, &mut g, &mut cost);
             }
             // 6. Manipulability.
-            if let Some(m) = manipulability_term(&cfg, model, &self.kin, &self.jac, &mut h, &mut g, &mut cost) {
+            let manip = if gauss_newton {
+                manipulability_term(&cfg, model, &self.kin, &self.jac, &mut h, &mut g, &mut cost)
+            } else {
+                manipulability_cost(&cfg, &self.jac, &mut cost)
+            };
+            if let Some(m) = manip {
                 if k == 1 {
                     ev.m.manip = m;
                 }
             }
             // 7. Collision against the obstacles predicted for this knot.
             if self.n_candidates > 0 {
-                let c = self.collision(model, k, &q, first, ev, &mut h, &mut g);
+                let c = self.collision(model, k, &q, first, gauss_newton, ev, &mut h, &mut g);
                 if !c.is_finite() {
                     ev.m.cost = f64::NAN;
                     return;
@@ -932,6 +949,7 @@ impl HorizonSolver {
         k: usize,
         q: &JointVector,
         first: bool,
+        gauss_newton: bool,
         ev: &mut Eval,
         h: &mut MatN,
         g: &mut VecN,
@@ -1065,7 +1083,9 @@ impl HorizonSolver {
                 wh += w_b;
                 wg += w_b * rb;
             }
-            wrenches.add_summed(fj, &w, wh, wg);
+            if gauss_newton {
+                wrenches.add_summed(fj, &w, wh, wg);
+            }
             if k == 1 {
                 let at_first = &self.centres_first[c.sphere as usize];
                 let d0 = first_distance(&mut self.candidates[ci], first, d, || distance(o, at_first, s.radius).0);
@@ -1074,7 +1094,7 @@ impl HorizonSolver {
                 ev.m.rows.offer(DamperRows::key_of(s.frame, c.obstacle), d, d_req - d, &w, fj);
             }
         }
-        if let Some(twist) = &twist {
+        if let (Some(twist), true) = (&twist, gauss_newton) {
             wrenches.fold(twist, h, g);
             if k == 1 {
                 ev.m.rows.fill_coefficients(twist);
