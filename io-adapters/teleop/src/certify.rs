@@ -236,22 +236,28 @@ fn offset(trial: u32) -> Vec3 {
 /// `teleop` executable, for the trial that stalls a whole `teleop serve`
 /// process (`None`: that trial is not run).
 pub fn run_suite(model: &RobotModel, trials: u32, teleop: Option<&std::path::Path>) -> Vec<RequirementResult> {
-    run_suite_on(model, trials, teleop, &Backend::Ideal)
+    run_suite_on(model, trials, teleop, &Backend::Ideal, &rt_core::optimizer::SolverConfig::default())
 }
 
 /// The suite against `be`. With [`Backend::Fci`] the trials that stimulate
 /// the core (SUP-01..SUP-07, SUP-09) run through the FCI link, and the
 /// robot's own reflex is raised for real (a deliberate discontinuity, the
 /// link's test hook); the operator-link and executor trials (which do not
-/// involve the robot) run in the ideal suite only. Not real-time.
+/// involve the robot) run in the ideal suite only. The core runs `solver`
+/// (its mode: single-step or horizon). Not real-time.
 pub fn run_suite_on(
     model: &RobotModel,
     trials: u32,
     teleop: Option<&std::path::Path>,
     be: &Backend,
+    solver: &rt_core::optimizer::SolverConfig,
 ) -> Vec<RequirementResult> {
     let ideal = matches!(be, Backend::Ideal);
-    let mut cfg = CoreConfig::default();
+    let mut cfg = CoreConfig { solver: *solver, ..CoreConfig::default() };
+    let budget_us = match solver.mode {
+        rt_core::optimizer::SolverMode::Horizon => solver.horizon.time_budget_ns,
+        _ => solver.time_budget_ns,
+    } / 1000;
     cfg.safe_q[0] = 0.3;
     let trials = trials.max(1);
     let mut out = Vec::new();
@@ -371,7 +377,7 @@ pub fn run_suite_on(
     }
     push(
         "SUP-05",
-        "solver past its 200 us budget",
+        &format!("solver past its {budget_us} us budget"),
         "limit-respecting stop from the last command, same cycle",
         0.0,
         w,

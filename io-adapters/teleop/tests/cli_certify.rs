@@ -24,3 +24,33 @@ fn certification_report_lists_every_requirement_and_all_pass() {
     let md = std::fs::read_to_string(dir.join("certification.md")).unwrap();
     assert!(md.contains("| SUP-08 |") && md.contains("All requirements pass."));
 }
+
+#[test]
+fn certification_runs_in_horizon_mode_and_names_it() {
+    let dir = std::env::temp_dir().join(format!("teleop-cert-h-{}", std::process::id()));
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["certify", "--horizon", "8", "--trials", "2", "--out", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("certification.json")).unwrap()).unwrap();
+    assert_eq!(v["all_pass"], true);
+    assert_eq!(v["horizon"], 8);
+    let reqs = v["requirements"].as_array().unwrap();
+    let sup05 = reqs.iter().find(|r| r["id"] == "SUP-05").unwrap();
+    // The horizon's own budget is the one exceeded.
+    assert_eq!(sup05["stimulus"], "solver past its 400 us budget");
+    for r in reqs {
+        assert_eq!(r["limit_violations"], 0, "{r}");
+    }
+    let md = std::fs::read_to_string(dir.join("certification.md")).unwrap();
+    assert!(md.contains("Solver: horizon mode, H = 8."), "{md}");
+    // A horizon the solver does not take is a usage error naming the flag.
+    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["certify", "--horizon", "1", "--trials", "1", "--out", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--horizon"), "{}", String::from_utf8_lossy(&bad.stderr));
+}

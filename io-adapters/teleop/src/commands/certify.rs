@@ -4,8 +4,9 @@
 //! a requirement fails. Not real-time.
 
 use super::CliError;
-use crate::certify::{markdown, run_suite};
+use crate::certify::{markdown, run_suite_on, Backend};
 use crate::demo::demo_model;
+use rt_core::optimizer::{SolverConfig, SolverMode};
 use std::path::PathBuf;
 
 /// Arguments of `teleop certify`.
@@ -29,6 +30,10 @@ pub struct CertifyArgs {
     /// Trials per requirement of the FCI section (default: 2).
     #[arg(long, default_value_t = 2)]
     fci_trials: u32,
+    /// Run the core in horizon mode with H knots (2-16); without it, in
+    /// single-step mode. The reports then name the mode.
+    #[arg(long, value_name = "H")]
+    horizon: Option<u32>,
 }
 
 /// Run `teleop certify`.
@@ -53,7 +58,13 @@ pub fn run(args: &CertifyArgs) -> Result<(), CliError> {
     if args.fci_trials == 0 || args.fci_trials > 100 {
         return Err(CliError::usage("--fci-trials: between 1 and 100"));
     }
-    let mut results = run_suite(&model, args.trials, exe.as_deref());
+    let mut solver = SolverConfig::default();
+    if let Some(h) = args.horizon {
+        solver.mode = SolverMode::Horizon;
+        solver.horizon.knots = h;
+        solver.validate().map_err(|e| CliError::usage(format!("--horizon: {e}")))?;
+    }
+    let mut results = run_suite_on(&model, args.trials, exe.as_deref(), &Backend::Ideal, &solver);
     if let Some(c) = fci {
         // A robot that cannot be reached or moved ends the section with its
         // message (the trials stop at the first such failure).
@@ -62,7 +73,7 @@ pub fn run(args: &CertifyArgs) -> Result<(), CliError> {
         let hook = std::panic::take_hook();
         std::panic::set_hook(Box::new(|_| {}));
         let section = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            crate::certify::run_suite_on(&model, args.fci_trials, None, &be)
+            crate::certify::run_suite_on(&model, args.fci_trials, None, &be, &solver)
         }))
         .map_err(|p| {
             let msg = p
@@ -82,8 +93,16 @@ pub fn run(args: &CertifyArgs) -> Result<(), CliError> {
         }
     }
     std::fs::create_dir_all(&args.out).map_err(|e| CliError::runtime(format!("{}: {e}", args.out.display())))?;
-    let md = markdown(&results);
-    let json = serde_json::json!({"requirements": results, "all_pass": results.iter().all(|r| r.pass)});
+    let mode = match args.horizon {
+        Some(h) => format!("horizon mode, H = {h}"),
+        None => "single-step mode".to_string(),
+    };
+    let md = format!("{}\nSolver: {mode}.\n", markdown(&results));
+    let json = serde_json::json!({
+        "requirements": results,
+        "all_pass": results.iter().all(|r| r.pass),
+        "horizon": args.horizon.unwrap_or(0),
+    });
     let (m, j) = (args.out.join("certification.md"), args.out.join("certification.json"));
     std::fs::write(&m, &md).map_err(|e| CliError::runtime(format!("{}: {e}", m.display())))?;
     std::fs::write(&j, serde_json::to_string_pretty(&json).unwrap_or_default())
