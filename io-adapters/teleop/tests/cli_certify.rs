@@ -1,13 +1,15 @@
 //! `teleop certify` writes a Markdown and a JSON report with every
 //! requirement passing.
 
+/// `teleop certify ARGS`, run to its end.
+fn certify(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_teleop")).arg("certify").args(args).output().unwrap()
+}
+
 #[test]
 fn certification_report_lists_every_requirement_and_all_pass() {
     let dir = std::env::temp_dir().join(format!("teleop-cert-{}", std::process::id()));
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_teleop"))
-        .args(["certify", "--trials", "4", "--out", dir.to_str().unwrap()])
-        .output()
-        .unwrap();
+    let out = certify(&["--trials", "4", "--out", dir.to_str().unwrap()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("certification.json")).unwrap()).unwrap();
@@ -28,10 +30,7 @@ fn certification_report_lists_every_requirement_and_all_pass() {
 #[test]
 fn certification_runs_in_horizon_mode_and_names_it() {
     let dir = std::env::temp_dir().join(format!("teleop-cert-h-{}", std::process::id()));
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_teleop"))
-        .args(["certify", "--horizon", "8", "--trials", "2", "--out", dir.to_str().unwrap()])
-        .output()
-        .unwrap();
+    let out = certify(&["--horizon", "8", "--trials", "2", "--out", dir.to_str().unwrap()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("certification.json")).unwrap()).unwrap();
@@ -47,10 +46,7 @@ fn certification_runs_in_horizon_mode_and_names_it() {
     let md = std::fs::read_to_string(dir.join("certification.md")).unwrap();
     assert!(md.contains("Solver: horizon mode, H = 8."), "{md}");
     // A horizon the solver does not take is a usage error naming the flag.
-    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_teleop"))
-        .args(["certify", "--horizon", "1", "--trials", "1", "--out", dir.to_str().unwrap()])
-        .output()
-        .unwrap();
+    let bad = certify(&["--horizon", "1", "--trials", "1", "--out", dir.to_str().unwrap()]);
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--horizon"), "{}", String::from_utf8_lossy(&bad.stderr));
 }

@@ -67,14 +67,27 @@ pub(super) fn pose_tracking(
     g: &mut VecN,
     cost: &mut f64,
 ) -> (f64, f64) {
-    let tip = &kin.world_t_tip;
-    let e_p = tip.pos - target.pos;
-    let e_r = so3_log(&(tip.rot * target.rot.transpose()));
+    let (e_p, e_r) = pose_errors(kin, target);
     let jl_inv = so3_left_jacobian_inverse(&e_r);
     let jv = jac.fixed_rows::<3>(0).into_owned();
     let jw = jl_inv * jac.fixed_rows::<3>(3);
     *h += jv.transpose() * jv * cfg.w_position + jw.transpose() * jw * cfg.w_orientation;
     *g += jv.transpose() * e_p * cfg.w_position + jw.transpose() * e_r * cfg.w_orientation;
+    add_pose_cost(cfg, &e_p, &e_r, cost)
+}
+
+/// The tip's position error and SO(3) log rotation error against `target`.
+/// Wait-free, O(1).
+#[inline(always)]
+fn pose_errors(kin: &Kinematics, target: &Transform) -> (Vec3, Vec3) {
+    let tip = &kin.world_t_tip;
+    (tip.pos - target.pos, so3_log(&(tip.rot * target.rot.transpose())))
+}
+
+/// Pose tracking's cost of errors `e_p`, `e_r` into `cost`; returns their
+/// norms. Wait-free, O(1).
+#[inline(always)]
+fn add_pose_cost(cfg: &SolverConfig, e_p: &Vec3, e_r: &Vec3, cost: &mut f64) -> (f64, f64) {
     *cost += cfg.w_position * e_p.norm_squared() + cfg.w_orientation * e_r.norm_squared();
     (e_p.norm(), e_r.norm())
 }
@@ -83,11 +96,8 @@ pub(super) fn pose_tracking(
 /// to the bit. Wait-free, O(1), no allocation.
 #[inline(always)]
 pub(super) fn pose_cost(cfg: &SolverConfig, kin: &Kinematics, target: &Transform, cost: &mut f64) -> (f64, f64) {
-    let tip = &kin.world_t_tip;
-    let e_p = tip.pos - target.pos;
-    let e_r = so3_log(&(tip.rot * target.rot.transpose()));
-    *cost += cfg.w_position * e_p.norm_squared() + cfg.w_orientation * e_r.norm_squared();
-    (e_p.norm(), e_r.norm())
+    let (e_p, e_r) = pose_errors(kin, target);
+    add_pose_cost(cfg, &e_p, &e_r, cost)
 }
 
 /// [`manipulability_term`]'s cost and measure alone (no gradient): the same
@@ -95,12 +105,22 @@ pub(super) fn pose_cost(cfg: &SolverConfig, kin: &Kinematics, target: &Transform
 #[inline(always)]
 pub(super) fn manipulability_cost(cfg: &SolverConfig, jac: &Jacobian, cost: &mut f64) -> Option<f64> {
     let (_, m) = manipulability(jac)?;
-    if cfg.w_manipulability > 0.0 && m < cfg.manipulability_threshold {
-        let inv_m = 1.0 / m.max(1e-9);
-        let r = inv_m - 1.0 / cfg.manipulability_threshold;
+    if let Some((_, r)) = manipulability_residual(cfg, m) {
         *cost += cfg.w_manipulability * r * r;
     }
     Some(m)
+}
+
+/// Below the threshold (and with a weight), `(1 / m, 1 / m - 1 / threshold)`
+/// for measure `m`: the manipulability residual. Wait-free, O(1).
+#[inline(always)]
+fn manipulability_residual(cfg: &SolverConfig, m: f64) -> Option<(f64, f64)> {
+    if cfg.w_manipulability > 0.0 && m < cfg.manipulability_threshold {
+        let inv_m = 1.0 / m.max(1e-9);
+        Some((inv_m, inv_m - 1.0 / cfg.manipulability_threshold))
+    } else {
+        None
+    }
 }
 
 /// Manipulability (cost 6): below `manipulability_threshold`, the inverse of
@@ -119,9 +139,7 @@ pub(super) fn manipulability_term(
     cost: &mut f64,
 ) -> Option<f64> {
     let (ch, m) = manipulability(jac)?;
-    if cfg.w_manipulability > 0.0 && m < cfg.manipulability_threshold {
-        let inv_m = 1.0 / m.max(1e-9);
-        let r = inv_m - 1.0 / cfg.manipulability_threshold;
+    if let Some((inv_m, r)) = manipulability_residual(cfg, m) {
         let mut dm = [0.0; MAX_JOINTS];
         manipulability_gradient(model, kin, jac, &ch, m, &mut dm);
         *cost += cfg.w_manipulability * r * r;

@@ -663,8 +663,9 @@ impl HorizonSolver {
     /// stays within the broad phase's slack of where it was last scanned;
     /// else a rescan of the knots that left it ([`Self::rescan`]), or the
     /// whole broad phase when the candidates are not valid or the rescans
-    /// have doubled them since it last ran. Wait-free, O(H dof^2) when
-    /// covered.
+    /// have added more than an eighth to them since it last ran (a pair no
+    /// longer near still costs every knot its bound check). Wait-free,
+    /// O(H dof^2) when covered.
     fn cover(&mut self, model: &RobotModel) {
         if !self.bp_valid {
             self.broad_phase(model);
@@ -1525,41 +1526,34 @@ mod tests {
         assert!(moved > 0.05, "moved {moved} rad");
     }
 
-    #[test]
-    fn skipping_the_quiet_pairs_of_the_future_knots_changes_no_bit_of_the_plan() {
-        // A moving target, a sphere sweeping across the arm, a capsule and a
-        // box closing in and a table: pairs inside the influence distance but
-        // outside their penalty band and barrier, at knots 2.., are skipped;
-        // measuring every one of them instead must give the same plan, bit
-        // for bit, every cycle.
+    /// The FR3 with collision spheres at the ready pose, horizon mode
+    /// (H = 8), and the tip's pose there.
+    fn fr3_at_ready() -> (RobotModel, JointVector, SolverConfig, Transform) {
         let m = crate::fixtures::fr3();
         let q0 = crate::fixtures::ready();
-        let cfg = cfg_h(8);
         let mut kin = Kinematics::new();
         forward_kinematics(&m, &q0, &mut kin);
-        let tip = kin.world_t_tip.pos;
-        let mut fast = HorizonSolver::new(&m, cfg, &q0).unwrap();
-        let mut every = HorizonSolver::new(&m, cfg, &q0).unwrap();
-        every.measure_every_pair = true;
-        let mut q_cmd = q0;
+        (m, q0, cfg_h(8), kin.world_t_tip)
+    }
+
+    /// Two horizon solvers on the same closed loop, the command following
+    /// `a`'s plan; `scene(cycle)` gives each cycle's target and obstacles,
+    /// `each` sees both solvers and their reports after every cycle.
+    #[allow(clippy::too_many_arguments)]
+    fn side_by_side(
+        m: &RobotModel,
+        cfg: SolverConfig,
+        q0: &JointVector,
+        a: &mut HorizonSolver,
+        b: &mut HorizonSolver,
+        cycles: u32,
+        mut scene: impl FnMut(u32) -> (Transform, ObstacleBuffer),
+        mut each: impl FnMut(u32, &HorizonSolver, &SolveReport, &HorizonSolver, &SolveReport),
+    ) {
+        let mut q_cmd = *q0;
         let mut v_cmd = [0.0; MAX_JOINTS];
-        for c in 0..600u32 {
-            let t = c as f64 * 1e-3;
-            let target = Transform::new(kin.world_t_tip.rot, tip + Vec3::new(0.0, 0.1 * t, -0.05 * t));
-            let mut obstacles = ObstacleBuffer::new();
-            let table =
-                Primitive::HalfSpace(crate::geometry::HalfSpace { normal: Vec3::new(0.0, 0.0, 1.0), offset: 0.0 });
-            let sweep = Primitive::Sphere(Sphere { center: tip + Vec3::new(0.15, -0.3 + 0.5 * t, 0.0), radius: 0.04 });
-            let cap = Primitive::Capsule(Capsule {
-                a: tip + Vec3::new(-0.1, 0.12 - 0.05 * t, -0.1),
-                b: tip + Vec3::new(-0.1, 0.12 - 0.05 * t, 0.1),
-                radius: 0.02,
-            });
-            for (id, p, v) in
-                [(0, table, Vec3::zeros()), (1, sweep, Vec3::new(0.0, 0.5, 0.0)), (2, cap, Vec3::new(0.0, -0.05, 0.0))]
-            {
-                obstacles.push(Obstacle { id, primitive: p, velocity: v }).unwrap();
-            }
+        for c in 0..cycles {
+            let (target, obstacles) = scene(c);
             let input = StepInput {
                 target: &target,
                 q_cmd: &q_cmd,
@@ -1568,21 +1562,60 @@ mod tests {
                 speed_scale: 1.0,
                 obstacle_lookahead_s: 0.05,
             };
-            let (qa, ra) = fast.step(&m, &input, &NoClock);
-            let (qb, rb) = every.step(&m, &input, &NoClock);
-            assert_eq!(ra.cost.to_bits(), rb.cost.to_bits(), "cycle {c}: cost");
-            for (k, (a, b)) in fast.plan().iter().zip(every.plan()).enumerate() {
-                for i in 0..MAX_JOINTS {
-                    assert_eq!(a[i].to_bits(), b[i].to_bits(), "cycle {c} knot {k} joint {i}: {} vs {}", a[i], b[i]);
-                }
-            }
-            assert_eq!(qa, qb);
-            let a = fast.first_interval_acceleration(&q_cmd, &v_cmd);
+            let (_, ra) = a.step(m, &input, &NoClock);
+            let (_, rb) = b.step(m, &input, &NoClock);
+            each(c, a, &ra, b, &rb);
+            let acc = a.first_interval_acceleration(&q_cmd, &v_cmd);
             for i in 0..MAX_JOINTS {
-                v_cmd[i] += a[i] * cfg.cycle_s;
+                v_cmd[i] += acc[i] * cfg.cycle_s;
                 q_cmd[i] += v_cmd[i] * cfg.cycle_s;
             }
         }
+    }
+
+    fn table() -> Primitive {
+        Primitive::HalfSpace(crate::geometry::HalfSpace { normal: Vec3::new(0.0, 0.0, 1.0), offset: 0.0 })
+    }
+
+    #[test]
+    fn skipping_the_quiet_pairs_of_the_future_knots_changes_no_bit_of_the_plan() {
+        // A moving target, a sphere sweeping across the arm, a capsule
+        // closing in and a table: pairs inside the influence distance but
+        // outside their penalty band and barrier, at knots 2.., are skipped;
+        // measuring every one of them instead must give the same plan, bit
+        // for bit, every cycle.
+        let (m, q0, cfg, start) = fr3_at_ready();
+        let tip = start.pos;
+        let mut fast = HorizonSolver::new(&m, cfg, &q0).unwrap();
+        let mut every = HorizonSolver::new(&m, cfg, &q0).unwrap();
+        every.measure_every_pair = true;
+        let scene = |c: u32| {
+            let t = c as f64 * 1e-3;
+            let target = Transform::new(start.rot, tip + Vec3::new(0.0, 0.1 * t, -0.05 * t));
+            let mut obstacles = ObstacleBuffer::new();
+            let sweep = Primitive::Sphere(Sphere { center: tip + Vec3::new(0.15, -0.3 + 0.5 * t, 0.0), radius: 0.04 });
+            let cap = Primitive::Capsule(Capsule {
+                a: tip + Vec3::new(-0.1, 0.12 - 0.05 * t, -0.1),
+                b: tip + Vec3::new(-0.1, 0.12 - 0.05 * t, 0.1),
+                radius: 0.02,
+            });
+            for (id, p, v) in [
+                (0, table(), Vec3::zeros()),
+                (1, sweep, Vec3::new(0.0, 0.5, 0.0)),
+                (2, cap, Vec3::new(0.0, -0.05, 0.0)),
+            ] {
+                obstacles.push(Obstacle { id, primitive: p, velocity: v }).unwrap();
+            }
+            (target, obstacles)
+        };
+        side_by_side(&m, cfg, &q0, &mut fast, &mut every, 600, scene, |c, a, ra, b, rb| {
+            assert_eq!(ra.cost.to_bits(), rb.cost.to_bits(), "cycle {c}: cost");
+            for (k, (x, y)) in a.plan().iter().zip(b.plan()).enumerate() {
+                for i in 0..MAX_JOINTS {
+                    assert_eq!(x[i].to_bits(), y[i].to_bits(), "cycle {c} knot {k} joint {i}: {} vs {}", x[i], y[i]);
+                }
+            }
+        });
         assert_eq!(every.quiet_skips, 0);
         assert!(fast.quiet_skips > 10_000, "the skip was exercised: {} pairs", fast.quiet_skips);
     }
@@ -1593,56 +1626,34 @@ mod tests {
         // leave the broad phase's slack one by one. Rescanning only those
         // must find every pair the whole broad phase finds; the plans may
         // differ only by the order the pairs are summed in.
-        let m = crate::fixtures::fr3();
-        let q0 = crate::fixtures::ready();
-        let cfg = cfg_h(8);
-        let mut kin = Kinematics::new();
-        forward_kinematics(&m, &q0, &mut kin);
-        let tip = kin.world_t_tip.pos;
+        let (m, q0, cfg, start) = fr3_at_ready();
+        let tip = start.pos;
         let mut obstacles = ObstacleBuffer::new();
-        let table = Primitive::HalfSpace(crate::geometry::HalfSpace { normal: Vec3::new(0.0, 0.0, 1.0), offset: 0.0 });
         let ball = Primitive::Sphere(Sphere { center: tip + Vec3::new(0.0, 0.16, 0.0), radius: 0.04 });
         let bar = Primitive::Capsule(Capsule {
             a: tip + Vec3::new(-0.15, -0.1, -0.2),
             b: tip + Vec3::new(-0.15, -0.1, 0.1),
             radius: 0.03,
         });
-        for (id, p) in [(0, table), (1, ball), (2, bar)] {
+        for (id, p) in [(0, table()), (1, ball), (2, bar)] {
             obstacles.push(Obstacle { id, primitive: p, velocity: Vec3::zeros() }).unwrap();
         }
         let mut partial = HorizonSolver::new(&m, cfg, &q0).unwrap();
         let mut whole = HorizonSolver::new(&m, cfg, &q0).unwrap();
         whole.whole_broad_phase_only = true;
-        let mut q_cmd = q0;
-        let mut v_cmd = [0.0; MAX_JOINTS];
-        for c in 0..3000u32 {
+        let scene = |c: u32| {
             let a = c as f64 * 1e-3 * 0.25 / 0.06;
-            let target = Transform::new(
-                kin.world_t_tip.rot,
-                tip + Vec3::new(0.06 * (libm::cos(a) - 1.0), 0.06 * libm::sin(a), 0.0),
-            );
-            let input = StepInput {
-                target: &target,
-                q_cmd: &q_cmd,
-                v_cmd: &v_cmd,
-                obstacles: &obstacles,
-                speed_scale: 1.0,
-                obstacle_lookahead_s: 0.05,
-            };
-            let (_, ra) = partial.step(&m, &input, &NoClock);
-            let (_, rb) = whole.step(&m, &input, &NoClock);
+            let off = Vec3::new(0.06 * (libm::cos(a) - 1.0), 0.06 * libm::sin(a), 0.0);
+            (Transform::new(start.rot, tip + off), obstacles)
+        };
+        side_by_side(&m, cfg, &q0, &mut partial, &mut whole, 3000, scene, |c, a, ra, b, rb| {
             assert!((ra.min_clearance_m - rb.min_clearance_m).abs() < 1e-9, "cycle {c}: clearance");
-            for (k, (x, y)) in partial.plan().iter().zip(whole.plan()).enumerate() {
+            for (k, (x, y)) in a.plan().iter().zip(b.plan()).enumerate() {
                 for i in 0..MAX_JOINTS {
                     assert!((x[i] - y[i]).abs() < 1e-9, "cycle {c} knot {k} joint {i}: {} vs {}", x[i], y[i]);
                 }
             }
-            let acc = partial.first_interval_acceleration(&q_cmd, &v_cmd);
-            for i in 0..MAX_JOINTS {
-                v_cmd[i] += acc[i] * cfg.cycle_s;
-                q_cmd[i] += v_cmd[i] * cfg.cycle_s;
-            }
-        }
+        });
         assert_eq!(whole.rescans, 0);
         assert!(partial.rescans > 50, "knots were rescanned: {}", partial.rescans);
         assert!(partial.candidate_count() > 0);
