@@ -419,7 +419,9 @@ mod tests {
     /// A core at rest at `q0`, engaged (Tracking) by an operator at the arm's
     /// pose, whose input then stops: Hold after 100 ms, SafePosture after 1 s.
     struct Run {
-        core: ControlCore,
+        // On the heap, as the executor keeps it: the core is about 200 KiB,
+        // and the unoptimised test build copies it through several frames.
+        core: std::boxed::Box<ControlCore>,
         now_ns: u64,
         op: OperatorSample,
         cmds: Vec<JointVector>,
@@ -431,7 +433,7 @@ mod tests {
             let mut cfg = CoreConfig::default();
             cfg.supervisor.perception_required = false;
             let m = fr3();
-            let core = ControlCore::new(&m, cfg, q0).unwrap();
+            let core = std::boxed::Box::new(ControlCore::new(&m, cfg, q0).unwrap());
             let t = tip(&m, q0);
             let op = OperatorSample {
                 seq: 1,

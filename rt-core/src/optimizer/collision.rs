@@ -79,6 +79,14 @@ impl SphereLayout {
         Self { frame_bound: frame_bounds(model), lever: lever_bounds(model), frame_spheres, frame_start }
     }
 
+    /// Frame `f`'s bounding sphere (centre in frame coordinates, radius
+    /// covering its spheres' surfaces; radius -1: the frame has none).
+    /// Wait-free, O(1).
+    #[inline(always)]
+    pub(super) fn frame_bound(&self, f: usize) -> (Vec3, f64) {
+        self.frame_bound.get(f).copied().unwrap_or((Vec3::zeros(), -1.0))
+    }
+
     /// For each frame `f` of the chain, `sum_{j < f} lever[f][j] * mag[j]`: how
     /// far its points may move for joint excursions `mag` (non-negative).
     /// Frame 0 and frames past `dof` get 0. Wait-free, O(dof^2).

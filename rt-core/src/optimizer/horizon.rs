@@ -150,8 +150,16 @@ pub struct HorizonSolver {
     /// Each obstacle's speed, m/s (an upper bound on its closing speed
     /// along any direction), from the last [`Self::update_obstacles`].
     obs_speed: [f64; MAX_OBSTACLES],
+    /// The largest of `obs_speed` (infinite when one is not finite; 0 without obstacles).
+    obs_speed_max: f64,
     /// The last QP's multipliers: the next QP's warm start.
     duals: RowDuals,
+    /// Workspace, written before it is read in every cycle: the accepted
+    /// iterate's and the trial's evaluations, the banded factor, and
+    /// pass 2's candidates in [`Self::collision`].
+    evs: [Eval; 2],
+    chol: BandedCholesky,
+    near: [u16; MAX_HORIZON_CANDIDATES],
     lambda: f64,
     target: Transform,
     target_known: bool,
@@ -208,7 +216,11 @@ impl HorizonSolver {
             lb_ref: [*q_start; MAX_KNOTS + 1],
             obs: ObstacleInput::new(),
             obs_speed: [0.0; MAX_OBSTACLES],
+            obs_speed_max: 0.0,
             duals: RowDuals::ZERO,
+            evs: [Eval::empty(), Eval::empty()],
+            chol: BandedCholesky::new(),
+            near: [0; MAX_HORIZON_CANDIDATES],
             lambda: cfg.damping,
             target: Transform::IDENTITY,
             target_known: false,
@@ -370,12 +382,11 @@ impl HorizonSolver {
         }
         let mut report = SolveReport { candidates_dropped: self.candidates_dropped, ..SolveReport::EMPTY };
         let mut cur = 0;
-        // The accepted iterate's and the trial's evaluations, and the factor:
-        // per cycle, so they live on this call's stack, not in the state.
-        let mut evs = [Eval::empty(), Eval::empty()];
-        let mut chol = BandedCholesky::new();
-        self.evaluate(model, input.q_cmd, true, true, &mut evs[cur]);
-        if !evs[cur].m.cost.is_finite() {
+        // The accepted iterate's and the trial's evaluations (`self.evs[cur]`,
+        // `self.evs[1 - cur]`) and the factor are workspace: each cycle
+        // writes what it reads.
+        self.evaluate(model, input.q_cmd, true, true, cur);
+        if !self.evs[cur].m.cost.is_finite() {
             self.plan = backup;
             report.iterations = 1;
             return (self.plan[1], report);
@@ -389,7 +400,7 @@ impl HorizonSolver {
         while it < self.cfg.horizon.max_iterations {
             it += 1;
             // Assemble the banded normal equations, knots in the order H .. 1.
-            let ev = &evs[cur];
+            let ev = &self.evs[cur];
             let mut diag_max = 0.0f64;
             for k in 1..=h_n {
                 diag_max = diag_max.max(ev.h[k].diagonal().amax());
@@ -414,12 +425,12 @@ impl HorizonSolver {
                 }
                 s
             };
-            if chol.factor_with(h_n, h_n - 1, diag, sub).is_err() {
+            if self.chol.factor_with(h_n, h_n - 1, diag, sub).is_err() {
                 status = SolveStatus::NonFinite;
                 break;
             }
-            let r = chol.forward(&mut rhs);
-            let s = chol.schur();
+            let r = self.chol.forward(&mut rhs);
+            let s = self.chol.schur();
             let s = (s + s.transpose()) * 0.5;
             // Knot 1's QP: the same box and rows as single-step mode.
             let mut dlb = VecN::zeros();
@@ -465,7 +476,7 @@ impl HorizonSolver {
                 break;
             }
             self.duals.keep(&duals, &ev.m.rows.key, ev.m.rows.n);
-            chol.backward(&mut rhs, &dx1);
+            self.chol.backward(&mut rhs, &dx1);
             let merit_old = ev.m.merit();
             let accepted_plan = self.plan;
             let mut step = 0.0f64;
@@ -484,6 +495,7 @@ impl HorizonSolver {
             self.cover(model);
             // The Gauss-Newton model's decrease for the step actually taken
             // (after the clamp and the projection; cost = sum of w r^2, g and H halved).
+            let ev = &self.evs[cur];
             let mut predicted = 0.0;
             for k in 1..=h_n {
                 let d = VecN::from_fn(|i, _| self.plan[k][i] - accepted_plan[k][i]);
@@ -500,17 +512,17 @@ impl HorizonSolver {
             // The last iteration's trial is only judged (merit) and
             // reported: its Gauss-Newton model is not formed.
             let last = it >= self.cfg.horizon.max_iterations;
-            self.evaluate(model, input.q_cmd, false, !last, &mut evs[1 - cur]);
-            if !evs[1 - cur].m.cost.is_finite() {
+            self.evaluate(model, input.q_cmd, false, !last, 1 - cur);
+            if !self.evs[1 - cur].m.cost.is_finite() {
                 self.plan = accepted_plan;
                 status = SolveStatus::NonFinite;
                 break;
             }
-            let merit_new = evs[1 - cur].m.merit();
+            let merit_new = self.evs[1 - cur].m.merit();
             let accepted = merit_new <= merit_old;
             // As in single-step mode: a feasible step whose decrease the model
             // predicted ends the cycle.
-            let exact = model_exact(accepted, evs[1 - cur].m.violation, merit_old - merit_new, predicted);
+            let exact = model_exact(accepted, self.evs[1 - cur].m.violation, merit_old - merit_new, predicted);
             if accepted {
                 cur = 1 - cur;
             } else {
@@ -531,8 +543,7 @@ impl HorizonSolver {
             report.iterations = it.max(1);
             return (self.plan[1], report);
         }
-        let ev = &evs[cur];
-        let report = ev.m.report(status, it, self.candidates_dropped);
+        let report = self.evs[cur].m.report(status, it, self.candidates_dropped);
         (self.plan[1], report)
     }
 
@@ -650,8 +661,12 @@ impl HorizonSolver {
         if !self.obs.update(input.obstacles, dt) {
             return false;
         }
+        self.obs_speed_max = 0.0;
         for (speed, o) in self.obs_speed.iter_mut().zip(self.obs.buffer.as_slice()) {
             *speed = sqrt(o.velocity.norm_squared());
+            // A speed that is not finite makes the maximum infinite.
+            let s = if speed.is_finite() { *speed } else { f64::INFINITY };
+            self.obs_speed_max = self.obs_speed_max.max(s);
         }
         for k in 0..=MAX_KNOTS {
             self.pred[k] = self.cfg.horizon.prediction(self.cfg.lookahead_s, dt, k);
@@ -818,20 +833,20 @@ impl HorizonSolver {
     /// knot 1's errors, rows and clearance): the blocks and gradients of the
     /// pose, manipulability and collision terms are left out, the cost is
     /// the same to the bit.
-    fn evaluate(&mut self, model: &RobotModel, q_cmd: &JointVector, first: bool, gauss_newton: bool, ev: &mut Eval) {
+    fn evaluate(&mut self, model: &RobotModel, q_cmd: &JointVector, first: bool, gauss_newton: bool, e: usize) {
         let n = model.dof();
         let h_n = self.n_knots;
         let cfg = self.cfg;
         // Reset what this evaluation accumulates into (the per-knot blocks
         // and gradients are assigned below; the rows past `n_rows` are unused).
-        ev.m.cost = 0.0;
-        ev.m.violation = 0.0;
-        ev.m.rows.n = 0;
-        ev.m.pos_err = f64::INFINITY;
-        ev.m.rot_err = f64::INFINITY;
-        ev.m.min_dist = f64::INFINITY;
-        ev.m.manip = 0.0;
-        for c in ev.couple.iter_mut().take(h_n + 1) {
+        self.evs[e].m.cost = 0.0;
+        self.evs[e].m.violation = 0.0;
+        self.evs[e].m.rows.n = 0;
+        self.evs[e].m.pos_err = f64::INFINITY;
+        self.evs[e].m.rot_err = f64::INFINITY;
+        self.evs[e].m.min_dist = f64::INFINITY;
+        self.evs[e].m.manip = 0.0;
+        for c in self.evs[e].couple.iter_mut().take(h_n + 1) {
             *c = [[0.0; MAX_JOINTS]; 2];
         }
         let mut cost = 0.0;
@@ -853,8 +868,8 @@ impl HorizonSolver {
                 pose_cost(&cfg, &self.kin, &target, &mut cost)
             };
             if k == 1 {
-                ev.m.pos_err = pos_err;
-                ev.m.rot_err = rot_err;
+                self.evs[e].m.pos_err = pos_err;
+                self.evs[e].m.rot_err = rot_err;
             }
             // 2. Joint-limit barrier, 4. posture.
             for (i, joint) in model.joints().iter().enumerate() {
@@ -868,14 +883,14 @@ impl HorizonSolver {
             };
             if let Some(m) = manip {
                 if k == 1 {
-                    ev.m.manip = m;
+                    self.evs[e].m.manip = m;
                 }
             }
             // 7. Collision against the obstacles predicted for this knot.
             if self.n_candidates > 0 {
-                let c = self.collision(model, k, &q, first, gauss_newton, ev, &mut h, &mut g);
+                let c = self.collision(model, k, &q, first, gauss_newton, e, &mut h, &mut g);
                 if !c.is_finite() {
-                    ev.m.cost = f64::NAN;
+                    self.evs[e].m.cost = f64::NAN;
                     return;
                 }
                 cost += c;
@@ -889,8 +904,8 @@ impl HorizonSolver {
             for i in n..MAX_JOINTS {
                 h[(i, i)] = 1.0;
             }
-            ev.h[k] = h;
-            ev.g[k] = g;
+            self.evs[e].h[k] = h;
+            self.evs[e].g[k] = g;
         }
         // Terms between knots, per joint: 3. velocity limits (and damping), 5. smoothness.
         for (i, joint) in model.joints().iter().enumerate() {
@@ -909,13 +924,13 @@ impl HorizonSolver {
                         r: over,
                         w: cfg.w_velocity,
                     };
-                    cost += add_residual(ev, i, &res);
+                    cost += add_residual(&mut self.evs[e], i, &res);
                 }
                 let w_v = cfg.horizon.w_plan_velocity * dt;
                 if w_v > 0.0 {
                     let res =
                         Residual { knots: [k - 1, k, 0], coeff: [-1.0 / dt, 1.0 / dt, 0.0], len: 2, r: v, w: w_v };
-                    cost += add_residual(ev, i, &res);
+                    cost += add_residual(&mut self.evs[e], i, &res);
                 }
             }
             let w_a = cfg.horizon.w_acceleration;
@@ -932,12 +947,12 @@ impl HorizonSolver {
                         r: a,
                         w: w_a * bar,
                     };
-                    cost += add_residual(ev, i, &res);
+                    cost += add_residual(&mut self.evs[e], i, &res);
                 }
             }
         }
-        let finite = cost.is_finite() && (1..=h_n).all(|k| ev.g[k].iter().all(|v| v.is_finite()));
-        ev.m.cost = if finite { cost } else { f64::NAN };
+        let finite = cost.is_finite() && (1..=h_n).all(|k| self.evs[e].g[k].iter().all(|v| v.is_finite()));
+        self.evs[e].m.cost = if finite { cost } else { f64::NAN };
     }
 
     /// Knot `k`'s collision terms into `h`, `g` (and, for knot 1, the hard
@@ -951,7 +966,7 @@ impl HorizonSolver {
         q: &JointVector,
         first: bool,
         gauss_newton: bool,
-        ev: &mut Eval,
+        e: usize,
         h: &mut MatN,
         g: &mut VecN,
     ) -> f64 {
@@ -1008,16 +1023,63 @@ impl HorizonSolver {
         } else {
             None
         };
-        let mut wrenches = FrameWrenches::new();
+        #[cfg(test)]
+        if self.measure_every_pair {
+            quiet = None;
+        }
+        // Pass 1, in whole units of `lower_q`: a pair whose bound is at or
+        // beyond its frame's quiet distance (every pair of the frame is quiet
+        // from there, `Quiet::frame_from`; knot 1: the influence distance)
+        // is skipped without a float operation; the rest go to pass 2.
+        let mut far_q = [i32::MAX; MAX_FRAMES];
+        let mut mv_q = [0i32; MAX_FRAMES];
+        for f in 0..MAX_FRAMES {
+            mv_q[f] = motion_q(mv[f]);
+            let (c_local, r) = self.layout.frame_bound(f);
+            if r >= 0.0 {
+                let from = match &quiet {
+                    Some(qt) => {
+                        qt.frame_from(self.obs_speed_max, f, &self.kin.world_t_frame[f].transform_point(&c_local), r)
+                    }
+                    None => infl,
+                };
+                far_q[f] = threshold_q(from);
+            }
+        }
+        let mut n_near = 0;
+        let mut far_min_q = i32::MAX;
+        #[cfg(test)]
+        let infl_q = threshold_q(infl);
+        let lbk = &mut self.lb[k - 1];
         for ci in 0..self.n_candidates {
+            let fr = self.cand_frame[ci] as usize;
+            let b = lbk[ci] as i32 - mv_q[fr];
+            if b >= far_q[fr] {
+                if first {
+                    // Still a lower bound at the new reference (this iterate).
+                    lbk[ci] = b.max(i16::MIN as i32) as i16;
+                }
+                far_min_q = far_min_q.min(b);
+                #[cfg(test)]
+                if b < infl_q {
+                    self.quiet_skips += 1;
+                }
+            } else {
+                self.near[n_near] = ci as u16;
+                n_near += 1;
+            }
+        }
+        if far_min_q < i32::MAX {
+            skipped_min = far_min_q as f64 * 1e-4;
+        }
+        // Pass 2: the pairs near enough to matter, one by one.
+        let mut wrenches = FrameWrenches::new();
+        for ni in 0..n_near {
+            let ci = self.near[ni] as usize;
             let fr = self.cand_frame[ci] as usize;
             let c = self.candidates[ci];
             let moved = mv[fr];
             let bound = lb_m(self.lb[k - 1][ci]) - moved;
-            #[cfg(test)]
-            if self.measure_every_pair {
-                quiet = None;
-            }
             let quiet_from = match &mut quiet {
                 Some(qt) if bound < infl => {
                     let v_o = self.obs_speed.get(c.obstacle as usize).copied().unwrap_or(f64::INFINITY);
@@ -1048,7 +1110,7 @@ impl HorizonSolver {
                 self.lb[k - 1][ci] = lower_q(d);
             }
             if k == 1 {
-                ev.m.min_dist = ev.m.min_dist.min(d);
+                self.evs[e].m.min_dist = self.evs[e].m.min_dist.min(d);
             }
             if d >= quiet_from {
                 #[cfg(test)]
@@ -1090,22 +1152,22 @@ impl HorizonSolver {
             if k == 1 {
                 let at_first = &self.centres_first[c.sphere as usize];
                 let d0 = first_distance(&mut self.candidates[ci], first, d, || distance(o, at_first, s.radius).0);
-                ev.m.violation += hard_violation(d, d_hard);
+                self.evs[e].m.violation += hard_violation(d, d_hard);
                 let d_req = damper_target(d0, d_hard, rate, cfg.collision_push_max_m);
-                ev.m.rows.offer(DamperRows::key_of(s.frame, c.obstacle), d, d_req - d, &w, fj);
+                self.evs[e].m.rows.offer(DamperRows::key_of(s.frame, c.obstacle), d, d_req - d, &w, fj);
             }
         }
         if let (Some(twist), true) = (&twist, gauss_newton) {
             wrenches.fold(twist, h, g);
             if k == 1 {
-                ev.m.rows.fill_coefficients(twist);
+                self.evs[e].m.rows.fill_coefficients(twist);
             }
         }
         if first {
             self.lb_ref[k] = *q;
         }
         // Knot 1's reported clearance stays exact among the candidates.
-        if k == 1 && skipped_min < ev.m.min_dist {
+        if k == 1 && skipped_min < self.evs[e].m.min_dist {
             let (lb, cand_frame, candidates, centres) = (&self.lb, &self.cand_frame, &self.candidates, &self.centres);
             // After the refresh on a first evaluation the bound is relative to `q` itself.
             let bound = |ci: usize| lb_m(lb[k - 1][ci]) - if first { 0.0 } else { mv[cand_frame[ci] as usize] };
@@ -1116,7 +1178,7 @@ impl HorizonSolver {
                     None => f64::INFINITY,
                 }
             };
-            ev.m.min_dist = exact_clearance(self.n_candidates, infl, ev.m.min_dist, bound, measure);
+            self.evs[e].m.min_dist = exact_clearance(self.n_candidates, infl, self.evs[e].m.min_dist, bound, measure);
         }
         cost
     }
@@ -1180,6 +1242,30 @@ impl Quiet {
         }
     }
 
+    /// At least [`Self::from`] for every sphere of frame `f` and every
+    /// obstacle of speed at most `v_max`: a sphere's centre speed bounded
+    /// by the frame's bounding sphere (centre `c`, world; radius `r`).
+    /// Wait-free, O(1).
+    #[inline(always)]
+    fn frame_from(&self, v_max: f64, f: usize, c: &Vec3, r: f64) -> f64 {
+        let pen = (self.band_m + self.lead_s * v_max).min(self.infl_m);
+        let bar = match (self.barrier, self.frame_twist.get(f)) {
+            (Some((lead, arm_lead)), Some(s)) => {
+                let (v, w) = (Vec3::new(s[0], s[1], s[2]), Vec3::new(s[3], s[4], s[5]));
+                let speed = sqrt((v + w.cross(c)).norm_squared()) + sqrt(w.norm_squared()) * r;
+                self.d_hard_m + lead * v_max + arm_lead * speed
+            }
+            (Some(_), None) => f64::INFINITY,
+            (None, _) => f64::NEG_INFINITY,
+        };
+        let q = if bar.is_nan() { self.infl_m } else { pen.max(bar) + Self::SLACK_M };
+        if q < self.infl_m {
+            q
+        } else {
+            self.infl_m
+        }
+    }
+
     /// The distance from which a pair of sphere `si` (on frame `f`, centres
     /// `centres`) and an obstacle of speed `v_o` (m/s) adds nothing: at most
     /// the influence distance (NaN gives the influence distance).
@@ -1204,6 +1290,42 @@ impl Quiet {
         } else {
             self.infl_m
         }
+    }
+}
+
+/// `ceil(u)` by truncation, for `|u| < 2^31` (see `lower_q`).
+fn ceil_i32(u: f64) -> i32 {
+    let t = u as i32;
+    if (t as f64) < u {
+        t + 1
+    } else {
+        t
+    }
+}
+
+/// A motion bound (metres) in whole units of [`lower_q`], rounded up (0
+/// for none; NaN or beyond 100 km: so large that no bound survives it).
+fn motion_q(m: f64) -> i32 {
+    let u = m * 1e4;
+    if u <= 0.0 {
+        0
+    } else if u < 1e9 {
+        ceil_i32(u)
+    } else {
+        1_000_000_000
+    }
+}
+
+/// The smallest [`lower_q`] value whose metres are certainly beyond `d`
+/// (one unit above it, for the rounding; NaN: never reached).
+fn threshold_q(d: f64) -> i32 {
+    let u = d * 1e4;
+    if u > -1e9 && u < 1e9 {
+        ceil_i32(u) + 1
+    } else if u <= -1e9 {
+        i32::MIN
+    } else {
+        i32::MAX
     }
 }
 
