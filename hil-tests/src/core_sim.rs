@@ -14,8 +14,10 @@ pub const PERIOD_NS: u64 = 1_000_000;
 
 /// The sim: core + plant state + the newest value of each input slot.
 pub struct CoreSim {
-    /// The core.
-    pub core: ControlCore,
+    /// The core, on the heap as the executor keeps it: a `ControlCore` is about
+    /// 200 KiB, and the unoptimised test build copies values through
+    /// several frames of a test thread's 2 MiB stack.
+    pub core: Box<ControlCore>,
     /// Cycle counter.
     pub cycle: u64,
     /// Newest operator sample (as the slot would hold it).
@@ -43,7 +45,7 @@ pub struct CoreSim {
 impl CoreSim {
     /// Start at rest at `q0`.
     pub fn new(model: &RobotModel, cfg: CoreConfig, q0: &JointVector) -> Self {
-        let core = ControlCore::new(model, cfg, q0).expect("valid core configuration");
+        let core = Box::new(ControlCore::new(model, cfg, q0).expect("valid core configuration"));
         Self {
             core,
             cycle: 0,

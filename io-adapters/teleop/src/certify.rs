@@ -680,7 +680,7 @@ pub fn run_suite_on(
     let wd_trials = trials.min(5);
     let (w, viol) = watchdog_trials(wd_trials);
     let stall_trials = trials.min(2);
-    let stall = teleop.map(|exe| process_stall_trials(exe, stall_trials));
+    let stall = teleop.map(|exe| process_stall_trials(exe, stall_trials, solver));
     push(
         "SUP-08",
         "control loop stalled 30 ms",
@@ -714,7 +714,14 @@ pub fn run_suite_on(
 /// PREEMPT_RT default of 10): a shared machine stalls processes for tens of
 /// ms by itself (173 ms seen in CI), which is not the stimulus. Not
 /// real-time.
-fn process_stall_trials(exe: &std::path::Path, n: u32) -> (f64, u32) {
+fn process_stall_trials(exe: &std::path::Path, n: u32, solver: &rt_core::optimizer::SolverConfig) -> (f64, u32) {
+    // The served core runs the suite's mode.
+    let mode = match solver.mode {
+        rt_core::optimizer::SolverMode::Horizon => {
+            format!("[core.solver]\nmode = \"horizon\"\n[core.solver.horizon]\nknots = {}\n", solver.horizon.knots)
+        }
+        _ => "[core.solver]\nmode = \"single-step\"\n".to_string(),
+    };
     let mut worst = 0.0f64;
     for k in 0..n {
         let dir = std::env::temp_dir().join(format!("teleop-certify-stall-{}-{k}", std::process::id()));
@@ -722,7 +729,7 @@ fn process_stall_trials(exe: &std::path::Path, n: u32) -> (f64, u32) {
         let (cfg, rec) = (dir.join("serve.toml"), dir.join("stall.mcap"));
         let text = format!(
             "version = 1\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n[operator]\nsource = \"scripted\"\n\
-             [recording]\npath = \"{}\"\n[realtime]\nwatchdog_stall_periods = 400\n[core.supervisor]\nstate_timeout_ns = 1000000000\n",
+             [recording]\npath = \"{}\"\n[realtime]\nwatchdog_stall_periods = 400\n[core.supervisor]\nstate_timeout_ns = 1000000000\n{mode}",
             rec.display()
         );
         let result = (|| -> Option<f64> {

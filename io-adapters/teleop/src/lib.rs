@@ -10,6 +10,17 @@
 #![deny(missing_docs)]
 #![allow(clippy::needless_range_loop)]
 
+/// Knots of horizon mode, the controller's default in `teleop demo`,
+/// `teleop serve` and `teleop certify` (`--single-step`, or
+/// `core.solver.mode = "single-step"`, selects single-step mode).
+pub const DEFAULT_HORIZON_KNOTS: u32 = 8;
+
+/// The solver mode the commands run without being told: horizon mode,
+/// `knots` knots (`None`: single-step). Not real-time.
+pub fn knots_or_single_step(single_step: bool, knots: u32) -> Option<u32> {
+    (!single_step).then_some(knots)
+}
+
 pub mod bench_scene;
 pub mod certify;
 pub mod commands;

@@ -8,8 +8,9 @@ fn certify(args: &[&str]) -> std::process::Output {
 
 #[test]
 fn certification_report_lists_every_requirement_and_all_pass() {
+    // Single-step mode here; the default (horizon mode) below.
     let dir = std::env::temp_dir().join(format!("teleop-cert-{}", std::process::id()));
-    let out = certify(&["--trials", "4", "--out", dir.to_str().unwrap()]);
+    let out = certify(&["--single-step", "--trials", "4", "--out", dir.to_str().unwrap()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("certification.json")).unwrap()).unwrap();
@@ -25,12 +26,16 @@ fn certification_report_lists_every_requirement_and_all_pass() {
     }
     let md = std::fs::read_to_string(dir.join("certification.md")).unwrap();
     assert!(md.contains("| SUP-08 |") && md.contains("All requirements pass."));
+    assert!(md.contains("Solver: single-step mode."), "{md}");
+    assert_eq!(v["horizon"], 0);
+    let sup05 = reqs.iter().find(|r| r["id"] == "SUP-05").unwrap();
+    assert_eq!(sup05["stimulus"], "solver past its 200 us budget");
 }
 
 #[test]
-fn certification_runs_in_horizon_mode_and_names_it() {
+fn certification_runs_in_horizon_mode_by_default_and_names_it() {
     let dir = std::env::temp_dir().join(format!("teleop-cert-h-{}", std::process::id()));
-    let out = certify(&["--horizon", "8", "--trials", "2", "--out", dir.to_str().unwrap()]);
+    let out = certify(&["--trials", "2", "--out", dir.to_str().unwrap()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("certification.json")).unwrap()).unwrap();
@@ -45,6 +50,9 @@ fn certification_runs_in_horizon_mode_and_names_it() {
     }
     let md = std::fs::read_to_string(dir.join("certification.md")).unwrap();
     assert!(md.contains("Solver: horizon mode, H = 8."), "{md}");
+    // Both flags at once is a usage error.
+    let both = certify(&["--horizon", "4", "--single-step", "--trials", "1", "--out", dir.to_str().unwrap()]);
+    assert_eq!(both.status.code(), Some(2), "{}", String::from_utf8_lossy(&both.stderr));
     // A horizon the solver does not take is a usage error naming the flag.
     let bad = certify(&["--horizon", "1", "--trials", "1", "--out", dir.to_str().unwrap()]);
     assert_eq!(bad.status.code(), Some(2));

@@ -160,6 +160,8 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
     );
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let j = last_json(&out);
+    // The demo's default controller: horizon mode, 8 knots.
+    assert_eq!(j["horizon"], 8, "{j}");
     let a = &j["scenarios"][0];
     eprintln!("FCI_SCENARIO_A {a}");
     assert_eq!(a["collisions"], 0, "{a}");
@@ -191,10 +193,11 @@ fn fci_link_against_franka_sim_scenario_a_a_reflex_recovery_and_a_lost_robot() {
             && fci["resyncs"].as_u64().unwrap() >= 1,
         "{a}"
     );
-    // State received -> command sent. The goal (p99 <= 60 us, release
-    // build) is measured in docs/results.md; here a bound no healthy run
-    // of this debug build comes near (59 us p99 measured), only a broken
-    // loop (a blocking call, an allocation storm).
+    // State received -> command sent. The goals (p99 <= 60 us single-step,
+    // 250 us horizon, release build) are measured in docs/results.md; here
+    // a bound no healthy run of this test build comes near (59 us p99
+    // measured single-step), only a broken loop (a blocking call, an
+    // allocation storm).
     assert!(fci["cycle_us"]["p99"].as_f64().unwrap() < 500.0, "{a}");
     // Every command sent, judged independently against the FR3's limits,
     // the position-based velocity limits among them.

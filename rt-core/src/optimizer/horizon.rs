@@ -155,8 +155,10 @@ pub struct HorizonSolver {
     /// The last QP's multipliers: the next QP's warm start.
     duals: RowDuals,
     /// Workspace, written before it is read in every cycle: the accepted
-    /// iterate's and the trial's evaluations, the banded factor, and
-    /// pass 2's candidates in [`Self::collision`].
+    /// iterate's and the trial's evaluations, the banded factor (they
+    /// cost a cycle about 13 % of its instructions when they were zeroed
+    /// on its stack), and the candidates the first pass of
+    /// [`Self::collision`] leaves to the second.
     evs: [Eval; 2],
     chol: BandedCholesky,
     near: [u16; MAX_HORIZON_CANDIDATES],
@@ -924,13 +926,13 @@ impl HorizonSolver {
                         r: over,
                         w: cfg.w_velocity,
                     };
-                    cost += add_residual(&mut self.evs[e], i, &res);
+                    cost += add_residual(&mut self.evs[e], i, &res, gauss_newton);
                 }
                 let w_v = cfg.horizon.w_plan_velocity * dt;
                 if w_v > 0.0 {
                     let res =
                         Residual { knots: [k - 1, k, 0], coeff: [-1.0 / dt, 1.0 / dt, 0.0], len: 2, r: v, w: w_v };
-                    cost += add_residual(&mut self.evs[e], i, &res);
+                    cost += add_residual(&mut self.evs[e], i, &res, gauss_newton);
                 }
             }
             let w_a = cfg.horizon.w_acceleration;
@@ -947,7 +949,7 @@ impl HorizonSolver {
                         r: a,
                         w: w_a * bar,
                     };
-                    cost += add_residual(&mut self.evs[e], i, &res);
+                    cost += add_residual(&mut self.evs[e], i, &res, gauss_newton);
                 }
             }
         }
@@ -1336,8 +1338,11 @@ fn lb_m(q: i16) -> f64 {
 
 /// Add `w r^2` of a residual linear in up to three knots of joint `i`
 /// (knot 0 is fixed) to the gradient, the diagonal blocks and the
-/// couplings; returns its cost.
-fn add_residual(ev: &mut Eval, i: usize, res: &Residual) -> f64 {
+/// couplings (without `gauss_newton`: nothing, the cost only); returns its cost.
+fn add_residual(ev: &mut Eval, i: usize, res: &Residual, gauss_newton: bool) -> f64 {
+    if !gauss_newton {
+        return res.w * res.r * res.r;
+    }
     let wr = res.w * res.r;
     for p in 0..res.len {
         let kp = res.knots[p];

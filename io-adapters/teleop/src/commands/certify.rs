@@ -30,10 +30,13 @@ pub struct CertifyArgs {
     /// Trials per requirement of the FCI section (default: 2).
     #[arg(long, default_value_t = 2)]
     fci_trials: u32,
-    /// Run the core in horizon mode with H knots (2-16); without it, in
-    /// single-step mode. The reports then name the mode.
-    #[arg(long, value_name = "H")]
-    horizon: Option<u32>,
+    /// Run the core in horizon mode (the default) with H knots, 2-16. The
+    /// reports name the mode.
+    #[arg(long, value_name = "H", default_value_t = crate::DEFAULT_HORIZON_KNOTS)]
+    horizon: u32,
+    /// Run the core in single-step mode instead.
+    #[arg(long, conflicts_with = "horizon")]
+    single_step: bool,
 }
 
 /// Run `teleop certify`.
@@ -59,7 +62,8 @@ pub fn run(args: &CertifyArgs) -> Result<(), CliError> {
         return Err(CliError::usage("--fci-trials: between 1 and 100"));
     }
     let mut solver = SolverConfig::default();
-    if let Some(h) = args.horizon {
+    let horizon = crate::knots_or_single_step(args.single_step, args.horizon);
+    if let Some(h) = horizon {
         solver.mode = SolverMode::Horizon;
         solver.horizon.knots = h;
         solver.validate().map_err(|e| CliError::usage(format!("--horizon: {e}")))?;
@@ -93,7 +97,7 @@ pub fn run(args: &CertifyArgs) -> Result<(), CliError> {
         }
     }
     std::fs::create_dir_all(&args.out).map_err(|e| CliError::runtime(format!("{}: {e}", args.out.display())))?;
-    let mode = match args.horizon {
+    let mode = match horizon {
         Some(h) => format!("horizon mode, H = {h}"),
         None => "single-step mode".to_string(),
     };
@@ -101,7 +105,7 @@ pub fn run(args: &CertifyArgs) -> Result<(), CliError> {
     let json = serde_json::json!({
         "requirements": results,
         "all_pass": results.iter().all(|r| r.pass),
-        "horizon": args.horizon.unwrap_or(0),
+        "horizon": horizon.unwrap_or(0),
     });
     let (m, j) = (args.out.join("certification.md"), args.out.join("certification.json"));
     std::fs::write(&m, &md).map_err(|e| CliError::runtime(format!("{}: {e}", m.display())))?;

@@ -36,9 +36,12 @@ pub struct DemoArgs {
     /// socket: `zmq` or `websocket` (default: straight into the slot).
     #[arg(long)]
     operator_link: Option<String>,
-    /// Run the controller in horizon mode with H knots (2-16); default single-step.
-    #[arg(long, value_name = "H")]
-    horizon: Option<u32>,
+    /// Horizon mode (the default) with H knots, 2-16.
+    #[arg(long, value_name = "H", default_value_t = crate::DEFAULT_HORIZON_KNOTS)]
+    horizon: u32,
+    /// Single-step mode instead of horizon mode.
+    #[arg(long, conflicts_with = "horizon")]
+    single_step: bool,
     /// Re-seed the controller from batched IK off the deadline path: `auto`,
     /// `gpu`, `cpu` or `off` (default; the demo as without it).
     #[arg(long, default_value = "off")]
@@ -91,7 +94,8 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
             return Err(CliError::usage(format!("--duration-s: {d} is out of range (0.5, 3600]")));
         }
     }
-    if let Some(h) = args.horizon {
+    let horizon = crate::knots_or_single_step(args.single_step, args.horizon);
+    if let Some(h) = horizon {
         if !(2..=rt_core::optimizer::MAX_KNOTS as u32).contains(&h) {
             return Err(CliError::usage(format!(
                 "--horizon: {h} knots is out of range [2, {}]",
@@ -135,7 +139,7 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
         perception,
         progress: true,
         operator_link: args.operator_link.clone(),
-        horizon_knots: args.horizon,
+        horizon_knots: horizon,
         reseed,
         operator_dropout,
         fci,
@@ -152,7 +156,7 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
         results.push(r);
     }
     if args.json {
-        println!("{}", serde_json::json!({"scenarios": results}));
+        println!("{}", serde_json::json!({"scenarios": results, "horizon": horizon.unwrap_or(0)}));
     } else {
         print!("{}", table(&results));
         for r in &results {

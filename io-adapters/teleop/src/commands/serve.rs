@@ -607,6 +607,11 @@ pub fn load_config(path: &Path) -> Result<ServeConfig, CliError> {
         }
         *v = period_s;
     }
+    // Horizon mode is the service's default; `core.solver.mode = "single-step"` selects the other.
+    let mode_given = raw.get("core").and_then(|c| c.get("solver")).and_then(|t| t.get("mode")).is_some();
+    if !mode_given {
+        cfg.core.solver.mode = rt_core::optimizer::SolverMode::Horizon;
+    }
     cfg.core.solver.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
     cfg.core.shaping.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
     cfg.core.supervisor.validate().map_err(|e| cfg_err(path, format!("core.{e}")))?;
