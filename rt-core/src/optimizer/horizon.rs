@@ -1250,13 +1250,25 @@ impl Quiet {
     /// Wait-free, O(1).
     #[inline(always)]
     fn frame_from(&self, v_max: f64, f: usize, c: &Vec3, r: f64) -> f64 {
-        let pen = (self.band_m + self.lead_s * v_max).min(self.infl_m);
-        let bar = match (self.barrier, self.frame_twist.get(f)) {
-            (Some((lead, arm_lead)), Some(s)) => {
+        let speed = match (self.barrier, self.frame_twist.get(f)) {
+            (Some(_), Some(s)) => {
                 let (v, w) = (Vec3::new(s[0], s[1], s[2]), Vec3::new(s[3], s[4], s[5]));
-                let speed = sqrt((v + w.cross(c)).norm_squared()) + sqrt(w.norm_squared()) * r;
-                self.d_hard_m + lead * v_max + arm_lead * speed
+                Some(sqrt((v + w.cross(c)).norm_squared()) + sqrt(w.norm_squared()) * r)
             }
+            _ => None,
+        };
+        self.quiet_at(v_max, speed)
+    }
+
+    /// Where a pair with an obstacle of speed `v_o` and a sphere centre of
+    /// speed `arm_speed` (m/s; `None`: not known, so no bound from the
+    /// barrier) stops mattering, at most the influence distance (NaN gives
+    /// the influence distance). Wait-free, O(1).
+    #[inline(always)]
+    fn quiet_at(&self, v_o: f64, arm_speed: Option<f64>) -> f64 {
+        let pen = (self.band_m + self.lead_s * v_o).min(self.infl_m);
+        let bar = match (self.barrier, arm_speed) {
+            (Some((lead, arm_lead)), Some(speed)) => self.d_hard_m + lead * v_o + arm_lead * speed,
             (Some(_), None) => f64::INFINITY,
             (None, _) => f64::NEG_INFINITY,
         };
@@ -1274,24 +1286,17 @@ impl Quiet {
     /// Wait-free, O(1).
     #[inline(always)]
     fn from(&mut self, v_o: f64, f: usize, si: usize, centres: &[Vec3; MAX_SPHERES]) -> f64 {
-        let pen = (self.band_m + self.lead_s * v_o).min(self.infl_m);
-        let bar = match (self.barrier, self.frame_twist.get(f), self.sphere_speed.get_mut(si), centres.get(si)) {
-            (Some((lead, arm_lead)), Some(s), Some(speed), Some(p)) => {
+        let speed = match (self.barrier, self.frame_twist.get(f), self.sphere_speed.get_mut(si), centres.get(si)) {
+            (Some(_), Some(s), Some(speed), Some(p)) => {
                 if speed.is_nan() {
                     let (v, w) = (Vec3::new(s[0], s[1], s[2]), Vec3::new(s[3], s[4], s[5]));
                     *speed = sqrt((v + w.cross(p)).norm_squared());
                 }
-                self.d_hard_m + lead * v_o + arm_lead * *speed
+                Some(*speed)
             }
-            (Some(_), ..) => f64::INFINITY,
-            (None, ..) => f64::NEG_INFINITY,
+            _ => None,
         };
-        let q = if bar.is_nan() { self.infl_m } else { pen.max(bar) + Self::SLACK_M };
-        if q < self.infl_m {
-            q
-        } else {
-            self.infl_m
-        }
+        self.quiet_at(v_o, speed)
     }
 }
 
