@@ -24,6 +24,13 @@ if ! python3 -c "import zmq" 2>/dev/null; then
   python3 -m pip install --quiet --disable-pip-version-check pyzmq==27.1.0
 fi
 
+# eclipse-zenoh: the independent Zenoh peer of the Zenoh link's test
+# (scripts/zenoh_peer.py, io-adapters/teleop/tests/zenoh_perception.rs), the
+# same version as the Rust crate.
+if ! python3 -c "import zenoh" 2>/dev/null; then
+  python3 -m pip install --quiet --disable-pip-version-check eclipse-zenoh==1.10.2
+fi
+
 # Mesa's lavapipe (a Vulkan driver that runs on the CPU) for the wgpu tests
 # of the batched GPU IK (io-adapters/teleop/tests/gpu_ik.rs, cli_gpu_ik.rs); they fail
 # without an adapter unless TELEOP_GPU_TESTS=skip.

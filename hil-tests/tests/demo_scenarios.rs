@@ -33,6 +33,7 @@ fn run_via(sc: Scenario, dir: &str, link: Option<&str>, dropout: Option<(f64, f6
         reseed: None,
         operator_dropout: dropout,
         fci: None,
+        zenoh: None,
     };
     let r = run_scenario(sc, &model, &cfg).unwrap();
     eprintln!("{}", serde_json::to_string(&r).unwrap());

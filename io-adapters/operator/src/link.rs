@@ -76,6 +76,9 @@ pub enum SourceId {
     Zmq(String),
     /// A WebSocket connection, by connection number.
     WebSocket(u64),
+    /// A Zenoh publisher, told apart by the message's optional `operator`
+    /// field (as ZMQ's).
+    Zenoh(String),
 }
 
 impl std::fmt::Display for SourceId {
@@ -84,6 +87,8 @@ impl std::fmt::Display for SourceId {
             SourceId::Zmq(n) if n.is_empty() => write!(f, "zmq"),
             SourceId::Zmq(n) => write!(f, "zmq:{n}"),
             SourceId::WebSocket(c) => write!(f, "websocket#{c}"),
+            SourceId::Zenoh(n) if n.is_empty() => write!(f, "zenoh"),
+            SourceId::Zenoh(n) => write!(f, "zenoh:{n}"),
         }
     }
 }
@@ -587,6 +592,7 @@ impl OperatorLink {
         };
         let source = match source {
             SourceId::Zmq(_) => SourceId::Zmq(msg.operator.clone().unwrap_or_default()),
+            SourceId::Zenoh(_) => SourceId::Zenoh(msg.operator.clone().unwrap_or_default()),
             s => s,
         };
         self.handle_message(source, &msg, arrival_ns, token_required)

@@ -21,7 +21,7 @@ pub mod timing;
 
 pub use error::SessionError;
 pub use ports::{
-    AttachOperator, LinkStats, ObstacleScript, OperatorCommand, OperatorScript, OperatorSource, ReseedWorker,
-    ReseedWorkerReport, RobotInterface, RobotReport, RobotStop, TelemetrySink,
+    AttachObstacles, AttachOperator, LinkStats, ObstacleScript, ObstacleSource, OperatorCommand, OperatorScript,
+    OperatorSource, ReseedWorker, ReseedWorkerReport, RobotInterface, RobotReport, RobotStop, TelemetrySink,
 };
-pub use session::{run_session, ReseedCounts, SessionConfig, SessionReport, TransitionAt};
+pub use session::{run_session, run_session_with, ReseedCounts, SessionConfig, SessionReport, TransitionAt};

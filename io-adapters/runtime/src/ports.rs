@@ -184,6 +184,31 @@ pub trait AttachOperator: Send + Sync {
     fn attach(&self, writer: SlotWriter<'static, OperatorSample>);
 }
 
+/// Where the obstacle buffers come from.
+pub enum ObstacleSource {
+    /// A script polled at the session's perception rate on the runtime's
+    /// perception thread, with the newest robot state.
+    Script(ObstacleScript),
+    /// An adapter that receives buffers on its own threads (perception in
+    /// another process, over Zenoh): it gets the obstacle slot's writer and
+    /// the telemetry channel once, at start.
+    Attached(Arc<dyn AttachObstacles>),
+}
+
+/// An obstacle adapter with its own threads. Not real-time.
+pub trait AttachObstacles: Send + Sync {
+    /// Take the obstacle slot's writer and the telemetry channel (called
+    /// once, before the loop starts). Every buffer goes to `to_telemetry`
+    /// first, then into the slot, so each buffer a cycle can see is
+    /// recorded; each carries a `seq` above the last one written and a
+    /// `stamp_ns` on the core's clock no later than its arrival.
+    fn attach(
+        &self,
+        writer: SlotWriter<'static, ObstacleBuffer>,
+        to_telemetry: crossbeam_channel::Sender<ObstacleBuffer>,
+    );
+}
+
 /// A consumer of the core's telemetry, fed on the runtime's telemetry
 /// thread in cycle order. Not real-time: it may block and allocate, and the
 /// core never waits for it (the queue counts what it drops).

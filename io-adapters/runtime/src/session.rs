@@ -21,8 +21,8 @@
 
 use crate::error::SessionError;
 use crate::ports::{
-    ObstacleScript, OperatorScript, OperatorSource, ReseedWorker, ReseedWorkerReport, RobotInterface, RobotReport,
-    RobotStop, TelemetrySink,
+    ObstacleScript, ObstacleSource, OperatorScript, OperatorSource, ReseedWorker, ReseedWorkerReport, RobotInterface,
+    RobotReport, RobotStop, TelemetrySink,
 };
 use crate::timing::MonotonicClock;
 use rt_core::control_core::{ControlCore, CoreConfig, CycleInput, OperatorSample, RobotState};
@@ -636,11 +636,22 @@ pub fn spawn_watchdog(
     .map_err(|e| SessionError::Runtime(format!("watchdog: {e}")))
 }
 
-/// Run a session to its end. Not real-time (spawns and joins the threads).
+/// Run a session to its end, its obstacles from a script polled on the
+/// perception thread. Not real-time (spawns and joins the threads).
 pub fn run_session(
     cfg: SessionConfig,
     operator: OperatorSource,
     obstacles: ObstacleScript,
+) -> Result<SessionReport, SessionError> {
+    run_session_with(cfg, operator, ObstacleSource::Script(obstacles))
+}
+
+/// Run a session to its end, its obstacles from `obstacles` (a script, or
+/// an attached adapter such as a Zenoh subscriber). Not real-time.
+pub fn run_session_with(
+    cfg: SessionConfig,
+    operator: OperatorSource,
+    obstacles: ObstacleSource,
 ) -> Result<SessionReport, SessionError> {
     check_period(cfg.period_ns, &cfg.core).map_err(SessionError::Config)?;
     if cfg.watchdog_stall_periods == 0 {
@@ -708,8 +719,21 @@ pub fn run_session(
     )?;
     let stop_producers = Arc::new(AtomicBool::new(false));
     let op_thread = spawn_operator(operator, op_slot, cfg.operator_hz, start, stop_producers.clone())?;
-    let obs_thread =
-        spawn_perception(obstacles, obs_slot, state_slot, obs_tx, cfg.perception_hz, start, stop_producers.clone())?;
+    let obs_thread = match obstacles {
+        ObstacleSource::Script(script) => Some(spawn_perception(
+            script,
+            obs_slot,
+            state_slot,
+            obs_tx,
+            cfg.perception_hz,
+            start,
+            stop_producers.clone(),
+        )?),
+        ObstacleSource::Attached(link) => {
+            link.attach(obs_slot.writer().ok_or("obstacle slot writer taken")?, obs_tx);
+            None
+        }
+    };
 
     // The control thread and its watchdog.
     let exec_cfg = ExecutorConfig {
@@ -739,7 +763,9 @@ pub fn run_session(
     if let Some(t) = op_thread {
         let _ = t.join();
     }
-    let _ = obs_thread.join();
+    if let Some(t) = obs_thread {
+        let _ = t.join();
+    }
     stop_reseed.store(true, Ordering::SeqCst);
     let reseed_report = match reseed_thread {
         Some(h) => Some(h.join().map_err(|_| SessionError::Runtime("reseed thread panicked".into()))?),

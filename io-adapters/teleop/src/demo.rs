@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use teleop_recording::{read_file, replay_inputs};
 use teleop_robot_link::plant::PlantConfig;
 use teleop_robot_link::PlantLink;
-use teleop_runtime::{run_session, ObstacleScript, OperatorCommand, OperatorSource, SessionConfig, SessionReport};
+use teleop_runtime::{ObstacleScript, OperatorCommand, OperatorSource, SessionConfig, SessionReport};
 
 /// The three scenarios.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -430,6 +430,9 @@ pub struct ScenarioResult {
     /// Holds the simulated operator did not ask for and recovered from
     /// (released and pressed the deadman at the arm, [`ScriptedOperator`]).
     pub operator_recoveries: u32,
+    /// Obstacles over Zenoh (`--perception-link zenoh`): what the subscriber
+    /// did with the perception process's messages; `None` otherwise.
+    pub zenoh_obstacles: Option<teleop_zenoh::obstacles::ObstacleLinkCounters>,
     /// Re-seeding (`teleop demo --reseed`): requests, suggestions, accepted
     /// blends by source, ignored; `None` when off.
     pub reseed: Option<teleop_runtime::ReseedCounts>,
@@ -472,6 +475,22 @@ pub struct DemoConfig {
     /// in-process plant (`teleop demo --robot-link fci --fci-host HOST`);
     /// each scenario first moves it to the ready pose.
     pub fci: Option<teleop_robot_link::fci::FciConfig>,
+    /// Join a Zenoh network (`teleop demo --live`, `--perception-link zenoh`):
+    /// telemetry out, and perception from another process when asked.
+    pub zenoh: Option<DemoZenoh>,
+}
+
+/// The demo on a Zenoh network. Not real-time.
+pub struct DemoZenoh {
+    /// The link's configuration (robot id, endpoints).
+    pub cfg: teleop_zenoh::ZenohConfig,
+    /// The open session, shared by every scenario.
+    pub session: zenoh::Session,
+    /// Obstacles from a perception process (`teleop perceive --publish zenoh`)
+    /// instead of the in-process pipeline.
+    pub perception: bool,
+    /// The telemetry `state` rate, Hz.
+    pub telemetry_hz: f64,
 }
 
 /// The most the simulated operator's recoveries may add to a scenario,
@@ -626,6 +645,26 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
         Some(make) => make(sc, model),
         None => Box::new(move |t: f64, _: &RobotState| Some(scene_truth(sc, t))),
     };
+    let mut zenoh_obstacles = None;
+    if let Some(z) = &cfg.zenoh {
+        session.telemetry.push(Box::new(teleop_zenoh::telemetry::ZenohTelemetry::new(
+            z.session.clone(),
+            &z.cfg,
+            model.dof(),
+            z.telemetry_hz,
+        )?));
+        if z.perception {
+            zenoh_obstacles = Some(std::sync::Arc::new(teleop_zenoh::obstacles::ObstacleSubscriber::with_session(
+                z.session.clone(),
+                &z.cfg,
+                teleop_zenoh::obstacles::StampClock::default(),
+            )));
+        }
+    }
+    let obstacles = match &zenoh_obstacles {
+        Some(sub) => teleop_runtime::ObstacleSource::Attached(sub.clone()),
+        None => teleop_runtime::ObstacleSource::Script(obstacles),
+    };
     let progress = cfg.progress;
     let name = sc.name();
     let ticker = std::thread::spawn(move || {
@@ -635,7 +674,8 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
             eprintln!("  scenario {name}: {:.0} / {:.0} s", t0.elapsed().as_secs_f64().min(duration), duration);
         }
     });
-    let rep: SessionReport = run_session(session, operator, obstacles).map_err(|e| e.to_string())?;
+    let rep: SessionReport =
+        teleop_runtime::run_session_with(session, operator, obstacles).map_err(|e| e.to_string())?;
     let _ = ticker.join();
     let operator_link = link.map(|l| l.finish());
     if let Some(e) = rep.recorder_error {
@@ -713,6 +753,7 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
         plots: plots.iter().map(|p| p.display().to_string()).collect(),
         operator_link,
         operator_recoveries: recoveries.load(std::sync::atomic::Ordering::Relaxed),
+        zenoh_obstacles: zenoh_obstacles.map(|s| s.intake().counters()),
         reseed: cfg.reseed.map(|_| rep.reseed),
         reseed_worker: rep.reseed_worker.clone(),
         robot_errors: robot_error_names(&rep.robot),

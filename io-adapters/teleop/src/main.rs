@@ -37,7 +37,7 @@ enum Command {
     #[command(subcommand)]
     Fci(commands::fci::FciCommand),
     /// Depth frames (a frames directory or an MCAP recording) to obstacle primitives, as JSON.
-    Perceive(commands::perceive::PerceiveArgs),
+    Perceive(Box<commands::perceive::PerceiveArgs>),
 }
 
 fn main() {

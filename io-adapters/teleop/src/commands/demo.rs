@@ -63,6 +63,23 @@ pub struct DemoArgs {
     /// FCI control: `joint_position` (default) or `joint_velocity`.
     #[arg(long, default_value = "joint_position")]
     fci_control: String,
+    /// Publish the live session over Zenoh (peer mode, loopback only by
+    /// default): `teleop/<robot-id>/state` and `/scene`, so another process
+    /// can watch the demo.
+    #[arg(long)]
+    live: bool,
+    /// Obstacles from a perception process over Zenoh (`teleop perceive
+    /// --publish zenoh --scenario S`, started separately) instead of the
+    /// in-process pipeline: `zenoh`. Implies --live (perception needs the
+    /// robot state).
+    #[arg(long, value_name = "zenoh", value_parser = ["zenoh"], conflicts_with = "ground_truth")]
+    perception_link: Option<String>,
+    /// With --live: the Zenoh endpoint to listen on.
+    #[arg(long, value_name = "tcp/HOST:PORT", default_value = teleop_zenoh::DEFAULT_LISTEN)]
+    zenoh_listen: String,
+    /// With --live: the keys' robot id (`teleop/ID/...`).
+    #[arg(long, value_name = "ID", default_value = "fr3")]
+    robot_id: String,
 }
 
 /// Parses `--operator-dropout START_S:LENGTH_S`.
@@ -132,8 +149,32 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
         (o, _) => return Err(CliError::usage(format!("--robot-link: '{o}' (expected plant or fci)"))),
     };
     let model = demo_model().map_err(CliError::runtime)?;
-    let perception = if args.ground_truth { None } else { crate::demo_perception::factory() };
+    let perception =
+        if args.ground_truth || args.perception_link.is_some() { None } else { crate::demo_perception::factory() };
+    let zenoh = if args.live || args.perception_link.is_some() {
+        let zc = teleop_zenoh::ZenohConfig {
+            listen: vec![args.zenoh_listen.clone()],
+            ..teleop_zenoh::ZenohConfig::loopback(&args.robot_id)
+        };
+        zc.validate().map_err(|e| CliError::usage(format!("--live: {e}")))?;
+        let session = zc.open().map_err(CliError::runtime)?;
+        eprintln!(
+            "teleop demo: live on zenoh {} at {} (keys teleop/{}/...)",
+            session.zid(),
+            args.zenoh_listen,
+            zc.robot_id
+        );
+        Some(crate::demo::DemoZenoh {
+            cfg: zc,
+            session,
+            perception: args.perception_link.is_some(),
+            telemetry_hz: teleop_zenoh::telemetry::DEFAULT_STATE_HZ,
+        })
+    } else {
+        None
+    };
     let cfg = DemoConfig {
+        zenoh,
         out: args.out.clone().unwrap_or_else(default_out),
         duration_s: args.duration_s,
         perception,

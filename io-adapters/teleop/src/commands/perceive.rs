@@ -17,6 +17,19 @@
 //! `--simulate-to DIR` writes a frames directory of the simulated demo scene
 //! instead (`--sim-frames N`, `--sim-size WxH`), for trying the command out.
 //!
+//! `--publish zenoh --scenario a|b|c [--robot-id ID]... [--connect EP]...
+//! [--listen EP]... [--rate-hz 30] [--duration-s S]` runs perception as its
+//! own process, on any host: the simulated cameras render the scenario's
+//! scene with each robot in it (its joints from `teleop/<ID>/state`, the
+//! controller's telemetry; the scene's clock from that state's `t_s`), the
+//! pipeline turns the frames into obstacles, and each update is published
+//! on `teleop/<ID>/obstacles` (`teleop.obstacles` v1, stamped with the
+//! capture time on this host's wall clock). With `--frames`/`--mcap` and
+//! `--publish zenoh` the updates are published in real time instead, paced
+//! by their stamps. Without `--connect` it connects to `tcp/127.0.0.1:7447`
+//! (a controller's default). Prints a JSON summary when stopped
+//! (SIGINT/SIGTERM or `--duration-s`).
+//!
 //! Bad input (a missing or unreadable file, a wrong image size, a PNG that is
 //! not 16-bit single-channel, non-finite intrinsics, a quaternion that is not
 //! unit, a wrong joint count) is an error naming the frame, exit code 2.
@@ -41,7 +54,7 @@ pub struct PerceiveArgs {
     #[arg(
         long,
         value_name = "DIR",
-        required_unless_present_any = ["mcap", "simulate_to"],
+        required_unless_present_any = ["mcap", "simulate_to", "scenario"],
         conflicts_with_all = ["mcap", "simulate_to"]
     )]
     frames: Option<PathBuf>,
@@ -79,6 +92,151 @@ pub struct PerceiveArgs {
     /// With --simulate-to: image size.
     #[arg(long, value_name = "WxH", default_value = "640x480")]
     sim_size: String,
+    /// Publish each update over a network (`zenoh`) instead of printing the last.
+    #[arg(long, value_name = "zenoh", value_parser = ["zenoh"])]
+    publish: Option<String>,
+    /// With --publish: live simulated cameras over this scenario's scene (a, b, c).
+    #[arg(long, value_name = "a|b|c", requires = "publish", conflicts_with_all = ["frames", "mcap", "simulate_to"])]
+    scenario: Option<String>,
+    /// With --publish: the robot(s) fed (keys teleop/ID/...); repeat for several (default: the robot's name).
+    #[arg(long = "robot-id", value_name = "ID", requires = "publish")]
+    robot_id: Vec<String>,
+    /// With --publish: Zenoh endpoints to connect to (default tcp/127.0.0.1:7447).
+    #[arg(long, value_name = "tcp/HOST:PORT", requires = "publish")]
+    connect: Vec<String>,
+    /// With --publish: Zenoh endpoints to listen on (default none).
+    #[arg(long, value_name = "tcp/HOST:PORT", requires = "publish")]
+    listen: Vec<String>,
+    /// With --publish --scenario: updates per second.
+    #[arg(long, value_name = "HZ", default_value_t = 30.0, requires = "scenario")]
+    rate_hz: f64,
+    /// With --publish: stop after this many seconds (default: at SIGINT/SIGTERM).
+    #[arg(long, value_name = "S", requires = "publish")]
+    duration_s: Option<f64>,
+}
+
+/// The Zenoh configurations of `--publish` (one per robot id), validated.
+fn zenoh_configs(args: &PerceiveArgs, robot_name: &str) -> Result<Vec<teleop_zenoh::ZenohConfig>, CliError> {
+    let ids = if args.robot_id.is_empty() { vec![robot_name.to_string()] } else { args.robot_id.clone() };
+    let connect = if args.connect.is_empty() && args.listen.is_empty() {
+        vec![teleop_zenoh::DEFAULT_LISTEN.to_string()]
+    } else {
+        args.connect.clone()
+    };
+    let mut out = Vec::new();
+    for id in ids {
+        let c = teleop_zenoh::ZenohConfig {
+            connect: connect.clone(),
+            listen: args.listen.clone(),
+            ..teleop_zenoh::ZenohConfig::loopback(&id)
+        };
+        c.validate().map_err(|e| CliError::usage(format!("--{}", e.replacen("robot_id", "robot-id", 1))))?;
+        out.push(c);
+    }
+    if let Some(d) = args.duration_s {
+        if !(d.is_finite() && d > 0.0) {
+            return Err(CliError::usage(format!("--duration-s: {d} must be > 0")));
+        }
+    }
+    Ok(out)
+}
+
+/// Whether to stop: SIGINT/SIGTERM, or `--duration-s` passed.
+fn stop_now(flag: &std::sync::atomic::AtomicBool, start: std::time::Instant, duration_s: Option<f64>) -> bool {
+    flag.load(std::sync::atomic::Ordering::SeqCst) || duration_s.is_some_and(|d| start.elapsed().as_secs_f64() >= d)
+}
+
+/// `--publish zenoh --scenario S`: live simulated cameras, one pipeline per robot.
+fn publish_live(args: &PerceiveArgs, model: &rt_core::model::RobotModel, robot_name: &str) -> Result<(), CliError> {
+    use crate::demo::Scenario;
+    use rt_core::control_core::RobotState;
+    use std::sync::{Arc, Mutex};
+    use std::time::{Duration, Instant};
+    use teleop_zenoh::codec::{decode_state, StateMessage};
+    use zenoh::Wait;
+    let scenario = match args.scenario.as_deref() {
+        Some("a") => Scenario::A,
+        Some("b") => Scenario::B,
+        Some("c") => Scenario::C,
+        other => return Err(CliError::usage(format!("--scenario: '{}' (expected a, b or c)", other.unwrap_or("")))),
+    };
+    if !(args.rate_hz.is_finite() && args.rate_hz > 0.0 && args.rate_hz <= 200.0) {
+        return Err(CliError::usage(format!("--rate-hz: {} (expected 0 < hz <= 200)", args.rate_hz)));
+    }
+    let cfgs = zenoh_configs(args, robot_name)?;
+    let session = cfgs[0].open().map_err(CliError::runtime)?;
+    let dof = model.dof();
+    struct Feed {
+        cfg: teleop_zenoh::ZenohConfig,
+        latest: Arc<Mutex<Option<(StateMessage, Instant)>>>,
+        _sub: zenoh::pubsub::Subscriber<()>,
+        publisher: teleop_zenoh::obstacles::ObstaclePublisher,
+        script: teleop_runtime::ObstacleScript,
+        published: u64,
+        bad_states: Arc<std::sync::atomic::AtomicU64>,
+    }
+    let mut feeds = Vec::new();
+    for cfg in cfgs {
+        let latest: Arc<Mutex<Option<(StateMessage, Instant)>>> = Arc::new(Mutex::new(None));
+        let bad_states = Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let (l2, b2, id) = (latest.clone(), bad_states.clone(), cfg.robot_id.clone());
+        let sub = session
+            .declare_subscriber(cfg.key("state"))
+            .callback(move |sample: zenoh::sample::Sample| match decode_state(&sample.payload().to_bytes()) {
+                Ok(m) if m.robot_id == id && m.q_rad.as_ref().is_some_and(|q| q.len() == dof) => {
+                    *l2.lock().unwrap_or_else(|p| p.into_inner()) = Some((m, Instant::now()));
+                }
+                _ => {
+                    b2.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
+            })
+            .wait()
+            .map_err(|e| CliError::runtime(format!("zenoh: cannot subscribe to {}: {e}", cfg.key("state"))))?;
+        let publisher = teleop_zenoh::obstacles::ObstaclePublisher::new(&session, &cfg).map_err(CliError::runtime)?;
+        let script = crate::demo_perception::perception_script(scenario, model).map_err(CliError::runtime)?;
+        feeds.push(Feed { cfg, latest, _sub: sub, publisher, script, published: 0, bad_states });
+    }
+    let flag = super::plant::install_stop_handlers();
+    let start = Instant::now();
+    let period = Duration::from_secs_f64(1.0 / args.rate_hz);
+    let mut next = Instant::now();
+    let mut slowest_update_ms: f64 = 0.0;
+    eprintln!(
+        "teleop perceive: publishing on {} (zenoh {})",
+        feeds.iter().map(|f| f.cfg.key("obstacles")).collect::<Vec<_>>().join(", "),
+        session.zid()
+    );
+    while !stop_now(flag, start, args.duration_s) {
+        for f in feeds.iter_mut() {
+            let Some((m, at)) = f.latest.lock().unwrap_or_else(|p| p.into_inner()).clone() else { continue };
+            // The scene's clock: the controller's session time, carried forward since the state arrived.
+            let t_s = m.t_s + at.elapsed().as_secs_f64();
+            let mut q = [0.0; MAX_JOINTS];
+            q[..dof].copy_from_slice(&m.q_rad.as_deref().unwrap_or_default()[..dof]);
+            let state = RobotState::at_rest(rt_core::executor::monotonic_ns(), q);
+            let captured = teleop_zenoh::unix_now_ns();
+            let t0 = Instant::now();
+            if let Some(buf) = (f.script)(t_s, &state) {
+                f.publisher.publish(&buf, captured).map_err(CliError::runtime)?;
+                f.published += 1;
+            }
+            slowest_update_ms = slowest_update_ms.max(t0.elapsed().as_secs_f64() * 1e3);
+        }
+        next += period;
+        let now = Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        } else {
+            next = now; // Behind: skip, never burst.
+        }
+    }
+    let doc = serde_json::json!({
+        "published": feeds.iter().map(|f| (f.cfg.robot_id.clone(), serde_json::json!(f.published))).collect::<serde_json::Map<_, _>>(),
+        "bad_states": feeds.iter().map(|f| f.bad_states.load(std::sync::atomic::Ordering::Relaxed)).sum::<u64>(),
+        "slowest_update_ms": slowest_update_ms,
+        "seconds": start.elapsed().as_secs_f64(),
+    });
+    writeln!(std::io::stdout().lock(), "{doc}").map_err(|e| CliError::runtime(format!("cannot write output: {e}")))
 }
 
 /// `--simulate-to DIR`: render the demo scene and write it as a frames directory.
@@ -126,6 +284,25 @@ pub fn run(args: &PerceiveArgs) -> Result<(), CliError> {
     if let Some(dir) = &args.simulate_to {
         return simulate(args, dir, model);
     }
+    if args.publish.is_some() && args.scenario.is_some() {
+        return publish_live(args, model, &loaded.robot_name);
+    }
+    // Recorded frames published in real time (paced by their stamps).
+    let mut publishers = Vec::new();
+    let session = if args.publish.is_some() {
+        let cfgs = zenoh_configs(args, &loaded.robot_name)?;
+        let session = cfgs[0].open().map_err(CliError::runtime)?;
+        for c in &cfgs {
+            publishers.push(teleop_zenoh::obstacles::ObstaclePublisher::new(&session, c).map_err(CliError::runtime)?);
+        }
+        Some(session)
+    } else {
+        None
+    };
+    let stop_flag = session.as_ref().map(|_| super::plant::install_stop_handlers());
+    let replay_start = std::time::Instant::now();
+    let mut first_stamp: Option<u64> = None;
+    let mut published = 0u64;
     let dof = model.dof();
     let mut history_states: Vec<(u64, Vec<f64>)> = Vec::new();
     let (cameras, mut pending): (Vec<CameraModel>, Vec<Pending>) = if let Some(dir) = &args.frames {
@@ -239,6 +416,21 @@ pub fn run(args: &PerceiveArgs) -> Result<(), CliError> {
             .map(|(k, p)| DepthFrame { camera: p.camera, stamp_ns: p.stamp_ns, depth_m: &buffers[k] })
             .collect();
         let out = pipeline.process(&frames, &history).map_err(|e| CliError::runtime(e.to_string()))?;
+        if !publishers.is_empty() {
+            let first = *first_stamp.get_or_insert(stamp);
+            let due = std::time::Duration::from_nanos(stamp.saturating_sub(first));
+            if let Some(wait) = due.checked_sub(replay_start.elapsed()) {
+                std::thread::sleep(wait);
+            }
+            if stop_flag.is_some_and(|f| stop_now(f, replay_start, args.duration_s)) {
+                break;
+            }
+            let captured = teleop_zenoh::unix_now_ns();
+            for p in publishers.iter_mut() {
+                p.publish(&out.obstacles, captured).map_err(CliError::runtime)?;
+            }
+            published += 1;
+        }
         total.accumulate(&out.timing_ms);
         last = Some(out);
         updates += 1;
@@ -251,6 +443,9 @@ pub fn run(args: &PerceiveArgs) -> Result<(), CliError> {
         "total": total.total()});
     doc["frames"] = serde_json::json!(pending.len());
     doc["updates"] = serde_json::json!(updates);
+    if session.is_some() {
+        doc["published"] = serde_json::json!(published);
+    }
     let mut stdout = std::io::stdout().lock();
     writeln!(stdout, "{doc}").map_err(|e| CliError::runtime(format!("cannot write output: {e}")))?;
     Ok(())

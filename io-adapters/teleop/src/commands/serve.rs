@@ -40,7 +40,8 @@ use teleop_operator::{check_security, EndpointConfig};
 use teleop_robot_link::plant::PlantConfig;
 use teleop_robot_link::PlantLink;
 use teleop_runtime::{
-    run_session, ObstacleScript, OperatorScript as OpScript, OperatorSource, SessionConfig, TelemetrySink,
+    run_session_with, ObstacleScript, ObstacleSource, OperatorScript as OpScript, OperatorSource, SessionConfig,
+    TelemetrySink,
 };
 
 /// Arguments of `teleop serve`.
@@ -72,6 +73,8 @@ pub enum PerceptionSourceKind {
     None,
     /// Simulated cameras over a scenario's scene, through the perception pipeline.
     Simulated,
+    /// A perception process (any host) over Zenoh (`[zenoh]`).
+    Zenoh,
 }
 
 /// The robot link (`plant.kind`).
@@ -101,8 +104,60 @@ impl ServeConfig {
         match self.perception.source.as_deref() {
             None | Some("none") => Ok(PerceptionSourceKind::None),
             Some("simulated") => Ok(PerceptionSourceKind::Simulated),
-            Some(v) => Err(format!("perception.source: '{v}' is not supported here (expected none or simulated)")),
+            Some("zenoh") if self.zenoh.is_none() => Err("perception.source: 'zenoh' needs a [zenoh] section".into()),
+            Some("zenoh") => Ok(PerceptionSourceKind::Zenoh),
+            Some(v) => {
+                Err(format!("perception.source: '{v}' is not supported here (expected none, simulated or zenoh)"))
+            }
         }
+    }
+    /// `perception.clock` (with a Zenoh source), validated. Errors name the key.
+    pub fn stamp_clock(&self) -> Result<teleop_zenoh::obstacles::StampClock, String> {
+        use teleop_zenoh::obstacles::{StampClock, DEFAULT_MAX_AHEAD_NS};
+        let ahead = match self.perception.max_clock_ahead_ms {
+            None => DEFAULT_MAX_AHEAD_NS,
+            Some(ms) if (0.0..=100.0).contains(&ms) => (ms * 1e6) as u64,
+            Some(ms) => return Err(format!("perception.max_clock_ahead_ms: {ms} (expected 0 to 100)")),
+        };
+        match self.perception.clock.as_deref() {
+            None | Some("synchronized") => Ok(StampClock::Synchronized { max_ahead_ns: ahead }),
+            Some("receipt") => Ok(StampClock::Receipt),
+            Some(v) => Err(format!("perception.clock: '{v}' (expected \"synchronized\" or \"receipt\")")),
+        }
+    }
+    /// The `[zenoh]` section as the link's configuration (robot id: the
+    /// section's, else the robot's name), validated. Errors name the key.
+    pub fn zenoh_config(&self, robot_name: &str) -> Result<Option<teleop_zenoh::ZenohConfig>, String> {
+        use teleop_zenoh::{ZenohConfig, ZenohMode, DEFAULT_LISTEN};
+        let Some(z) = &self.zenoh else { return Ok(None) };
+        let mode = match z.mode.as_deref() {
+            None | Some("peer") => ZenohMode::Peer,
+            Some("client") => ZenohMode::Client,
+            Some(v) => return Err(format!("zenoh.mode: '{v}' (expected \"peer\" or \"client\")")),
+        };
+        let c = ZenohConfig {
+            robot_id: z.robot_id.clone().unwrap_or_else(|| robot_name.to_string()),
+            mode,
+            connect: z.connect.clone().unwrap_or_default(),
+            listen: z.listen.clone().unwrap_or_else(|| {
+                if mode == ZenohMode::Peer {
+                    vec![DEFAULT_LISTEN.to_string()]
+                } else {
+                    Vec::new()
+                }
+            }),
+            multicast_scouting: z.multicast_scouting,
+        };
+        c.validate().map_err(|e| format!("zenoh.{e}"))?;
+        if let Some(hz) = z.telemetry_hz {
+            if !(hz.is_finite() && hz > 0.0 && hz <= 1000.0) {
+                return Err(format!("zenoh.telemetry_hz: {hz} (expected 0 < hz <= 1000)"));
+            }
+        }
+        if self.operator.zenoh && self.operator_source().ok() != Some(OperatorSourceKind::Live) {
+            return Err("operator.zenoh: needs operator.source = \"live\"".into());
+        }
+        Ok(Some(c))
     }
     /// `perception.scenario` (default `a`), validated. Errors name the key.
     pub fn scenario(&self) -> Result<Scenario, String> {
@@ -152,6 +207,8 @@ pub struct ServeConfig {
     /// Perception.
     #[serde(default)]
     pub perception: SourceSection,
+    /// Zenoh: perception, the operator and telemetry across processes and hosts.
+    pub zenoh: Option<ZenohSection>,
     /// Recording.
     #[serde(default)]
     pub recording: RecordingSection,
@@ -336,6 +393,34 @@ pub struct SourceSection {
     pub source: Option<String>,
     /// Scenario for simulated perception: `a`, `b`, `c`.
     pub scenario: Option<String>,
+    /// Zenoh perception: how the publisher's stamps map onto this host's
+    /// clock: `synchronized` (default: the wall clocks agree, one host or
+    /// PTP) or `receipt` (unknown offset: stamped at arrival).
+    pub clock: Option<String>,
+    /// Zenoh perception, synchronized clock: the most a stamp may lead this
+    /// host's wall clock, ms (default 5); more and the message is refused.
+    pub max_clock_ahead_ms: Option<f64>,
+}
+
+/// `[zenoh]`.
+#[derive(Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct ZenohSection {
+    /// The keys' prefix `teleop/<robot_id>/` (default: the robot's name).
+    pub robot_id: Option<String>,
+    /// `peer` (default) or `client` (through a router in `connect`).
+    pub mode: Option<String>,
+    /// Endpoints to connect to (`tcp/HOST:PORT`).
+    pub connect: Option<Vec<String>>,
+    /// Endpoints to listen on (default, peer mode: `tcp/127.0.0.1:7447`).
+    pub listen: Option<Vec<String>>,
+    /// Zenoh's multicast scouting (default off).
+    #[serde(default)]
+    pub multicast_scouting: bool,
+    /// Publish telemetry (`state`, `scene`; default true).
+    pub telemetry: Option<bool>,
+    /// The `state` rate, Hz (default 100).
+    pub telemetry_hz: Option<f64>,
 }
 
 /// `[operator]`.
@@ -362,6 +447,9 @@ pub struct OperatorSection {
     /// Live: allow binding off loopback (needs the token).
     #[serde(default)]
     pub allow_remote: bool,
+    /// Live: also take VR messages over Zenoh (`teleop/<robot_id>/operator`; needs `[zenoh]`).
+    #[serde(default)]
+    pub zenoh: bool,
     /// Live: control passes on after the holder is silent this long (default 500 ms).
     pub control_timeout_ms: Option<u64>,
     /// Live: largest controller speed between messages, m/s (default 3).
@@ -665,6 +753,11 @@ pub fn load_config(path: &Path) -> Result<ServeConfig, CliError> {
     cfg.operator_source().map_err(|e| cfg_err(path, e))?;
     cfg.perception_source().map_err(|e| cfg_err(path, e))?;
     cfg.scenario().map_err(|e| cfg_err(path, e))?;
+    cfg.stamp_clock().map_err(|e| cfg_err(path, e))?;
+    cfg.zenoh_config(cfg.robot.name.as_deref().unwrap_or("robot")).map_err(|e| cfg_err(path, e))?;
+    if cfg.operator.zenoh && cfg.zenoh.is_none() {
+        return Err(cfg_err(path, "operator.zenoh: needs a [zenoh] section"));
+    }
     if let Some(p) = &cfg.calibration.path {
         // Relative to the configuration file.
         let full = if p.is_absolute() { p.clone() } else { path.parent().unwrap_or(Path::new(".")).join(p) };
@@ -761,7 +854,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     // Every validation the service runs, before --check answers: the core
     // (safe_q within the limits and finite, the start state) with this model.
     let mut core_checked = cfg.core;
-    if cfg.perception_source().ok() != Some(PerceptionSourceKind::Simulated) {
+    if cfg.perception_source().ok() == Some(PerceptionSourceKind::None) {
         core_checked.supervisor.perception_required = false;
     }
     rt_core::control_core::ControlCore::new(&model, core_checked, &q0)
@@ -800,8 +893,30 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         )),
         None => Box::new(|_| None),
     };
-    let perception_on = perception_source == PerceptionSourceKind::Simulated;
-    let obstacles: ObstacleScript = if perception_on {
+    let robot_id = cfg.robot.name.clone().unwrap_or_else(|| loaded.robot_name.clone());
+    let zenoh_cfg = cfg.zenoh_config(&robot_id).map_err(CliError::usage)?;
+    // One Zenoh session for every link of this process, opened before the
+    // core so an unusable endpoint is reported before anything moves.
+    let zenoh_session = match &zenoh_cfg {
+        Some(z) => {
+            let s = z.open().map_err(CliError::runtime)?;
+            eprintln!("teleop serve: zenoh {} on {:?} (keys teleop/{}/...)", s.zid(), z.listen, z.robot_id);
+            Some(s)
+        }
+        None => None,
+    };
+    let zenoh_obstacles = match (&zenoh_cfg, &zenoh_session, perception_source) {
+        (Some(z), Some(s), PerceptionSourceKind::Zenoh) => {
+            Some(Arc::new(teleop_zenoh::obstacles::ObstacleSubscriber::with_session(
+                s.clone(),
+                z,
+                cfg.stamp_clock().map_err(CliError::usage)?,
+            )))
+        }
+        _ => None,
+    };
+    let perception_on = perception_source != PerceptionSourceKind::None;
+    let obstacles: ObstacleScript = if perception_source == PerceptionSourceKind::Simulated {
         // Simulated cameras over the scenario's scene, through the real perception pipeline.
         crate::demo_perception::perception_script(scenario, &model).unwrap_or_else(|e| {
             eprintln!("teleop serve: perception unavailable ({e}); using the scene's ground truth");
@@ -823,7 +938,16 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         if let Some(w) = &e.web {
             eprintln!("teleop serve: operator page and WebSocket at http://{}/", w.local_addr);
         }
-        Some((e, live))
+        let zen = match (&zenoh_cfg, &zenoh_session, cfg.operator.zenoh) {
+            (Some(z), Some(s), true) => {
+                let sub = teleop_zenoh::operator::ZenohOperator::spawn(s, z, e.link.clone())
+                    .map_err(|m| cfg_err(&args.config, m))?;
+                eprintln!("teleop serve: operator over zenoh on {}", sub.key);
+                Some(sub)
+            }
+            _ => None,
+        };
+        Some((e, live, zen))
     } else {
         None
     };
@@ -843,7 +967,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     }
     let robot = plant.open(&model, &q0)?;
     let mut telemetry: Vec<Box<dyn TelemetrySink>> = Vec::new();
-    if let Some(live) = live_endpoints.as_ref().map(|(_, l)| l.clone()).or(scripted_live) {
+    if let Some(live) = live_endpoints.as_ref().map(|(_, l, _)| l.clone()).or(scripted_live) {
         telemetry.push(Box::new(teleop_operator::live::LiveSink(live)));
     }
     if let Some(path) = &cfg.recording.path {
@@ -851,6 +975,15 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         telemetry.push(Box::new(
             teleop_recording::RecordingSink::new(path, &model, &loaded.robot_name, &core).with_options(opts),
         ));
+    }
+    if let (Some(z), Some(s)) = (&zenoh_cfg, &zenoh_session) {
+        if cfg.zenoh.as_ref().and_then(|z| z.telemetry).unwrap_or(true) {
+            let hz =
+                cfg.zenoh.as_ref().and_then(|z| z.telemetry_hz).unwrap_or(teleop_zenoh::telemetry::DEFAULT_STATE_HZ);
+            telemetry.push(Box::new(
+                teleop_zenoh::telemetry::ZenohTelemetry::new(s.clone(), z, model.dof(), hz).map_err(CliError::usage)?,
+            ));
+        }
     }
     let rt_asked = rt.clone();
     let session =
@@ -872,13 +1005,18 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             }),
         };
     let operator = match &live_endpoints {
-        Some((e, _)) => OperatorSource::Attached(e.link.clone()),
+        Some((e, _, _)) => OperatorSource::Attached(e.link.clone()),
         None => OperatorSource::Script(operator),
     };
     eprintln!("teleop serve: running ({}; SIGINT/SIGTERM stops)", loaded.robot_name);
-    let rep = run_session(session, operator, obstacles)?;
-    let operator_counters = live_endpoints.map(|(e, _)| {
+    let obstacle_source = match &zenoh_obstacles {
+        Some(sub) => ObstacleSource::Attached(sub.clone()),
+        None => ObstacleSource::Script(obstacles),
+    };
+    let rep = run_session_with(session, operator, obstacle_source)?;
+    let operator_counters = live_endpoints.map(|(e, _, zen)| {
         let c = e.link.counters();
+        drop(zen);
         drop(e.zmq);
         drop(e.web);
         c
@@ -886,6 +1024,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     let ex = rep.executor.unwrap_or_default();
     let summary = serde_json::json!({
         "operator": operator_counters,
+        "zenoh_obstacles": zenoh_obstacles.as_ref().map(|s| s.intake().counters()),
         "cycles": ex.cycles,
         "missed_periods": ex.missed_periods,
         "jitter_p99_us": ex.jitter.p99_ns as f64 / 1e3,

@@ -1,0 +1,169 @@
+//! Perception as its own process, joined to the controller by Zenoh on
+//! loopback (issue: "Beyond one machine"): `teleop perceive --publish zenoh`
+//! renders the simulated cameras with the robot state it receives over
+//! Zenoh and publishes obstacles; `teleop demo --perception-link zenoh` runs
+//! the controller on them. Two real processes besides the test, real TCP
+//! sockets, the recordings read back.
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+fn perceive(port: u16, scenario: &str) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["perceive", "--robot", "fr3", "--publish", "zenoh", "--scenario", scenario, "--duration-s", "120"])
+        .args(["--connect", &format!("tcp/127.0.0.1:{port}")])
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("teleop perceive starts")
+}
+
+fn demo(port: u16, scenario: &str, duration_s: Option<f64>, out: &std::path::Path) -> Child {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_teleop"));
+    c.args(["demo", "--scenario", scenario, "--perception-link", "zenoh", "--json"])
+        .args(["--zenoh-listen", &format!("tcp/127.0.0.1:{port}")])
+        .arg("--out")
+        .arg(out);
+    if let Some(d) = duration_s {
+        c.args(["--duration-s", &d.to_string()]);
+    }
+    c.stdout(Stdio::piped()).stderr(Stdio::null()).spawn().expect("teleop demo starts")
+}
+
+fn result(child: Child) -> serde_json::Value {
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "teleop demo failed: {:?}", out.status);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("demo JSON");
+    v["scenarios"][0].clone()
+}
+
+fn out_dir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("teleop-zenoh-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn scenario_c_places_with_perception_in_another_process() {
+    let port = free_port();
+    let mut p = perceive(port, "c");
+    let r = result(demo(port, "c", None, &out_dir("c")));
+    let _ = p.kill();
+    let _ = p.wait();
+    eprintln!("{r}");
+    assert_eq!(r["placement_reached"], true, "placed: {r}");
+    assert_eq!(r["collisions"], 0, "{r}");
+    let z = &r["zenoh_obstacles"];
+    // About 30 Hz over a 30 s run; at least a third of that arrives however
+    // loaded the machine (the pipeline alone takes 10-25 ms per update here).
+    assert!(z["accepted"].as_u64().unwrap() > 300, "{z}");
+    assert_eq!(z["accepted"], z["received"], "every message valid: {z}");
+}
+
+#[test]
+fn killing_perception_gives_sup04a_then_sup04b_and_restarting_it_recovers() {
+    use rt_core::supervisor::Reason;
+    let port = free_port();
+    let dir = out_dir("kill");
+    let mut p1 = perceive(port, "a");
+    let started = Instant::now();
+    let d = demo(port, "a", Some(16.0), &dir);
+    // Tracking from about 0.5 s; the perception process is killed at 6 s
+    // (SIGKILL: no goodbye on the link) and a new one started at 8.5 s.
+    std::thread::sleep(Duration::from_secs(6).saturating_sub(started.elapsed()));
+    p1.kill().unwrap();
+    let _ = p1.wait();
+    std::thread::sleep(Duration::from_millis(8500).saturating_sub(started.elapsed()));
+    let mut p2 = perceive(port, "a");
+    let r = result(d);
+    let _ = p2.kill();
+    let _ = p2.wait();
+    let z = &r["zenoh_obstacles"];
+    assert_eq!(z["publisher_changes"], 1, "the restarted publisher is taken: {z}");
+
+    let bytes = std::fs::read(r["recording"].as_str().unwrap()).unwrap();
+    let inp = teleop_recording::replay_inputs(&bytes).unwrap();
+    let core = &inp.core.supervisor;
+    // The kill: the longest gap between obstacle buffers.
+    let mut seqs: Vec<u64> = inp.obstacles.keys().copied().collect();
+    seqs.sort();
+    let (last, next) = seqs
+        .windows(2)
+        .map(|w| (w[0], w[1]))
+        .max_by_key(|(a, b)| inp.obstacles[b].stamp_ns - inp.obstacles[a].stamp_ns)
+        .expect("buffers before and after the kill");
+    let stamp_last = inp.obstacles[&last].stamp_ns;
+    let gap_ns = inp.obstacles[&next].stamp_ns - stamp_last;
+    assert!(gap_ns > 1_500_000_000, "the kill shows as a gap of {gap_ns} ns");
+    let on_last: Vec<_> = inp.cycles.iter().filter(|c| c.obstacles_seq == last).collect();
+    let age = |c: &rt_core::telemetry::CycleRecord| c.now_ns - stamp_last;
+    // SUP-04a: the speed is scaled once the data is older than the slow
+    // timeout, within one cycle (1 ms), and not before.
+    let slow = on_last.iter().find(|c| c.speed_scale < 1.0).expect("SUP-04a fired");
+    assert!(
+        age(slow) > core.obstacle_slow_timeout_ns && age(slow) <= core.obstacle_slow_timeout_ns + 2_000_000,
+        "SUP-04a at an age of {} ns",
+        age(slow)
+    );
+    assert_eq!(slow.speed_scale, core.stale_speed_scale);
+    // SUP-04b: Hold once older than the hold timeout, within one cycle.
+    let hold = on_last
+        .iter()
+        .find(|c| c.transition.is_some_and(|t| t.2 == Reason::PerceptionStale as u8))
+        .expect("SUP-04b fired");
+    assert_eq!(hold.state, rt_core::supervisor::SupervisorState::Hold as u8);
+    assert!(
+        age(hold) > core.obstacle_hold_timeout_ns && age(hold) <= core.obstacle_hold_timeout_ns + 2_000_000,
+        "SUP-04b at an age of {} ns",
+        age(hold)
+    );
+    // No cycle tracked at full speed on the stale data after the slow timeout.
+    assert!(on_last
+        .iter()
+        .filter(|c| age(c) > core.obstacle_slow_timeout_ns + 2_000_000)
+        .all(|c| c.state != 1 || c.speed_scale <= core.stale_speed_scale));
+    // Recovery: after the restart the arm tracks again at full speed.
+    let t_next = inp.obstacles[&next].stamp_ns;
+    assert!(
+        inp.cycles.iter().any(|c| c.now_ns > t_next && c.state == 1 && c.speed_scale == 1.0),
+        "tracking at full speed again after the restart"
+    );
+    assert_eq!(r["collisions"], 0);
+}
+
+/// A peer the project did not write: eclipse-zenoh's Python API, coded from
+/// docs/message-formats.md alone (scripts/zenoh_peer.py), subscribes to the
+/// telemetry and checks every documented field, and publishes obstacles,
+/// every tenth from a clock 2 s ahead, which the controller must refuse.
+#[test]
+fn an_independent_python_zenoh_peer_decodes_the_telemetry_and_feeds_obstacles() {
+    let port = free_port();
+    let dir = out_dir("python");
+    let d = demo(port, "a", Some(7.0), &dir);
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../../scripts/zenoh_peer.py");
+    let peer = Command::new("python3")
+        .args([script, &format!("tcp/127.0.0.1:{port}"), "fr3", "5"])
+        .stderr(Stdio::inherit())
+        .output()
+        .expect("python3 runs (scripts/test.sh installs eclipse-zenoh)");
+    assert!(peer.status.success(), "zenoh_peer.py failed (is eclipse-zenoh 1.10.2 installed?)");
+    let s: serde_json::Value = serde_json::from_slice(&peer.stdout).unwrap();
+    let r = result(d);
+    eprintln!("peer: {s}\ncontroller: {}", r["zenoh_obstacles"]);
+    assert_eq!(s["errors"], serde_json::json!([]), "every message as documented");
+    // 100 Hz for 5 s; a fifth of that on a loaded 2-core machine.
+    assert!(s["states"].as_u64().unwrap() >= 100, "{s}");
+    assert!(s["supervisor"]["Tracking"].as_u64().unwrap_or(0) > 0, "the arm tracked on the peer's obstacles: {s}");
+    assert_eq!(s["t_s_decreased"], 0);
+    assert!(s["scenes"].as_u64().unwrap() >= 10 && s["max_scene_obstacles"] == 2, "{s}");
+    let z = &r["zenoh_obstacles"];
+    assert!(z["accepted"].as_u64().unwrap() >= 10, "{z}");
+    let ahead = z["future_stamp"].as_u64().unwrap();
+    assert!(ahead >= 1 && ahead <= s["published_ahead"].as_u64().unwrap(), "the clock 2 s ahead is refused: {z}");
+    assert_eq!((z["malformed"].as_u64(), z["schema"].as_u64(), z["invalid"].as_u64()), (Some(0), Some(0), Some(0)));
+    assert_eq!(r["collisions"], 0);
+}
