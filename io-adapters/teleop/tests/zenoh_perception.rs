@@ -167,3 +167,26 @@ fn an_independent_python_zenoh_peer_decodes_the_telemetry_and_feeds_obstacles() 
     assert_eq!((z["malformed"].as_u64(), z["schema"].as_u64(), z["invalid"].as_u64()), (Some(0), Some(0), Some(0)));
     assert_eq!(r["collisions"], 0);
 }
+
+/// `teleop bench zenoh`: every message arrives through the controller's own
+/// subscriber, the figures are ordered, and the loop ran in both phases.
+#[test]
+fn bench_zenoh_reports_both_paths_and_both_loop_phases() {
+    let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["bench", "zenoh", "--messages", "60", "--rate-hz", "50", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["zenoh"]["received"], 60, "{v}");
+    assert_eq!(v["in_process"]["received"], 60);
+    assert_eq!(v["refused"], 0);
+    assert!(v["payload_bytes"].as_u64().unwrap() > 5000, "64 primitives: {v}");
+    for path in ["zenoh", "in_process"] {
+        let f = &v[path];
+        assert!(f["p50_us"].as_f64().unwrap() > 0.0 && f["p50_us"].as_f64() <= f["p99_us"].as_f64(), "{f}");
+    }
+    for phase in ["with_traffic", "without_traffic"] {
+        assert!(v["loop"][phase]["cycles"].as_u64().unwrap() > 100, "{v}");
+    }
+}

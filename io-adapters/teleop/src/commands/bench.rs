@@ -7,6 +7,8 @@
 //!   "p50_us", "p99_us", "p999_us", "max_us", ...}`. With `--horizon H` the
 //!   controller runs in horizon mode with `H` knots (the JSON gains
 //!   `"horizon": H`; 0 means single-step).
+//! * `teleop bench zenoh --messages N --json`: obstacle messages over Zenoh
+//!   on loopback beside the in-process path ([`super::bench_zenoh`]).
 //! * `teleop bench ik --targets N --json`: single-pose IK from random seeds
 //!   over random reachable targets; success rate and mean time.
 
@@ -33,6 +35,9 @@ pub enum BenchCommand {
     OperatorLink(super::bench_operator::OperatorBenchArgs),
     /// Batched multi-seed IK: the GPU (wgpu) against its CPU fallback on one batch.
     GpuIk(super::bench_gpu::GpuIkBenchArgs),
+    /// Obstacle messages over Zenoh on loopback (publish -> slot) beside the
+    /// in-process path, and the control loop with and without the traffic.
+    Zenoh(super::bench_zenoh::ZenohBenchArgs),
 }
 
 /// Arguments of `teleop bench solve`.
@@ -83,7 +88,8 @@ pub struct IkBenchArgs {
     iterations: u32,
 }
 
-fn fr3() -> Result<rt_core::model::RobotModel, CliError> {
+/// The built-in FR3 with its limits. Not real-time.
+pub(crate) fn fr3() -> Result<rt_core::model::RobotModel, CliError> {
     let args = RobotArgs { robot: Some("fr3".into()), urdf: None, base: None, tip: None, spheres: None, limits: None };
     Ok(args.load(true)?.model)
 }
@@ -95,6 +101,7 @@ pub fn run(cmd: &BenchCommand) -> Result<(), CliError> {
         BenchCommand::Ik(a) => bench_ik(a),
         BenchCommand::OperatorLink(a) => super::bench_operator::run(a),
         BenchCommand::GpuIk(a) => super::bench_gpu::run(a),
+        BenchCommand::Zenoh(a) => super::bench_zenoh::run(a),
     }
 }
 

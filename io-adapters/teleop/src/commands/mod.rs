@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod bench_gpu;
 pub mod bench_operator;
+pub mod bench_zenoh;
 pub mod calibrate;
 pub mod certify;
 pub mod demo;
