@@ -1,14 +1,15 @@
 #!/usr/bin/env python3
 """An independent Zenoh peer (eclipse-zenoh, the Python API) of the
 controller's Zenoh link, written from docs/message-formats.md ("Zenoh")
-alone: it subscribes to teleop/<id>/state and teleop/<id>/scene, checks every
-documented field, and publishes obstacles on teleop/<id>/obstacles: honest
+alone: it subscribes to teleop/<id>/state (JSON) and teleop/<id>/scene
+(binary, decoded with struct), checks every documented field, and publishes obstacles on teleop/<id>/obstacles: honest
 ones (stamped now) and ones from a clock that runs 2 s ahead, which the
 controller must refuse. Prints one JSON summary.
 
 usage: zenoh_peer.py ENDPOINT ROBOT_ID SECONDS
 """
 import json
+import struct
 import sys
 import threading
 import time
@@ -78,29 +79,52 @@ def on_state(sample):
         last_t[0] = m["t_s"]
 
 
+KINDS = {0: "sphere", 1: "capsule", 2: "box", 3: "halfspace"}
+HEADER = struct.Struct("<4sHBBQQQB")  # magic, version, frame, count, publisher, seq, stamp_unix_ns, id length
+RECORD = struct.Struct("<II18d")  # id, kind, 15 parameters, velocity[3]
+
+
+def decode_obstacles(b):
+    magic, version, frame, n, publisher, seq, stamp, id_len = HEADER.unpack_from(b, 0)
+    if magic != b"TOBS" or version != 1 or frame != 0:
+        raise ValueError(f"header {magic} {version} {frame}")
+    if len(b) != HEADER.size + id_len + n * RECORD.size:
+        raise ValueError(f"length {len(b)} for {n} obstacles")
+    robot = b[HEADER.size:HEADER.size + id_len].decode("ascii")
+    out = []
+    for i in range(n):
+        rec = RECORD.unpack_from(b, HEADER.size + id_len + i * RECORD.size)
+        out.append({"id": rec[0], "kind": KINDS[rec[1]], "params": rec[2:17], "velocity": rec[17:20]})
+    return robot, seq, stamp, out
+
+
+def encode_obstacles(seq, stamp_unix_ns, obstacles):
+    rid = robot_id.encode("ascii")
+    b = HEADER.pack(b"TOBS", 1, 0, len(obstacles), 4242, seq, stamp_unix_ns, len(rid)) + rid
+    for oid, kind, params in obstacles:
+        p = list(params) + [0.0] * (15 - len(params))
+        b += RECORD.pack(oid, kind, *p, 0.0, 0.0, 0.0)
+    return b
+
+
 def on_scene(sample):
     try:
-        m = json.loads(bytes(sample.payload.to_bytes()).decode("utf-8"))
-    except Exception as e:  # noqa: BLE001
-        return err(f"scene: not JSON: {e}")
-    if m.get("schema") != "teleop.obstacles" or m.get("version") != 1 or m.get("frame") != "world":
-        return err(f"scene: header {m.get('schema')} {m.get('version')} {m.get('frame')}")
-    for o in m.get("obstacles", []):
-        if o.get("kind") not in ("sphere", "capsule", "box", "halfspace") or "id" not in o or len(o.get("velocity", [])) != 3:
+        robot, seq, stamp, obstacles = decode_obstacles(bytes(sample.payload.to_bytes()))
+    except Exception as e:  # noqa: BLE001 - any decode failure is a finding
+        return err(f"scene: {e}")
+    if robot != robot_id:
+        return err(f"scene: robot {robot}")
+    for o in obstacles:
+        if not all(finite(x) for x in o["params"] + o["velocity"]):
             return err(f"scene: obstacle {o!r}")
     with lock:
         summary["scenes"] += 1
-        summary["max_scene_obstacles"] = max(summary["max_scene_obstacles"], len(m.get("obstacles", [])))
+        summary["max_scene_obstacles"] = max(summary["max_scene_obstacles"], len(obstacles))
 
 
 def obstacles(seq, stamp_unix_ns):
-    return json.dumps({
-        "schema": "teleop.obstacles", "version": 1, "robot_id": robot_id, "publisher": 4242,
-        "seq": seq, "stamp_unix_ns": stamp_unix_ns, "frame": "world",
-        "obstacles": [
-            {"kind": "halfspace", "normal": [0, 0, 1], "offset": 0.0, "id": 0, "velocity": [0, 0, 0]},
-            {"kind": "sphere", "center": [0.3, -0.5, 0.6], "radius": 0.05, "id": 7, "velocity": [0, 0, 0]},
-        ]})
+    # The table (a half-space) and a sphere away from the arm.
+    return encode_obstacles(seq, stamp_unix_ns, [(0, 3, (0.0, 0.0, 1.0, 0.0)), (7, 0, (0.3, -0.5, 0.6, 0.05))])
 
 
 with zenoh.open(conf) as session:

@@ -1,37 +1,58 @@
-//! The payloads on the Zenoh keys: JSON documents with a `schema` and a
-//! `version`, so a mismatched peer is refused with a clear error. Not
-//! real-time.
+//! The payloads on the Zenoh keys, each with its schema and version, so a
+//! mismatched peer is refused with a clear error. Not real-time.
 //!
 //! `teleop.obstacles` v1 (perception -> controller, and the controller's
-//! `scene` telemetry):
+//! `scene` telemetry) is binary, little-endian, so that 64 primitives
+//! encode and validate in microseconds (as JSON they took about 0.6 ms,
+//! `docs/results.md#8eb4c05`):
 //!
-//! ```json
-//! {"schema": "teleop.obstacles", "version": 1, "robot_id": "fr3-1",
-//!  "publisher": 1234567, "seq": 42, "stamp_unix_ns": 1766660000000000000,
-//!  "frame": "world", "obstacles": [{"kind": "box", ..., "id": 3, "velocity": [0.2, 0, 0]}]}
-//! ```
+//! | offset | size | field |
+//! |---|---|---|
+//! | 0 | 4 | magic `TOBS` (the schema) |
+//! | 4 | 2 | version, u16 = 1 |
+//! | 6 | 1 | frame, u8: 0 = world (the only one accepted) |
+//! | 7 | 1 | count `N`, u8, at most 64 |
+//! | 8 | 8 | `publisher`, u64: one run of the publisher (its `seq` restarts with a new run) |
+//! | 16 | 8 | `seq`, u64 |
+//! | 24 | 8 | `stamp_unix_ns`, u64: capture time, the publisher's wall clock |
+//! | 32 | 1 | robot id length `L`, 1-64 |
+//! | 33 | L | robot id, ASCII |
+//! | 33 + L | N x 152 | the obstacles |
 //!
-//! `obstacles` is the shared obstacles format (`teleop_description::obstacles_file`);
-//! `publisher` tells one run of a publisher from the next (its `seq`
-//! restarts); `stamp_unix_ns` is when the frames were captured, on the
-//! publisher's wall clock (CLOCK_REALTIME).
+//! Each obstacle, 152 bytes: `id` u32, `kind` u32 (0 sphere, 1 capsule,
+//! 2 box, 3 half-space), 15 f64 parameters, then the velocity (3 f64, m/s,
+//! world). Parameters by kind (unused ones 0): sphere `center[3], radius`;
+//! capsule `a[3], b[3], radius`; box `center[3], half_extents[3],
+//! rot[9]` (row-major rotation, world from box); half-space `normal[3],
+//! offset` (the solid `normal . x <= offset`). The payload's length must be
+//! exactly `33 + L + 152 N`. Values are checked as the obstacles file's are
+//! (`teleop_description::obstacles_file`: positions within 10 m, sizes in
+//! (0, 5] m, speeds within 10 m/s, a unit normal, a proper rotation).
 //!
-//! `teleop.state` v1 (controller -> anyone): see [`encode_state`].
+//! `teleop.state` v1 (controller -> anyone) is JSON: see [`encode_state`].
 
-use rt_core::obstacles::ObstacleBuffer;
+use rt_core::geometry::{Box3, Capsule, HalfSpace, Primitive, Sphere};
+use rt_core::math::{Mat3, Vec3};
+use rt_core::obstacles::{Obstacle, ObstacleBuffer, MAX_OBSTACLES};
 use rt_core::supervisor::SupervisorState;
 use rt_core::telemetry::CycleRecord;
 use serde_json::{json, Value};
-use teleop_description::obstacles_file;
+use teleop_description::bounds::{check_abs, check_positive, MAX_EXTENT_M, MAX_POSITION_M, MAX_SPEED_M_S};
 
-/// The obstacle message's schema name.
+/// The obstacle message's magic (its schema), bytes 0-3.
+pub const OBSTACLES_MAGIC: [u8; 4] = *b"TOBS";
+/// The obstacle message's schema name (documentation and errors).
 pub const OBSTACLES_SCHEMA: &str = "teleop.obstacles";
 /// The state message's schema name.
 pub const STATE_SCHEMA: &str = "teleop.state";
 /// The version of both schemas this build speaks.
 pub const VERSION: u64 = 1;
-/// Largest payload accepted, bytes (64 primitives take about 12 KB).
+/// Largest payload accepted, bytes.
 pub const MAX_PAYLOAD_BYTES: usize = 256 * 1024;
+/// Bytes of one obstacle record.
+pub const OBSTACLE_RECORD_BYTES: usize = 152;
+/// Bytes of the fixed header (before the robot id).
+pub const OBSTACLES_HEADER_BYTES: usize = 33;
 
 /// One obstacle message, decoded and validated.
 #[derive(Clone, Debug)]
@@ -53,7 +74,7 @@ pub struct ObstacleMessage {
 pub enum DecodeError {
     /// Larger than [`MAX_PAYLOAD_BYTES`].
     Oversized(usize),
-    /// Not JSON, or a field missing or of the wrong type.
+    /// Not JSON (state), the wrong length, or a field missing or of the wrong type.
     Malformed(String),
     /// Another schema or version.
     Schema(String),
@@ -72,7 +93,7 @@ impl std::fmt::Display for DecodeError {
     }
 }
 
-/// Check `schema` and `version` of a decoded document.
+/// Check `schema` and `version` of a decoded JSON document.
 pub fn check_schema(v: &Value, schema: &str) -> Result<(), DecodeError> {
     let got_schema = v.get("schema").and_then(Value::as_str);
     let got_version = v.get("version").and_then(Value::as_u64);
@@ -86,43 +107,188 @@ pub fn check_schema(v: &Value, schema: &str) -> Result<(), DecodeError> {
     Ok(())
 }
 
-/// Encode an obstacle message.
+/// Encode an obstacle message (binary `teleop.obstacles` v1). `robot_id`
+/// must pass [`crate::check_robot_id`].
 pub fn encode_obstacles(robot_id: &str, publisher: u64, seq: u64, stamp_unix_ns: u64, buf: &ObstacleBuffer) -> Vec<u8> {
-    let mut v = obstacles_file::to_value(buf);
-    let o = v.as_object_mut().expect("an object");
-    o.insert("schema".into(), json!(OBSTACLES_SCHEMA));
-    o.insert("version".into(), json!(VERSION));
-    o.insert("robot_id".into(), json!(robot_id));
-    o.insert("publisher".into(), json!(publisher));
-    o.insert("seq".into(), json!(seq));
-    o.insert("stamp_unix_ns".into(), json!(stamp_unix_ns));
-    serde_json::to_vec(&v).expect("JSON values serialize")
+    let id = robot_id.as_bytes();
+    let n = buf.len();
+    let mut out = Vec::with_capacity(OBSTACLES_HEADER_BYTES + id.len() + n * OBSTACLE_RECORD_BYTES);
+    out.extend_from_slice(&OBSTACLES_MAGIC);
+    out.extend_from_slice(&(VERSION as u16).to_le_bytes());
+    out.push(buf.frame.as_u8());
+    out.push(n as u8);
+    out.extend_from_slice(&publisher.to_le_bytes());
+    out.extend_from_slice(&seq.to_le_bytes());
+    out.extend_from_slice(&stamp_unix_ns.to_le_bytes());
+    out.push(id.len() as u8);
+    out.extend_from_slice(id);
+    for o in buf.as_slice() {
+        let mut p = [0.0f64; 15];
+        let kind: u32 = match &o.primitive {
+            Primitive::Sphere(s) => {
+                p[..3].copy_from_slice(&[s.center.x, s.center.y, s.center.z]);
+                p[3] = s.radius;
+                0
+            }
+            Primitive::Capsule(c) => {
+                p[..7].copy_from_slice(&[c.a.x, c.a.y, c.a.z, c.b.x, c.b.y, c.b.z, c.radius]);
+                1
+            }
+            Primitive::Box(b) => {
+                p[..3].copy_from_slice(&[b.center.x, b.center.y, b.center.z]);
+                p[3..6].copy_from_slice(&[b.half_extents.x, b.half_extents.y, b.half_extents.z]);
+                for r in 0..3 {
+                    for c in 0..3 {
+                        p[6 + 3 * r + c] = b.rot[(r, c)];
+                    }
+                }
+                2
+            }
+            Primitive::HalfSpace(h) => {
+                p[..4].copy_from_slice(&[h.normal.x, h.normal.y, h.normal.z, h.offset]);
+                3
+            }
+        };
+        out.extend_from_slice(&o.id.to_le_bytes());
+        out.extend_from_slice(&kind.to_le_bytes());
+        for x in p.iter().chain(&[o.velocity.x, o.velocity.y, o.velocity.z]) {
+            out.extend_from_slice(&x.to_le_bytes());
+        }
+    }
+    out
 }
 
-fn field_u64(v: &Value, key: &str) -> Result<u64, DecodeError> {
-    v.get(key).and_then(Value::as_u64).ok_or_else(|| DecodeError::Malformed(format!("{key}: missing or not a u64")))
+fn u64_at(b: &[u8], at: usize) -> u64 {
+    u64::from_le_bytes(b[at..at + 8].try_into().expect("8 bytes"))
 }
 
-/// Decode and validate an obstacle message.
+fn f64_at(b: &[u8], at: usize) -> f64 {
+    f64::from_le_bytes(b[at..at + 8].try_into().expect("8 bytes"))
+}
+
+/// A position (every component within +-[`MAX_POSITION_M`]).
+fn position(v: Vec3, at: usize, key: &str) -> Result<Vec3, DecodeError> {
+    for i in 0..3 {
+        if let Some(m) = check_abs(v[i], MAX_POSITION_M, " m") {
+            return Err(DecodeError::Invalid(format!("obstacles[{at}].{key}[{i}]: {m}")));
+        }
+    }
+    Ok(v)
+}
+
+/// A size in (0, [`MAX_EXTENT_M`]].
+fn size(v: f64, at: usize, key: &str) -> Result<f64, DecodeError> {
+    match check_positive(v, MAX_EXTENT_M, " m") {
+        None => Ok(v),
+        Some(m) => Err(DecodeError::Invalid(format!("obstacles[{at}].{key}: {m}"))),
+    }
+}
+
+/// Decode and validate a binary obstacle message.
 pub fn decode_obstacles(bytes: &[u8]) -> Result<ObstacleMessage, DecodeError> {
     if bytes.len() > MAX_PAYLOAD_BYTES {
         return Err(DecodeError::Oversized(bytes.len()));
     }
-    let v: Value = serde_json::from_slice(bytes).map_err(|e| DecodeError::Malformed(e.to_string()))?;
-    if !v.is_object() {
-        return Err(DecodeError::Malformed("top level: expected an object".into()));
+    if bytes.len() < OBSTACLES_HEADER_BYTES {
+        if bytes.first() == Some(&b'{') {
+            return Err(DecodeError::Schema("expected binary \"teleop.obstacles\" (magic TOBS), got JSON".into()));
+        }
+        return Err(DecodeError::Malformed(format!(
+            "{} bytes, shorter than the {OBSTACLES_HEADER_BYTES}-byte header",
+            bytes.len()
+        )));
     }
-    check_schema(&v, OBSTACLES_SCHEMA)?;
-    let robot_id = v
-        .get("robot_id")
-        .and_then(Value::as_str)
-        .ok_or_else(|| DecodeError::Malformed("robot_id: missing or not a string".into()))?
+    if bytes[..4] != OBSTACLES_MAGIC {
+        let what = if bytes[0] == b'{' { "JSON".to_string() } else { format!("magic {:02x?}", &bytes[..4]) };
+        return Err(DecodeError::Schema(format!("expected binary \"teleop.obstacles\" (magic TOBS), got {what}")));
+    }
+    let version = u16::from_le_bytes([bytes[4], bytes[5]]);
+    if version as u64 != VERSION {
+        return Err(DecodeError::Schema(format!(
+            "expected \"teleop.obstacles\" version {VERSION}, got \"teleop.obstacles\" version {version}"
+        )));
+    }
+    let frame = rt_core::obstacles::FrameId::from_u8(bytes[6])
+        .ok_or_else(|| DecodeError::Invalid(format!("frame: {} (only 0, world, is accepted)", bytes[6])))?;
+    let n = bytes[7] as usize;
+    if n > MAX_OBSTACLES {
+        return Err(DecodeError::Invalid(format!("count: {n} obstacles, at most {MAX_OBSTACLES} fit")));
+    }
+    let (publisher, seq, stamp_unix_ns) = (u64_at(bytes, 8), u64_at(bytes, 16), u64_at(bytes, 24));
+    let id_len = bytes[32] as usize;
+    let expected = OBSTACLES_HEADER_BYTES + id_len + n * OBSTACLE_RECORD_BYTES;
+    if bytes.len() != expected {
+        return Err(DecodeError::Malformed(format!(
+            "{} bytes; a robot id of {id_len} bytes and {n} obstacles take {expected}",
+            bytes.len()
+        )));
+    }
+    let robot_id = std::str::from_utf8(&bytes[33..33 + id_len])
+        .ok()
+        .filter(|s| crate::check_robot_id(s).is_ok())
+        .ok_or_else(|| DecodeError::Malformed("robot id: not 1-64 of [A-Za-z0-9_-]".into()))?
         .to_string();
-    let publisher = field_u64(&v, "publisher")?;
-    let seq = field_u64(&v, "seq")?;
-    let stamp_unix_ns = field_u64(&v, "stamp_unix_ns")?;
-    let buffer = obstacles_file::from_value(&v).map_err(DecodeError::Invalid)?;
+    let mut buffer = ObstacleBuffer::new();
+    buffer.frame = frame;
+    for i in 0..n {
+        let at = i; // the error's obstacles[i], formatted only on an error
+        let r = OBSTACLES_HEADER_BYTES + id_len + i * OBSTACLE_RECORD_BYTES;
+        let id = u32::from_le_bytes(bytes[r..r + 4].try_into().expect("4 bytes"));
+        let kind = u32::from_le_bytes(bytes[r + 4..r + 8].try_into().expect("4 bytes"));
+        let f = |k: usize| f64_at(bytes, r + 8 + 8 * k);
+        let v3 = |k: usize| Vec3::new(f(k), f(k + 1), f(k + 2));
+        for k in 0..18 {
+            if !f(k).is_finite() {
+                return Err(DecodeError::Invalid(format!("obstacles[{at}]: value {k} is not finite")));
+            }
+        }
+        let primitive = match kind {
+            0 => {
+                Primitive::Sphere(Sphere { center: position(v3(0), at, "center")?, radius: size(f(3), at, "radius")? })
+            }
+            1 => Primitive::Capsule(Capsule {
+                a: position(v3(0), at, "a")?,
+                b: position(v3(3), at, "b")?,
+                radius: size(f(6), at, "radius")?,
+            }),
+            2 => {
+                let he = Vec3::new(
+                    size(f(3), at, "half_extents[0]")?,
+                    size(f(4), at, "half_extents[1]")?,
+                    size(f(5), at, "half_extents[2]")?,
+                );
+                let rot = Mat3::new(f(6), f(7), f(8), f(9), f(10), f(11), f(12), f(13), f(14));
+                Primitive::Box(Box3 { center: position(v3(0), at, "center")?, half_extents: he, rot })
+            }
+            3 => {
+                let offset = f(3);
+                if let Some(m) = check_abs(offset, MAX_POSITION_M, " m") {
+                    return Err(DecodeError::Invalid(format!("obstacles[{at}].offset: {m}")));
+                }
+                Primitive::HalfSpace(HalfSpace { normal: v3(0), offset })
+            }
+            k => {
+                return Err(DecodeError::Invalid(format!(
+                    "obstacles[{at}].kind: {k} (0 sphere, 1 capsule, 2 box, 3 half-space)"
+                )))
+            }
+        };
+        let velocity = v3(15);
+        for k in 0..3 {
+            if let Some(m) = check_abs(velocity[k], MAX_SPEED_M_S, " m/s") {
+                return Err(DecodeError::Invalid(format!("obstacles[{at}].velocity[{k}]: {m}")));
+            }
+        }
+        // `push` checks the rest: a unit normal, a proper rotation.
+        buffer
+            .push(Obstacle { id, primitive, velocity })
+            .map_err(|e| DecodeError::Invalid(format!("obstacles[{at}]: {e}")))?;
+    }
     Ok(ObstacleMessage { robot_id, publisher, seq, stamp_unix_ns, buffer })
+}
+
+fn field_u64(v: &Value, key: &str) -> Result<u64, DecodeError> {
+    v.get(key).and_then(Value::as_u64).ok_or_else(|| DecodeError::Malformed(format!("{key}: missing or not a u64")))
 }
 
 /// Encode one cycle as a `teleop.state` v1 message:
@@ -218,9 +384,6 @@ pub fn decode_state(bytes: &[u8]) -> Result<StateMessage, DecodeError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rt_core::geometry::{Primitive, Sphere};
-    use rt_core::math::Vec3;
-    use rt_core::obstacles::Obstacle;
 
     fn buffer() -> ObstacleBuffer {
         let mut b = ObstacleBuffer::new();
@@ -230,30 +393,53 @@ mod tests {
     }
 
     #[test]
-    fn obstacles_round_trip_and_mismatched_peers_are_refused_by_name() {
-        let bytes = encode_obstacles("fr3-1", 77, 5, 1_700_000_000_000_000_000, &buffer());
+    fn obstacles_round_trip_bit_for_bit_and_mismatched_peers_are_refused_by_name() {
+        let mut b = buffer();
+        let rot = rt_core::math::rot_from_quaternion([0.1, 0.2, 0.3, 0.927_361_849_549_570_3]);
+        let bx = Box3 { center: Vec3::new(0.5, 0.0, 0.2), half_extents: Vec3::new(0.1, 0.2, 0.05), rot };
+        b.push(Obstacle { id: 3, primitive: Primitive::Box(bx), velocity: Vec3::zeros() }).unwrap();
+        let c = Capsule { a: Vec3::new(0.1, 0.2, 0.3), b: Vec3::new(0.3, 0.2, 0.1), radius: 0.02 };
+        b.push(Obstacle { id: 4, primitive: Primitive::Capsule(c), velocity: Vec3::zeros() }).unwrap();
+        let h = HalfSpace { normal: Vec3::new(0.0, 0.0, 1.0), offset: 0.01 };
+        b.push(Obstacle { id: 5, primitive: Primitive::HalfSpace(h), velocity: Vec3::zeros() }).unwrap();
+        let bytes = encode_obstacles("fr3-1", 77, 5, 1_700_000_000_000_000_000, &b);
+        assert_eq!(bytes.len(), OBSTACLES_HEADER_BYTES + 5 + 4 * OBSTACLE_RECORD_BYTES);
         let m = decode_obstacles(&bytes).unwrap();
         assert_eq!((m.robot_id.as_str(), m.publisher, m.seq), ("fr3-1", 77, 5));
         assert_eq!(m.stamp_unix_ns, 1_700_000_000_000_000_000);
-        assert_eq!(m.buffer.as_slice(), buffer().as_slice());
-        let mut v: Value = serde_json::from_slice(&bytes).unwrap();
-        v["version"] = json!(2);
-        let e = decode_obstacles(&serde_json::to_vec(&v).unwrap()).unwrap_err();
+        assert_eq!(m.buffer.as_slice(), b.as_slice(), "every value to the bit");
+        let mut v2 = bytes.clone();
+        v2[4] = 2;
         assert_eq!(
-            e.to_string(),
+            decode_obstacles(&v2).unwrap_err().to_string(),
             "schema: expected \"teleop.obstacles\" version 1, got \"teleop.obstacles\" version 2"
         );
-        v["version"] = json!(1);
-        v["obstacles"][0]["radius"] = json!(-1.0);
-        let e = decode_obstacles(&serde_json::to_vec(&v).unwrap()).unwrap_err();
-        assert!(matches!(&e, DecodeError::Invalid(m) if m.contains("obstacles[0]")), "{e}");
-        v["obstacles"][0]["radius"] = json!(0.05);
-        v["frame"] = json!("camera");
-        assert!(matches!(decode_obstacles(&serde_json::to_vec(&v).unwrap()), Err(DecodeError::Invalid(_))));
+        let json = br#"{"schema":"teleop.obstacles","version":1,"frame":"world","obstacles":[]}"#;
+        assert!(matches!(decode_obstacles(json), Err(DecodeError::Schema(m)) if m.ends_with("got JSON")));
+        let r0 = OBSTACLES_HEADER_BYTES + 5;
+        let mut bad = bytes.clone();
+        bad[r0 + 8 + 3 * 8..r0 + 8 + 4 * 8].copy_from_slice(&(-1.0f64).to_le_bytes());
+        let e = decode_obstacles(&bad).unwrap_err();
+        assert_eq!(e.to_string(), "invalid: obstacles[0].radius: -1 is outside (0, 5] m");
+        let mut nan = bytes.clone();
+        nan[r0 + 8..r0 + 16].copy_from_slice(&f64::NAN.to_le_bytes());
+        assert!(matches!(decode_obstacles(&nan), Err(DecodeError::Invalid(m)) if m.contains("not finite")));
+        let mut skew = bytes.clone(); // the box's rotation scaled: not a rotation
+        let rb = r0 + OBSTACLE_RECORD_BYTES + 8 + 6 * 8;
+        skew[rb..rb + 8].copy_from_slice(&(2.0 * f64_at(&bytes, rb)).to_le_bytes());
+        assert!(matches!(decode_obstacles(&skew), Err(DecodeError::Invalid(m)) if m.starts_with("obstacles[1]")));
+        let mut frame = bytes.clone();
+        frame[6] = 1;
+        assert!(matches!(decode_obstacles(&frame), Err(DecodeError::Invalid(m)) if m.starts_with("frame")));
+        let e = decode_obstacles(&bytes[..bytes.len() - 1]).unwrap_err();
+        assert!(matches!(&e, DecodeError::Malformed(m) if m.contains("take")), "truncated: {e}");
         assert!(matches!(decode_obstacles(b"\xff\x00garbage"), Err(DecodeError::Malformed(_))));
-        assert!(matches!(decode_obstacles(&vec![b' '; MAX_PAYLOAD_BYTES + 1]), Err(DecodeError::Oversized(_))));
-        let state = br#"{"schema":"teleop.state","version":1,"robot_id":"x","cycle":1,"t_s":0.5}"#;
-        assert!(matches!(decode_obstacles(state), Err(DecodeError::Schema(_))));
+        assert!(matches!(decode_obstacles(&vec![0u8; MAX_PAYLOAD_BYTES + 1]), Err(DecodeError::Oversized(_))));
+        let mut far = bytes.clone();
+        far[r0 + 8..r0 + 16].copy_from_slice(&1e6f64.to_le_bytes());
+        assert!(
+            matches!(decode_obstacles(&far), Err(DecodeError::Invalid(m)) if m.starts_with("obstacles[0].center[0]"))
+        );
     }
 
     #[test]
