@@ -1,9 +1,10 @@
-//! Perception as its own process, joined to the controller by Zenoh on
-//! loopback (issue: "Beyond one machine"): `teleop perceive --publish zenoh`
+//! The Zenoh links (issue: "Beyond one machine"). Perception as its own
+//! process, joined to the controller by Zenoh on loopback: `teleop perceive --publish zenoh`
 //! renders the simulated cameras with the robot state it receives over
 //! Zenoh and publishes obstacles; `teleop demo --perception-link zenoh` runs
-//! the controller on them. Two real processes besides the test, real TCP
-//! sockets, the recordings read back.
+//! the controller on them. Then an independent Python peer, the benchmark,
+//! and the operator over Zenoh through `teleop serve`. Real processes, real
+//! TCP sockets, the recordings read back.
 
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -189,4 +190,74 @@ fn bench_zenoh_reports_both_paths_and_both_loop_phases() {
     for phase in ["with_traffic", "without_traffic"] {
         assert!(v["loop"][phase]["cycles"].as_u64().unwrap() > 100, "{v}");
     }
+}
+
+/// The operator over Zenoh, the third input: `teleop serve` with only
+/// `operator.zenoh` (no ZMQ, no HTTP) follows a Zenoh publisher; a second
+/// one is refused while the first holds control (the single-operator rule),
+/// and garbage is counted, never followed.
+#[test]
+fn serve_follows_an_operator_over_zenoh_and_refuses_a_second_one() {
+    use teleop_operator::message::{to_json, Buttons};
+    use zenoh::Wait;
+    let port = free_port();
+    let cfg = std::env::temp_dir().join(format!("teleop-zenoh-operator-{}.toml", std::process::id()));
+    std::fs::write(
+        &cfg,
+        format!(
+            "version = 1\nduration_s = 6.0\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n\
+             [realtime]\nwatchdog_stall_periods = 1000\n\
+             [operator]\nsource = \"live\"\nzmq = \"\"\nhttp = \"\"\nzenoh = true\n\
+             [zenoh]\nrobot_id = \"arm-7\"\nlisten = [\"tcp/127.0.0.1:{port}\"]\ntelemetry = false\n\
+             [core.supervisor]\nstate_timeout_ns = 200000000\nvr_hold_timeout_ns = 300000000\n"
+        ),
+    )
+    .unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["serve", "--config", cfg.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let zc = teleop_zenoh::ZenohConfig {
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        ..teleop_zenoh::ZenohConfig::loopback("arm-7")
+    };
+    let session = zc.open().unwrap();
+    let publisher = session.declare_publisher(zc.key("operator")).wait().unwrap();
+    std::thread::sleep(Duration::from_millis(700));
+    let t0 = Instant::now();
+    let (mut sent, mut intruder) = (0u64, 0u64);
+    for i in 1..=350u64 {
+        let t = t0.elapsed().as_secs_f64();
+        let w = 2.0 * std::f64::consts::PI * t / 4.0;
+        let p = [0.4 + 0.05 * w.cos(), 0.05 * w.sin(), 0.4];
+        let held = Buttons { deadman: t >= 0.25, clutch: false, gripper: false };
+        let stamp = rt_core::executor::monotonic_ns();
+        publisher.put(to_json(i, stamp, p, [0.0, 0.0, 0.0, 1.0], held)).wait().unwrap();
+        sent += 1;
+        if i % 35 == 0 {
+            // Another operator, while the first holds control.
+            let mut m: serde_json::Value =
+                serde_json::from_str(&to_json(i, stamp, p, [0.0, 0.0, 0.0, 1.0], held)).unwrap();
+            m["operator"] = serde_json::json!("intruder");
+            publisher.put(m.to_string()).wait().unwrap();
+            intruder += 1;
+            publisher.put(&b"\x00garbage{"[..]).wait().unwrap();
+        }
+        std::thread::sleep(Duration::from_secs_f64(1.0 / 90.0));
+    }
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{err}");
+    let summary: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
+    let op = &summary["operator"];
+    eprintln!("sent {sent} (+{intruder} intruder): {op}");
+    assert!(op["accepted"].as_u64().unwrap() > 250, "{summary}");
+    assert_eq!(op["control_granted"], 1, "one operator held control: {summary}");
+    assert_eq!(op["refused_operator"], intruder, "the second operator is refused: {summary}");
+    assert_eq!(op["malformed"], intruder, "{summary}");
+    assert!(summary["cycles_per_state"][1].as_u64().unwrap() > 1000, "the arm tracked: {summary}");
+    assert_eq!(summary["cycles_per_state"][4], 0, "{summary}");
 }
