@@ -261,3 +261,84 @@ fn serve_follows_an_operator_over_zenoh_and_refuses_a_second_one() {
     assert!(summary["cycles_per_state"][1].as_u64().unwrap() > 1000, "the arm tracked: {summary}");
     assert_eq!(summary["cycles_per_state"][4], 0, "{summary}");
 }
+
+/// Two robots on one Zenoh network: two `teleop serve` instances (robot ids
+/// `arm-1`, `arm-2`, each listening on its own port), one perception process
+/// feeding both, an operator for `arm-1` only. No cross-talk: `arm-1`
+/// tracks, `arm-2` never sees an operator message, and each gets its own
+/// obstacles (none refused as another robot's).
+#[test]
+fn two_controllers_one_perception_process_no_cross_talk() {
+    use teleop_operator::message::{to_json, Buttons};
+    use zenoh::Wait;
+    let ports = [free_port(), free_port()];
+    let serve = |id: &str, port: u16| {
+        let cfg = std::env::temp_dir().join(format!("teleop-zenoh-{id}-{}.toml", std::process::id()));
+        std::fs::write(
+            &cfg,
+            format!(
+                "version = 1\nduration_s = 7.0\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n\
+                 [realtime]\nwatchdog_stall_periods = 1000\n\
+                 [operator]\nsource = \"live\"\nzmq = \"\"\nhttp = \"\"\nzenoh = true\n\
+                 [perception]\nsource = \"zenoh\"\n\
+                 [zenoh]\nrobot_id = \"{id}\"\nlisten = [\"tcp/127.0.0.1:{port}\"]\n\
+                 [core.supervisor]\nstate_timeout_ns = 200000000\nvr_hold_timeout_ns = 300000000\n"
+            ),
+        )
+        .unwrap();
+        Command::new(env!("CARGO_BIN_EXE_teleop"))
+            .args(["serve", "--config", cfg.to_str().unwrap()])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    let (s1, s2) = (serve("arm-1", ports[0]), serve("arm-2", ports[1]));
+    let mut p = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["perceive", "--robot", "fr3", "--publish", "zenoh", "--scenario", "a", "--duration-s", "30"])
+        .args(["--robot-id", "arm-1", "--robot-id", "arm-2"])
+        .args(["--connect", &format!("tcp/127.0.0.1:{}", ports[0])])
+        .args(["--connect", &format!("tcp/127.0.0.1:{}", ports[1])])
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    // The operator publishes for arm-1 only, connected to both controllers.
+    let zc = teleop_zenoh::ZenohConfig {
+        connect: ports.iter().map(|p| format!("tcp/127.0.0.1:{p}")).collect(),
+        ..teleop_zenoh::ZenohConfig::loopback("arm-1")
+    };
+    let session = zc.open().unwrap();
+    let publisher = session.declare_publisher(zc.key("operator")).wait().unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    let t0 = Instant::now();
+    for i in 1..=400u64 {
+        let t = t0.elapsed().as_secs_f64();
+        let w = 2.0 * std::f64::consts::PI * t / 4.0;
+        let held = Buttons { deadman: t >= 0.25, clutch: false, gripper: false };
+        let p = [0.4 + 0.05 * w.cos(), 0.05 * w.sin(), 0.4];
+        publisher.put(to_json(i, rt_core::executor::monotonic_ns(), p, [0.0, 0.0, 0.0, 1.0], held)).wait().unwrap();
+        std::thread::sleep(Duration::from_secs_f64(1.0 / 90.0));
+    }
+    let summary = |c: Child| -> serde_json::Value {
+        let out = c.wait_with_output().unwrap();
+        assert_eq!(out.status.code(), Some(0));
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap()
+    };
+    let (r1, r2) = (summary(s1), summary(s2));
+    let _ = p.kill();
+    let _ = p.wait();
+    eprintln!("arm-1: {r1}\narm-2: {r2}");
+    assert!(r1["operator"]["accepted"].as_u64().unwrap() > 300, "{r1}");
+    assert!(r1["cycles_per_state"][1].as_u64().unwrap() > 1000, "arm-1 tracked: {r1}");
+    assert_eq!(r2["operator"]["accepted"], 0, "arm-2 took none of arm-1's operator messages: {r2}");
+    assert_eq!(r2["cycles_per_state"][1], 0, "{r2}");
+    for r in [&r1, &r2] {
+        let z = &r["zenoh_obstacles"];
+        // One process runs both robots' pipelines on 2 cores beside two
+        // controllers: measured 47-48 per robot in 7 s with a CI build and a
+        // release build also running, so the bound is 20, still proof that
+        // each controller was fed.
+        assert!(z["accepted"].as_u64().unwrap() > 20, "{z}");
+        assert_eq!(z["accepted"], z["received"], "none refused, none another robot's: {z}");
+    }
+}
