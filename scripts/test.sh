@@ -31,6 +31,12 @@ if ! python3 -c "import zenoh" 2>/dev/null; then
   python3 -m pip install --quiet --disable-pip-version-check eclipse-zenoh==1.10.2
 fi
 
+# websockets: the independent Foxglove WebSocket protocol client of the live
+# view's test (scripts/foxglove_client.py, io-adapters/teleop/tests/foxglove_live.rs).
+if ! python3 -c "import websockets" 2>/dev/null; then
+  python3 -m pip install --quiet --disable-pip-version-check websockets==15.0.1
+fi
+
 # Mesa's lavapipe (a Vulkan driver that runs on the CPU) for the wgpu tests
 # of the batched GPU IK (io-adapters/teleop/tests/gpu_ik.rs, cli_gpu_ik.rs); they fail
 # without an adapter unless TELEOP_GPU_TESTS=skip.

@@ -35,7 +35,7 @@
 use mcap::records::MessageHeader;
 use rt_core::control_core::{CoreConfig, OperatorSample, RobotState};
 use rt_core::geometry::Primitive;
-use rt_core::kinematics::{forward_kinematics, link_pose, sphere_centers, Kinematics};
+use rt_core::kinematics::{forward_kinematics, sphere_centers, Kinematics};
 use rt_core::math::Vec3;
 use rt_core::model::{JointVector, RobotModel, MAX_SPHERES};
 use rt_core::obstacles::ObstacleBuffer;
@@ -100,7 +100,9 @@ fn opf(v: &Value) -> f64 {
 
 const SCHEMA_OBJECT: &str = r#"{"type": "object"}"#;
 
-fn foxglove_schema(name: &str) -> String {
+/// The `jsonschema` text of a schema name of [`CHANNELS`] (the Foxglove
+/// ones in full, the project's own as `{"type": "object"}`).
+pub fn foxglove_schema(name: &str) -> String {
     let vec3 = r#"{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}}"#;
     let quat = r#"{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}"#;
     let time = r#"{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}}"#;
@@ -321,16 +323,166 @@ pub struct Recorder {
     /// The session's `/meta`, repeated in each part with its `part` index.
     meta: Value,
     part_index: u32,
-    model: RobotModel,
-    kin: Kinematics,
-    last_op_seq: u64,
-    last_state: Option<u8>,
+    gen: CycleMessages,
     messages: u64,
     /// The obstacle buffer the last cycle used and every newer one: what the
     /// cycles still to come can reference, written again at the top of a new part.
     live_obstacles: BTreeMap<u64, ObstacleBuffer>,
     /// Part files written, in order.
     files: Vec<PathBuf>,
+}
+
+/// Where a message goes: the channel's index in [`CHANNELS`], its time (ns)
+/// and its JSON value.
+pub type Emit<'a> = dyn FnMut(usize, u64, &Value) -> Result<(), String> + 'a;
+
+fn put_in(part: &mut Option<Part>, messages: &mut u64, ch: usize, t_ns: u64, v: &Value) -> Result<(), String> {
+    let data = serde_json::to_vec(v).map_err(|e| e.to_string())?;
+    let p = part.as_mut().ok_or("the recording's part could not be created")?;
+    let header = MessageHeader { channel_id: p.ids[ch], sequence: p.seq[ch], log_time: t_ns, publish_time: t_ns };
+    p.seq[ch] += 1;
+    *messages += 1;
+    p.w.write_to_known_channel(&header, &data).map_err(|e| e.to_string())
+}
+
+/// The messages of one new obstacle buffer: `/obstacles/raw` (exact, for
+/// replay) and `/obstacles` (`foxglove.SceneUpdate`). Not real-time.
+pub fn obstacle_messages(buf: &ObstacleBuffer, emit: &mut Emit<'_>) -> Result<(), String> {
+    let t = buf.stamp_ns;
+    let mut raw = obstacles_file::to_value(buf);
+    // The file format's quaternion does not give a box's rotation back
+    // bit for bit: replay reads the exact matrix (recording format 2).
+    for (i, o) in buf.as_slice().iter().enumerate() {
+        if let Primitive::Box(b) = &o.primitive {
+            raw["obstacles"][i][ROT_KEY] = json!(rot_row_major(&b.rot));
+        }
+    }
+    raw["seq"] = json!(buf.seq);
+    raw["stamp_ns"] = json!(buf.stamp_ns);
+    emit(8, t, &raw)?;
+    emit(7, t, &obstacles_scene(buf, t))
+}
+
+/// The per-cycle messages of [`CHANNELS`] (all but `/meta` and the
+/// obstacles), the recording's and a live view's (Foxglove) alike. Not
+/// real-time.
+pub struct CycleMessages {
+    model: RobotModel,
+    kin: Kinematics,
+    last_op_seq: u64,
+    last_state: Option<u8>,
+}
+
+impl CycleMessages {
+    /// For `model`'s cycles.
+    pub fn new(model: &RobotModel) -> Self {
+        Self { model: model.clone(), kin: Kinematics::new(), last_op_seq: 0, last_state: None }
+    }
+
+    /// Forget what was sent (a new file: the next operator sample and
+    /// supervisor state are written again).
+    pub fn reset(&mut self) {
+        self.last_op_seq = 0;
+        self.last_state = None;
+    }
+
+    /// The messages of cycle `r`, in channel order, each channel only if
+    /// `want(channel)`.
+    pub fn cycle(&mut self, r: &CycleRecord, want: &dyn Fn(usize) -> bool, emit: &mut Emit<'_>) -> Result<(), String> {
+        let t = r.now_ns;
+        if want(1) {
+            emit(1, t, &cycle_json(r))?;
+        }
+        if want(2) {
+            emit(2, t, &json!({"cycle": r.cycle, "stamp_ns": t, "q_rad": &r.q_cmd[..self.model.dof()]}))?;
+        }
+        if let Some(s) = &r.robot {
+            if want(3) {
+                emit(3, t, &state_json(s))?;
+            }
+        }
+        if let Some(o) = &r.operator {
+            if o.seq != self.last_op_seq {
+                self.last_op_seq = o.seq;
+                if want(4) {
+                    emit(4, t, &operator_json(o))?;
+                }
+            }
+        }
+        if want(5) {
+            let p = Vec3::new(r.target[0], r.target[1], r.target[2]);
+            emit(
+                5,
+                t,
+                &json!({"timestamp": time_json(t), "frame_id": "world", "pose": pose_json(&p, [r.target[3], r.target[4], r.target[5], r.target[6]])}),
+            )?;
+        }
+        let tf = r.cycle.is_multiple_of(10) && want(6);
+        let spheres = r.cycle.is_multiple_of(50) && !self.model.spheres().is_empty() && want(9);
+        if tf || spheres {
+            forward_kinematics(&self.model, &r.q_cmd, &mut self.kin);
+        }
+        if tf {
+            let tip = self.kin.world_t_tip;
+            let q = tip.quaternion_xyzw();
+            emit(
+                6,
+                t,
+                &json!({"timestamp": time_json(t), "parent_frame_id": "world", "child_frame_id": "tcp",
+                "translation": {"x": tip.pos.x, "y": tip.pos.y, "z": tip.pos.z}, "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}}),
+            )?;
+        }
+        if spheres {
+            let mut c = [Vec3::zeros(); MAX_SPHERES];
+            sphere_centers(&self.model, &self.kin, &mut c);
+            let mut e = entity(t, "robot_spheres");
+            for (k, s) in self.model.spheres().iter().enumerate() {
+                e["spheres"].as_array_mut().expect("array").push(json!({"pose": pose_json(&c[k], [0.0, 0.0, 0.0, 1.0]),
+                    "size": {"x": 2.0 * s.radius, "y": 2.0 * s.radius, "z": 2.0 * s.radius}, "color": {"r": 0.2, "g": 0.6, "b": 1.0, "a": 0.4}}));
+            }
+            emit(9, t, &json!({"deletions": [], "entities": [e]}))?;
+        }
+        if self.last_state != Some(r.state) || r.cycle.is_multiple_of(100) {
+            self.last_state = Some(r.state);
+            if want(10) {
+                emit(10, t, &json!({"cycle": r.cycle, "state": state_name(r.state), "speed_scale": r.speed_scale}))?;
+            }
+        }
+        if let Some((a, b, c)) = r.transition {
+            if want(11) {
+                emit(
+                    11,
+                    t,
+                    &json!({"cycle": r.cycle, "from": state_name(a), "to": state_name(b), "reason": reason_name(c),
+                    "requirement": Reason::requirement_of(c)}),
+                )?;
+            }
+        }
+        if want(12) {
+            emit(
+                12,
+                t,
+                &json!({"cycle": r.cycle, "jitter_ns": r.jitter_ns, "compute_ns": r.compute_ns, "iterations": r.iterations,
+                "solver_status": status_name(r.solver_status)}),
+            )?;
+        }
+        // The robot's own state fields (FCI): every cycle, with the errors by name.
+        if let (Some(d), Some(s)) = (&r.robot_detail, &r.robot) {
+            if want(13) {
+                let n = self.model.dof();
+                emit(
+                    13,
+                    t,
+                    &json!({"cycle": r.cycle, "robot_time_ms": d.robot_time_ms, "q_rad": &s.q[..n], "dq_rad_s": &s.qd[..n],
+                    "q_d_rad": &d.q_d_rad[..n], "tau_j_nm": &d.tau_j_nm[..n],
+                    "control_command_success_rate": d.command_success_rate,
+                    "robot_mode": teleop_robot_link::fci::robot_mode_name(d.robot_mode),
+                    "errors": teleop_robot_link::fci::error_names(d.robot_errors)}),
+                )?;
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Operator sample as JSON.
@@ -657,10 +809,7 @@ impl Recorder {
             opts: *opts,
             meta,
             part_index: 0,
-            model: model.clone(),
-            kin: Kinematics::new(),
-            last_op_seq: 0,
-            last_state: None,
+            gen: CycleMessages::new(model),
             messages: 0,
             live_obstacles: BTreeMap::new(),
             files: vec![path.to_path_buf()],
@@ -671,12 +820,7 @@ impl Recorder {
     }
 
     fn put(&mut self, ch: usize, t_ns: u64, v: &Value) -> Result<(), String> {
-        let data = serde_json::to_vec(v).map_err(|e| e.to_string())?;
-        let p = self.part.as_mut().ok_or("the recording's part could not be created")?;
-        let header = MessageHeader { channel_id: p.ids[ch], sequence: p.seq[ch], log_time: t_ns, publish_time: t_ns };
-        p.seq[ch] += 1;
-        self.messages += 1;
-        p.w.write_to_known_channel(&header, &data).map_err(|e| e.to_string())
+        put_in(&mut self.part, &mut self.messages, ch, t_ns, v)
     }
 
     /// Close the current part and start the next, before the cycle at
@@ -690,8 +834,7 @@ impl Recorder {
         let path = part_path(&self.path, self.part_index);
         self.part = Some(Part::create(&path, &self.opts)?);
         self.files.push(path);
-        self.last_op_seq = 0;
-        self.last_state = None;
+        self.gen.reset();
         self.meta["part"] = json!(self.part_index);
         let meta = self.meta.clone();
         self.put(0, t_ns, &meta)?;
@@ -719,19 +862,8 @@ impl Recorder {
     }
 
     fn write_obstacles(&mut self, buf: &ObstacleBuffer) -> Result<(), String> {
-        let t = buf.stamp_ns;
-        let mut raw = obstacles_file::to_value(buf);
-        // The file format's quaternion does not give a box's rotation back
-        // bit for bit: replay reads the exact matrix (recording format 2).
-        for (i, o) in buf.as_slice().iter().enumerate() {
-            if let Primitive::Box(b) = &o.primitive {
-                raw["obstacles"][i][ROT_KEY] = json!(rot_row_major(&b.rot));
-            }
-        }
-        raw["seq"] = json!(buf.seq);
-        raw["stamp_ns"] = json!(buf.stamp_ns);
-        self.put(8, t, &raw)?;
-        self.put(7, t, &obstacles_scene(buf, t))
+        let (part, messages) = (&mut self.part, &mut self.messages);
+        obstacle_messages(buf, &mut |ch, t, v| put_in(part, messages, ch, t, v))
     }
 
     /// Record one cycle (first starting a new part when the current one
@@ -758,71 +890,8 @@ impl Recorder {
         while self.live_obstacles.len() > MAX_LIVE_OBSTACLES {
             self.live_obstacles.pop_first();
         }
-        self.put(1, t, &cycle_json(r))?;
-        self.put(2, t, &json!({"cycle": r.cycle, "stamp_ns": t, "q_rad": &r.q_cmd[..self.model.dof()]}))?;
-        if let Some(s) = &r.robot {
-            self.put(3, t, &state_json(s))?;
-        }
-        if let Some(o) = &r.operator {
-            if o.seq != self.last_op_seq {
-                self.last_op_seq = o.seq;
-                self.put(4, t, &operator_json(o))?;
-            }
-        }
-        let p = Vec3::new(r.target[0], r.target[1], r.target[2]);
-        self.put(5, t, &json!({"timestamp": time_json(t), "frame_id": "world", "pose": pose_json(&p, [r.target[3], r.target[4], r.target[5], r.target[6]])}))?;
-        if r.cycle.is_multiple_of(10) || r.cycle.is_multiple_of(50) {
-            forward_kinematics(&self.model, &r.q_cmd, &mut self.kin);
-        }
-        if r.cycle.is_multiple_of(10) {
-            let tip = self.kin.world_t_tip;
-            let q = tip.quaternion_xyzw();
-            self.put(6, t, &json!({"timestamp": time_json(t), "parent_frame_id": "world", "child_frame_id": "tcp",
-                "translation": {"x": tip.pos.x, "y": tip.pos.y, "z": tip.pos.z}, "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}}))?;
-        }
-        if r.cycle.is_multiple_of(50) && !self.model.spheres().is_empty() {
-            let mut c = [Vec3::zeros(); MAX_SPHERES];
-            sphere_centers(&self.model, &self.kin, &mut c);
-            let mut e = entity(t, "robot_spheres");
-            for (k, s) in self.model.spheres().iter().enumerate() {
-                e["spheres"].as_array_mut().expect("array").push(json!({"pose": pose_json(&c[k], [0.0, 0.0, 0.0, 1.0]),
-                    "size": {"x": 2.0 * s.radius, "y": 2.0 * s.radius, "z": 2.0 * s.radius}, "color": {"r": 0.2, "g": 0.6, "b": 1.0, "a": 0.4}}));
-            }
-            let _ = link_pose;
-            self.put(9, t, &json!({"deletions": [], "entities": [e]}))?;
-        }
-        if self.last_state != Some(r.state) || r.cycle.is_multiple_of(100) {
-            self.last_state = Some(r.state);
-            self.put(10, t, &json!({"cycle": r.cycle, "state": state_name(r.state), "speed_scale": r.speed_scale}))?;
-        }
-        if let Some((a, b, c)) = r.transition {
-            self.put(
-                11,
-                t,
-                &json!({"cycle": r.cycle, "from": state_name(a), "to": state_name(b), "reason": reason_name(c),
-                "requirement": Reason::requirement_of(c)}),
-            )?;
-        }
-        self.put(
-            12,
-            t,
-            &json!({"cycle": r.cycle, "jitter_ns": r.jitter_ns, "compute_ns": r.compute_ns, "iterations": r.iterations,
-            "solver_status": status_name(r.solver_status)}),
-        )?;
-        // The robot's own state fields (FCI): every cycle, with the errors by name.
-        if let (Some(d), Some(s)) = (&r.robot_detail, &r.robot) {
-            let n = self.model.dof();
-            self.put(
-                13,
-                t,
-                &json!({"cycle": r.cycle, "robot_time_ms": d.robot_time_ms, "q_rad": &s.q[..n], "dq_rad_s": &s.qd[..n],
-                "q_d_rad": &d.q_d_rad[..n], "tau_j_nm": &d.tau_j_nm[..n],
-                "control_command_success_rate": d.command_success_rate,
-                "robot_mode": teleop_robot_link::fci::robot_mode_name(d.robot_mode),
-                "errors": teleop_robot_link::fci::error_names(d.robot_errors)}),
-            )?;
-        }
-        Ok(())
+        let (part, messages) = (&mut self.part, &mut self.messages);
+        self.gen.cycle(r, &|_| true, &mut |ch, t, v| put_in(part, messages, ch, t, v))
     }
 
     /// Finish the file (writes the summary). Returns the message count (all parts).

@@ -491,6 +491,8 @@ pub struct DemoZenoh {
     pub perception: bool,
     /// The telemetry `state` rate, Hz.
     pub telemetry_hz: f64,
+    /// The live view in Foxglove (`--live`): every scenario streams to it.
+    pub foxglove: Option<teleop_foxglove::FoxgloveLive>,
 }
 
 /// The most the simulated operator's recoveries may add to a scenario,
@@ -653,6 +655,9 @@ pub fn run_scenario(sc: Scenario, model: &RobotModel, cfg: &DemoConfig) -> Resul
             model.dof(),
             z.telemetry_hz,
         )?));
+        if let Some(f) = &z.foxglove {
+            session.telemetry.push(Box::new(f.sink(model, "fr3", teleop_foxglove::DEFAULT_DECIMATION)));
+        }
         if z.perception {
             zenoh_obstacles = Some(std::sync::Arc::new(teleop_zenoh::obstacles::ObstacleSubscriber::with_session(
                 z.session.clone(),

@@ -65,7 +65,8 @@ pub struct DemoArgs {
     fci_control: String,
     /// Publish the live session over Zenoh (peer mode, loopback only by
     /// default): `teleop/<robot-id>/state` and `/scene`, so another process
-    /// can watch the demo.
+    /// can watch the demo; and start a Foxglove WebSocket server on loopback
+    /// (`--foxglove-port`) with the recording's channels.
     #[arg(long)]
     live: bool,
     /// Obstacles from a perception process over Zenoh (`teleop perceive
@@ -80,6 +81,9 @@ pub struct DemoArgs {
     /// With --live: the keys' robot id (`teleop/ID/...`).
     #[arg(long, value_name = "ID", default_value = "fr3")]
     robot_id: String,
+    /// With --live: the Foxglove WebSocket server's port on 127.0.0.1 (0: any free one).
+    #[arg(long, value_name = "PORT", default_value_t = teleop_foxglove::DEFAULT_PORT)]
+    foxglove_port: u16,
 }
 
 /// Parses `--operator-dropout START_S:LENGTH_S`.
@@ -164,11 +168,20 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
             args.zenoh_listen,
             zc.robot_id
         );
+        let foxglove = if args.live {
+            let f = teleop_foxglove::FoxgloveLive::start("127.0.0.1", args.foxglove_port, "teleop demo")
+                .map_err(CliError::runtime)?;
+            eprintln!("teleop demo: Foxglove at ws://127.0.0.1:{} (layout: docs/foxglove-layout.json)", f.port());
+            Some(f)
+        } else {
+            None
+        };
         Some(crate::demo::DemoZenoh {
             cfg: zc,
             session,
             perception: args.perception_link.is_some(),
             telemetry_hz: teleop_zenoh::telemetry::DEFAULT_STATE_HZ,
+            foxglove,
         })
     } else {
         None

@@ -209,6 +209,8 @@ pub struct ServeConfig {
     pub perception: SourceSection,
     /// Zenoh: perception, the operator and telemetry across processes and hosts.
     pub zenoh: Option<ZenohSection>,
+    /// The live session in Foxglove (a WebSocket server).
+    pub foxglove: Option<FoxgloveSection>,
     /// Recording.
     #[serde(default)]
     pub recording: RecordingSection,
@@ -400,6 +402,43 @@ pub struct SourceSection {
     /// Zenoh perception, synchronized clock: the most a stamp may lead this
     /// host's wall clock, ms (default 5); more and the message is refused.
     pub max_clock_ahead_ms: Option<f64>,
+}
+
+/// `[foxglove]`.
+#[derive(Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct FoxgloveSection {
+    /// Start the server (default true when the section is given).
+    pub enable: Option<bool>,
+    /// The address to bind (default `127.0.0.1`).
+    pub host: Option<String>,
+    /// The port (default 8765; 0: any free one).
+    pub port: Option<u16>,
+    /// Allow binding off loopback.
+    #[serde(default)]
+    pub allow_remote: bool,
+    /// The every-cycle channels every this many cycles (default 10).
+    pub decimation: Option<u32>,
+}
+
+impl FoxgloveSection {
+    /// The server's host, port and decimation, when enabled; validated.
+    /// Errors name the key.
+    pub fn resolved(&self) -> Result<Option<(String, u16, u32)>, String> {
+        if !self.enable.unwrap_or(true) {
+            return Ok(None);
+        }
+        let host = self.host.clone().unwrap_or_else(|| "127.0.0.1".into());
+        let ip: std::net::IpAddr = host.parse().map_err(|_| format!("foxglove.host: '{host}' is not an IP address"))?;
+        if !ip.is_loopback() && !self.allow_remote {
+            return Err(format!("foxglove.host: {host} is off loopback (set foxglove.allow_remote = true)"));
+        }
+        let d = self.decimation.unwrap_or(teleop_foxglove::DEFAULT_DECIMATION);
+        if !(1..=1000).contains(&d) {
+            return Err(format!("foxglove.decimation: {d} (expected 1-1000)"));
+        }
+        Ok(Some((host, self.port.unwrap_or(teleop_foxglove::DEFAULT_PORT), d)))
+    }
 }
 
 /// `[zenoh]`.
@@ -754,6 +793,9 @@ pub fn load_config(path: &Path) -> Result<ServeConfig, CliError> {
     cfg.perception_source().map_err(|e| cfg_err(path, e))?;
     cfg.scenario().map_err(|e| cfg_err(path, e))?;
     cfg.stamp_clock().map_err(|e| cfg_err(path, e))?;
+    if let Some(f) = &cfg.foxglove {
+        f.resolved().map_err(|e| cfg_err(path, e))?;
+    }
     cfg.zenoh_config(cfg.robot.name.as_deref().unwrap_or("robot")).map_err(|e| cfg_err(path, e))?;
     if cfg.operator.zenoh && cfg.zenoh.is_none() {
         return Err(cfg_err(path, "operator.zenoh: needs a [zenoh] section"));
@@ -985,6 +1027,15 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             ));
         }
     }
+    let foxglove = match cfg.foxglove.as_ref().map(|f| f.resolved()).transpose().map_err(CliError::usage)?.flatten() {
+        Some((host, port, decimation)) => {
+            let f = teleop_foxglove::FoxgloveLive::start(&host, port, "teleop serve").map_err(CliError::runtime)?;
+            eprintln!("teleop serve: Foxglove at ws://{host}:{}", f.port());
+            telemetry.push(Box::new(f.sink(&model, &loaded.robot_name, decimation)));
+            Some(f)
+        }
+        None => None,
+    };
     let rt_asked = rt.clone();
     let session =
         SessionConfig {
@@ -1048,6 +1099,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         "calibration": cfg.calibration.path.as_ref().map(|p| p.display().to_string()),
     });
     println!("{summary}");
+    drop(foxglove);
     if let Some(e) = rep.recorder_error {
         return Err(CliError::runtime(format!("recorder: {e}")));
     }
