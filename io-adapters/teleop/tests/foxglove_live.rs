@@ -79,3 +79,40 @@ fn the_foxglove_layout_names_only_advertised_channels() {
         assert!(v["configById"][id].is_object() && in_tree, "{id}");
     }
 }
+
+/// `teleop serve` with `[foxglove]`: the same server and channels, and a
+/// host off loopback without `allow_remote` is a configuration error naming the key.
+#[test]
+fn serve_streams_to_foxglove_and_refuses_an_open_host() {
+    let fport = free_port();
+    let dir = std::env::temp_dir();
+    let cfg = dir.join(format!("teleop-foxglove-serve-{}.toml", std::process::id()));
+    let base = "version = 1\nduration_s = 5.0\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n\
+                [operator]\nsource = \"scripted\"\n[realtime]\nwatchdog_stall_periods = 1000\n\
+                [core.supervisor]\nstate_timeout_ns = 200000000\n";
+    std::fs::write(&cfg, format!("{base}[foxglove]\nhost = \"0.0.0.0\"\n")).unwrap();
+    let o =
+        Command::new(env!("CARGO_BIN_EXE_teleop")).args(["serve", "--check", "--config"]).arg(&cfg).output().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("foxglove.host"), "{}", String::from_utf8_lossy(&o.stderr));
+    std::fs::write(&cfg, format!("{base}[foxglove]\nport = {fport}\n")).unwrap();
+    let serve = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["serve", "--config"])
+        .arg(&cfg)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1000));
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../../scripts/foxglove_client.py");
+    let c = Command::new("python3").args([script, &fport.to_string(), "2.5"]).output().unwrap();
+    assert!(c.status.success());
+    let s: serde_json::Value = serde_json::from_slice(&c.stdout).unwrap();
+    assert!(serve.wait_with_output().unwrap().status.success());
+    assert_eq!(s["errors"], serde_json::json!([]), "{s}");
+    assert_eq!(s["server"], "teleop serve");
+    assert_eq!(s["advertised"]["/obstacles"], "foxglove.SceneUpdate");
+    // 2.5 s at 100 Hz (decimation 10); a quarter is the bound.
+    assert!(s["received"]["/robot/state"].as_u64().unwrap_or(0) >= 60, "{s}");
+    assert!(s["received"]["/tf"].as_u64().unwrap_or(0) >= 60, "{s}");
+}
