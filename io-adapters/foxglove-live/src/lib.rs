@@ -124,7 +124,11 @@ impl TelemetrySink for FoxgloveSink {
     }
 
     fn obstacles(&mut self, buffer: &ObstacleBuffer) -> Result<(), String> {
+        // `/obstacles/raw` (8) and `/obstacles` (7): nothing is built when no client watches either.
         let (channels, sent) = (&self.channels, &mut self.sent);
+        if !channels[7].has_sinks() && !channels[8].has_sinks() {
+            return Ok(());
+        }
         obstacle_messages(buffer, &mut |ch, _, v| {
             if channels[ch].has_sinks() {
                 Self::log(channels, sent, ch, v)

@@ -193,6 +193,11 @@ fn live_operator_settings_are_checked_and_name_their_key() {
         ("workspace_min_m = [0.5, 0.0, 0.0]\nworkspace_max_m = [0.1, 1.0, 1.0]\n", "operator.workspace"),
         ("web_root = \"/nonexistent\"\n", "operator.web_root"),
         ("hand = \"third\"\n", "operator.hand"),
+        // The operator over a Zenoh session that reaches off loopback, without the token.
+        (
+            "zmq = \"\"\nhttp = \"\"\nzenoh = true\n[zenoh]\nlisten = [\"tcp/0.0.0.0:7447\"]\n",
+            "operator.token is required",
+        ),
         ("bogus = 1\n", "bogus"),
     ] {
         let p = write("live-bad.toml", &format!("{base}{extra}"));

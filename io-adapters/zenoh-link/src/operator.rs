@@ -24,17 +24,23 @@ pub struct ZenohOperator {
     pub token_required: bool,
 }
 
+/// Whether `cfg` needs the pairing token (its session reaches beyond
+/// loopback) and `token` gives one: the check at start-up (`teleop serve
+/// --check`) and at [`ZenohOperator::spawn`] alike.
+pub fn check_token(cfg: &ZenohConfig, token: Option<&str>) -> Result<(), String> {
+    if !cfg.loopback_only() && token.is_none() {
+        return Err("operator.zenoh: the zenoh session reaches beyond loopback, so operator.token is required".into());
+    }
+    Ok(())
+}
+
 impl ZenohOperator {
     /// Subscribe on `session` for `cfg.robot_id`, feeding `link`. The token
     /// is required when the session reaches beyond loopback
     /// ([`ZenohConfig::loopback_only`]); then the link must have one.
     pub fn spawn(session: &zenoh::Session, cfg: &ZenohConfig, link: Arc<OperatorLink>) -> Result<Self, String> {
+        check_token(cfg, link.config().token.as_deref())?;
         let token_required = !cfg.loopback_only();
-        if token_required && link.config().token.is_none() {
-            return Err(
-                "operator over zenoh: the session reaches beyond loopback, so operator.token is required".into()
-            );
-        }
         let key = cfg.key("operator");
         let subscriber = session
             .declare_subscriber(key.clone())

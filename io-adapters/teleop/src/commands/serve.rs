@@ -806,7 +806,11 @@ pub fn load_config(path: &Path) -> Result<ServeConfig, CliError> {
         calibration::file::CalibrationFile::load(&full).map_err(|e| cfg_err(path, format!("calibration.path: {e}")))?;
     }
     if cfg.operator_source().ok() == Some(OperatorSourceKind::Live) {
-        live_link_config(&cfg, path, cfg.robot.name.as_deref().unwrap_or("robot"))?;
+        let robot = cfg.robot.name.as_deref().unwrap_or("robot");
+        let (_, link) = live_link_config(&cfg, path, robot)?;
+        if let (true, Ok(Some(z))) = (cfg.operator.zenoh, cfg.zenoh_config(robot)) {
+            teleop_zenoh::operator::check_token(&z, link.token.as_deref()).map_err(|e| cfg_err(path, e))?;
+        }
     }
     if let Some(d) = cfg.duration_s {
         if !(d > 0.0 && d.is_finite()) {
