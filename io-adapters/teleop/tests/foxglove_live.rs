@@ -7,12 +7,22 @@
 
 use std::process::{Command, Stdio};
 
+/// Each test runs a controller with its 1 kHz loop, and some a Python
+/// client; one at a time, so that on a 2-core CI runner they do not starve
+/// one another.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
 #[test]
 fn an_independent_client_receives_the_robot_state_and_obstacles_with_the_recording_schemas() {
+    let _one = one_at_a_time();
     let (fport, zport) = (free_port(), free_port());
     let out = std::env::temp_dir().join(format!("teleop-foxglove-{}", std::process::id()));
     let demo = Command::new(env!("CARGO_BIN_EXE_teleop"))
@@ -56,6 +66,7 @@ fn an_independent_client_receives_the_robot_state_and_obstacles_with_the_recordi
 /// (panels' topics and message paths) is one the server advertises.
 #[test]
 fn the_foxglove_layout_names_only_advertised_channels() {
+    let _one = one_at_a_time();
     let text =
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../docs/foxglove-layout.json")).unwrap();
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
@@ -84,6 +95,7 @@ fn the_foxglove_layout_names_only_advertised_channels() {
 /// host off loopback without `allow_remote` is a configuration error naming the key.
 #[test]
 fn serve_streams_to_foxglove_and_refuses_an_open_host() {
+    let _one = one_at_a_time();
     let fport = free_port();
     let dir = std::env::temp_dir();
     let cfg = dir.join(format!("teleop-foxglove-serve-{}.toml", std::process::id()));
