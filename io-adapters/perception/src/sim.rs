@@ -1,5 +1,6 @@
-//! A simulated RGB-D camera (depth only) for demos and tests: it renders a
-//! scene of analytic solids by ray casting.
+//! A simulated RGB-D camera for demos and tests: it renders a scene of
+//! analytic solids by ray casting, depth ([`render`]) and, from the same
+//! pixels, colour ([`shade_rgb`]).
 //!
 //! A scene is a table top (the plane `z = table_height`, seen from above),
 //! objects (spheres, oriented boxes, finite cylinders, capsules), each static,
@@ -517,6 +518,103 @@ pub fn simulate_frames(
     out
 }
 
+/// The colour of what a [`render`] label shows, RGB in [0, 1]: the table a
+/// warm grey, the robot (its collision spheres) off-white, each object one of
+/// six distinct colours by its index (the first, the demo's block, red).
+pub fn label_colour(label_id: i32) -> [f32; 3] {
+    const OBJECTS: [[f32; 3]; 6] = [
+        [0.85, 0.18, 0.15],
+        [0.20, 0.45, 0.85],
+        [0.25, 0.70, 0.30],
+        [0.90, 0.70, 0.15],
+        [0.60, 0.30, 0.75],
+        [0.15, 0.70, 0.70],
+    ];
+    match label_id {
+        label::TABLE => [0.55, 0.50, 0.42],
+        label::ROBOT => [0.92, 0.92, 0.90],
+        i if i >= 0 => OBJECTS[i as usize % OBJECTS.len()],
+        _ => BACKGROUND,
+    }
+}
+
+/// What a pixel that sees nothing within range shows in colour.
+pub const BACKGROUND: [f32; 3] = [0.12, 0.13, 0.16];
+
+/// Shade one [`render`] (its planar `depth` and `labels`, both
+/// `width * height`) into 8-bit RGB, the colour image of the same camera:
+/// `rgb` is resized to `3 * width * height`, row-major, R G B. Each surface
+/// has its label's colour ([`label_colour`]), lit by a light at the camera
+/// (Lambert's cosine on the normal estimated from the neighbouring depths
+/// of the same surface), so shapes read as solids; nothing in range is
+/// [`BACKGROUND`]. The pixels are those the perception pipeline sees, so
+/// colour and depth line up exactly. Errors name the mismatched buffer.
+/// Not real-time.
+pub fn shade_rgb(cam: &CameraModel, depth: &[f32], labels: &[i32], rgb: &mut Vec<u8>) -> Result<(), String> {
+    let (w, h) = (cam.width, cam.height);
+    if depth.len() != w * h || labels.len() != w * h {
+        return Err(format!(
+            "shade_rgb: camera {} is {w}x{h} ({} pixels) but depth has {} and labels {}",
+            cam.name,
+            w * h,
+            depth.len(),
+            labels.len()
+        ));
+    }
+    rgb.clear();
+    rgb.resize(3 * w * h, 0);
+    // The camera-frame point of pixel (u, v), if it saw the same surface.
+    let point = |u: usize, v: usize, id: i32| -> Option<Vec3> {
+        let i = v * w + u;
+        (labels[i] == id && depth[i] > 0.0).then(|| cam.pixel_ray(u, v) * f64::from(depth[i]))
+    };
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            let id = labels[i];
+            let colour = if id == label::NONE || depth[i] <= 0.0 {
+                BACKGROUND
+            } else {
+                let p = cam.pixel_ray(u, v) * f64::from(depth[i]);
+                // Central differences where both neighbours are on the
+                // surface, one-sided at its edges.
+                let diff = |a: Option<Vec3>, b: Option<Vec3>| match (a, b) {
+                    (Some(a), Some(b)) => Some(b - a),
+                    (None, Some(b)) => Some(b - p),
+                    (Some(a), None) => Some(p - a),
+                    (None, None) => None,
+                };
+                let du = diff(
+                    u.checked_sub(1).and_then(|l| point(l, v, id)),
+                    (u + 1 < w).then(|| point(u + 1, v, id)).flatten(),
+                );
+                let dv = diff(
+                    v.checked_sub(1).and_then(|t| point(u, t, id)),
+                    (v + 1 < h).then(|| point(u, v + 1, id)).flatten(),
+                );
+                let lambert = match (du, dv) {
+                    (Some(a), Some(b)) => {
+                        let n = a.cross(&b);
+                        let (nn, pn) = (n.norm(), p.norm());
+                        if nn > 0.0 && pn > 0.0 {
+                            (n.dot(&p) / (nn * pn)).abs()
+                        } else {
+                            1.0
+                        }
+                    }
+                    _ => 1.0,
+                };
+                let shade = (0.3 + 0.7 * lambert) as f32;
+                label_colour(id).map(|c| c * shade)
+            };
+            for (k, c) in colour.iter().enumerate() {
+                rgb[3 * i + k] = (c.clamp(0.0, 1.0) * 255.0).round() as u8;
+            }
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -572,5 +670,72 @@ mod tests {
         assert!((o.at(5.0).unwrap().center().y + 0.25).abs() < 1e-12);
         assert!(o.at(-1.0).is_none());
         assert!((o.velocity() - Vec3::new(0.0, 0.25, 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn colour_lines_up_with_depth_and_shades_a_ball_as_a_solid() {
+        let eye = rt_core::math::Transform::IDENTITY;
+        let cam = CameraModel::with_fov("c", 64, 48, 1.0, eye);
+        // A red ball (object 0) straight ahead, in front of nothing.
+        let ball = Shape::Sphere(Sphere { center: Vec3::new(0.0, 0.0, 1.0), radius: 0.2 });
+        let snap = Snapshot { table_height: None, shapes: vec![(0, ball)], robot: vec![] };
+        let (mut depth, mut labels, mut rgb) = (Vec::new(), Vec::new(), Vec::new());
+        render(&cam, &snap, 4.0, None, &mut depth, Some(&mut labels));
+        shade_rgb(&cam, &depth, &labels, &mut rgb).unwrap();
+        assert_eq!(rgb.len(), 3 * 64 * 48);
+        let px = |u: usize, v: usize| [rgb[3 * (v * 64 + u)], rgb[3 * (v * 64 + u) + 1], rgb[3 * (v * 64 + u) + 2]];
+        let bg = BACKGROUND.map(|c| (c * 255.0).round() as u8);
+        for i in 0..64 * 48 {
+            let hit = depth[i] > 0.0;
+            let p = [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]];
+            // Colour where depth saw the ball, background elsewhere.
+            assert_eq!(p == bg, !hit, "pixel {i}: {p:?}, depth {}", depth[i]);
+            if hit {
+                assert!(p[0] > 2 * p[1] && p[0] > 2 * p[2], "red: {p:?}");
+            }
+        }
+        // Facing the light at the centre, grazing at the rim: darker there.
+        let centre = px(32, 24);
+        let row: Vec<usize> = (0..64).filter(|&u| depth[24 * 64 + u] > 0.0).collect();
+        let rim = px(row[0], 24);
+        assert!(centre[0] >= 210 && rim[0] < centre[0] - 40, "centre {centre:?}, rim {rim:?}");
+        // A mismatched buffer is an error naming the camera.
+        let e = shade_rgb(&cam, &depth[1..], &labels, &mut rgb).unwrap_err();
+        assert!(e.contains("camera c") && e.contains("3071"), "{e}");
+    }
+
+    #[test]
+    fn the_demo_cameras_see_table_robot_and_block_in_their_colours() {
+        use teleop_description::robot_description::{load_builtin, BuiltinRobot, CollisionSource, LoadOptions};
+        let opts = LoadOptions {
+            base: None,
+            tip: BuiltinRobot::Fr3.default_tip(),
+            collision: CollisionSource::Urdf { tolerance_m: 0.005 },
+            dynamic_limits: None,
+        };
+        let model = load_builtin(BuiltinRobot::Fr3, &opts).unwrap().model;
+        let mut q = [0.0; rt_core::model::MAX_JOINTS];
+        q[..7].copy_from_slice(&rt_core::model::READY_Q);
+        let scene = demo_scene();
+        let snap = scene.snapshot(0.0, Some((&model, &q)));
+        let (mut depth, mut labels, mut rgb) = (Vec::new(), Vec::new(), Vec::new());
+        for cam in demo_cameras(160, 120) {
+            render(&cam, &snap, 4.0, None, &mut depth, Some(&mut labels));
+            shade_rgb(&cam, &depth, &labels, &mut rgb).unwrap();
+            for want in [label::TABLE, label::ROBOT] {
+                let n = labels.iter().filter(|&&l| l == want).count();
+                assert!(n > 100, "{}: {n} pixels of label {want}", cam.name);
+            }
+            // Every robot pixel is a grey (R, G, B within a few levels), every
+            // table pixel warmer than it is blue.
+            for (i, &l) in labels.iter().enumerate() {
+                let p = &rgb[3 * i..3 * i + 3];
+                match l {
+                    label::ROBOT => assert!(p[0].abs_diff(p[2]) <= 8, "{}: robot {p:?}", cam.name),
+                    label::TABLE => assert!(p[0] > p[2], "{}: table {p:?}", cam.name),
+                    _ => {}
+                }
+            }
+        }
     }
 }
