@@ -320,6 +320,22 @@ pub fn write_frames_dir(dir: &Path, cameras: &[CameraModel], frames: &[FrameReco
     std::fs::write(dir.join("frames.json"), text + "\n").map_err(|e| format!("{}: cannot write: {e}", dir.display()))
 }
 
+/// Write an 8-bit RGB PNG (`rgb`: `3 * width * height` bytes, row-major,
+/// R G B), the colour image of a simulated camera. Not real-time.
+pub fn write_rgb_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<(), String> {
+    if rgb.len() != 3 * width * height {
+        return Err(format!("{}: {} bytes of RGB for {width}x{height}", path.display(), rgb.len()));
+    }
+    let file = std::fs::File::create(path).map_err(|e| format!("{}: cannot create: {e}", path.display()))?;
+    let mut enc = png::Encoder::new(BufWriter::new(file), width as u32, height as u32);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    enc.set_compression(png::Compression::Fast);
+    let mut w = enc.write_header().map_err(|e| format!("{}: {e}", path.display()))?;
+    w.write_image_data(rgb).map_err(|e| format!("{}: {e}", path.display()))?;
+    w.finish().map_err(|e| format!("{}: {e}", path.display()))
+}
+
 /// Read a whole frames directory (every image), validating as
 /// [`read_frames_index`] and [`read_depth_png`] do; errors name the frame.
 pub fn read_frames_dir(dir: &Path, dof: Option<usize>) -> Result<FramesDir, String> {

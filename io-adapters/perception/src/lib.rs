@@ -43,7 +43,7 @@ mod track;
 mod tsdf;
 
 pub use camera::{look_at, CameraModel, DepthFrame};
-pub use frames_dir::{read_frames_dir, write_frames_dir, FrameRecord, FramesDir};
+pub use frames_dir::{read_frames_dir, write_frames_dir, write_rgb_png, FrameRecord, FramesDir};
 pub use self_filter::RobotStateHistory;
 pub use track::TrackerConfig;
 

@@ -317,6 +317,26 @@ fn simulate_to_writes_a_frames_dir_the_command_reads() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["frames"], 12);
+    assert_eq!(v["colour_images"], 12);
+    // Each frame's colour image lines up with its depth: every pixel with a
+    // depth reading shows a surface, not the background.
+    let read = |name: &str| {
+        let mut r =
+            png::Decoder::new(std::io::BufReader::new(std::fs::File::open(d.join(name)).unwrap())).read_info().unwrap();
+        let mut buf = vec![0; r.output_buffer_size().unwrap()];
+        let info = r.next_frame(&mut buf).unwrap();
+        assert_eq!((info.width, info.height), (320, 240), "{name}");
+        (info.color_type, buf)
+    };
+    for cam in ["cam0", "cam3"] {
+        let (ct, rgb) = read(&format!("{cam}_0002_rgb.png"));
+        assert_eq!(ct, png::ColorType::Rgb);
+        let (_, depth) = read(&format!("{cam}_0002.png"));
+        let bg = teleop_perception::sim::BACKGROUND.map(|c| (c * 255.0).round() as u8);
+        let seen = (0..320 * 240).filter(|&i| depth[2 * i] != 0 || depth[2 * i + 1] != 0).collect::<Vec<_>>();
+        assert!(seen.len() > 320 * 240 / 2, "{cam}: {} pixels with depth", seen.len());
+        assert!(seen.iter().all(|&i| rgb[3 * i..3 * i + 3] != bg), "{cam}: a pixel with depth shows the background");
+    }
     let doc = perceive_ok(&["--frames", d.to_str().unwrap(), "--robot", "fr3", "--voxel-m", "0.02"]);
     assert_eq!(doc["frames"], 12);
     assert_eq!(doc["updates"], 3);

@@ -261,7 +261,26 @@ fn simulate(args: &PerceiveArgs, dir: &std::path::Path, model: &rt_core::model::
     let frames =
         simulate_frames(&demo_scene(), &cams, model, &q_of_t, args.sim_frames, 1.0 / 30.0, Some(NoiseModel::default()));
     teleop_perception::write_frames_dir(dir, &cams, &frames).map_err(CliError::runtime)?;
-    let doc = serde_json::json!({"written": dir.display().to_string(), "cameras": cams.len(), "frames": frames.len()});
+    // The colour image of every frame, from the same cameras and pixels
+    // (no depth noise), beside its depth image: CAMERA_NNNN_rgb.png.
+    let scene = demo_scene();
+    let (mut depth, mut labels, mut rgb) = (Vec::new(), Vec::new(), Vec::new());
+    for k in 0..args.sim_frames {
+        let t = k as f64 / 30.0;
+        let snap = scene.snapshot(t, Some((model, &q_of_t(t))));
+        for cam in &cams {
+            teleop_perception::sim::render(cam, &snap, 4.0, None, &mut depth, Some(&mut labels));
+            teleop_perception::sim::shade_rgb(cam, &depth, &labels, &mut rgb).map_err(CliError::runtime)?;
+            let path = dir.join(format!("{}_{k:04}_rgb.png", cam.name));
+            teleop_perception::write_rgb_png(&path, cam.width, cam.height, &rgb).map_err(CliError::runtime)?;
+        }
+    }
+    let doc = serde_json::json!({
+        "written": dir.display().to_string(),
+        "cameras": cams.len(),
+        "frames": frames.len(),
+        "colour_images": frames.len(),
+    });
     writeln!(std::io::stdout().lock(), "{doc}").map_err(|e| CliError::runtime(format!("cannot write output: {e}")))
 }
 
