@@ -488,3 +488,90 @@ fn across_two_network_namespaces_scenario_a_places() {
     assert!(z["accepted"].as_u64().unwrap() > 100, "fed across the namespaces: {z}");
     assert_eq!(z["accepted"], z["received"], "every message valid: {z}");
 }
+
+/// Through a Zenoh router (eclipse-zenoh's, scripts/zenoh_router.py) that is
+/// killed and restarted: `teleop serve` in client mode and the perception
+/// process both reach each other only through it. While it is down no
+/// obstacle arrives; once it is back on the same port, both sessions
+/// reconnect by themselves and the obstacles flow again, from the same
+/// publisher run (no restart of either process).
+#[test]
+fn the_link_survives_a_router_restart() {
+    use std::io::BufRead;
+    let _one = one_at_a_time();
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../../scripts/zenoh_router.py");
+    let router = || {
+        let mut r = Command::new("python3")
+            .args([script, &endpoint])
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("python3 runs (scripts/test.sh installs eclipse-zenoh)");
+        let mut line = String::new();
+        std::io::BufReader::new(r.stdout.take().unwrap()).read_line(&mut line).unwrap();
+        assert_eq!(line.trim(), "ready", "the router listens");
+        r
+    };
+    let mut r1 = router();
+    let dir = out_dir("router");
+    std::fs::create_dir_all(&dir).unwrap();
+    let recording = dir.join("serve.mcap");
+    let cfg = dir.join("serve.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "version = 1\nduration_s = 13.0\n[robot]\nname = \"fr3\"\n[plant]\nkind = \"in-process\"\n\
+             [realtime]\nwatchdog_stall_periods = 1000\n\
+             [operator]\nsource = \"live\"\nzmq = \"\"\nhttp = \"\"\nzenoh = true\n\
+             [perception]\nsource = \"zenoh\"\n\
+             [zenoh]\nrobot_id = \"arm-r\"\nmode = \"client\"\nconnect = [\"{endpoint}\"]\n\
+             [recording]\npath = \"{}\"\n",
+            recording.display()
+        ),
+    )
+    .unwrap();
+    let started = Instant::now();
+    let serve = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["serve", "--config", cfg.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut p = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["perceive", "--robot", "fr3", "--publish", "zenoh", "--scenario", "a", "--duration-s", "60"])
+        .args(["--robot-id", "arm-r", "--connect", &endpoint])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Down from 5 s to 7.5 s.
+    std::thread::sleep(Duration::from_secs(5).saturating_sub(started.elapsed()));
+    r1.kill().unwrap();
+    let _ = r1.wait();
+    std::thread::sleep(Duration::from_millis(7500).saturating_sub(started.elapsed()));
+    let mut r2 = router();
+    let out = serve.wait_with_output().unwrap();
+    let _ = (p.kill(), r2.kill());
+    let _ = (p.wait(), r2.wait());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{err}");
+    let summary: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
+    let z = &summary["zenoh_obstacles"];
+    eprintln!("{z}");
+    assert_eq!(z["publisher_changes"], 0, "the same perception process throughout: {z}");
+    assert_eq!(z["accepted"], z["received"], "{z}");
+    // The recording: buffers before the kill, a gap while the router was
+    // down, and buffers again after it came back.
+    let inp = teleop_recording::replay_inputs(&std::fs::read(&recording).unwrap()).unwrap();
+    let mut stamps: Vec<u64> = inp.obstacles.values().map(|b| b.stamp_ns).collect();
+    stamps.sort();
+    let gap = stamps.windows(2).map(|w| w[1] - w[0]).max().unwrap();
+    let at = stamps.windows(2).position(|w| w[1] - w[0] == gap).unwrap();
+    let (before, after) = (at + 1, stamps.len() - at - 1);
+    eprintln!("{before} buffers before the gap of {:.2} s, {after} after", gap as f64 / 1e9);
+    // Down 2.5 s; reconnecting takes Zenoh up to about a second more here.
+    assert!(gap > 1_500_000_000 && gap < 6_000_000_000, "gap {gap} ns");
+    assert!(before > 30 && after > 30, "{before} before, {after} after the restart");
+}
