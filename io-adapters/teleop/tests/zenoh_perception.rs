@@ -201,13 +201,14 @@ fn an_independent_python_zenoh_peer_decodes_the_telemetry_and_feeds_obstacles() 
     assert_eq!(r["collisions"], 0);
 }
 
-/// `teleop bench zenoh`: every message arrives through the controller's own
-/// subscriber, the figures are ordered, and the loop ran in both phases.
+/// `teleop bench zenoh --realtime --lowlatency`: every message arrives
+/// through the controller's own subscriber, the figures are ordered, the loop
+/// ran in both phases, on its own CPU.
 #[test]
 fn bench_zenoh_reports_both_paths_and_both_loop_phases() {
     let _one = one_at_a_time();
     let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
-        .args(["bench", "zenoh", "--messages", "60", "--rate-hz", "50", "--json"])
+        .args(["bench", "zenoh", "--messages", "60", "--rate-hz", "50", "--realtime", "--lowlatency", "--json"])
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -223,6 +224,16 @@ fn bench_zenoh_reports_both_paths_and_both_loop_phases() {
     for phase in ["with_traffic", "without_traffic"] {
         assert!(v["loop"][phase]["cycles"].as_u64().unwrap() > 100, "{v}");
     }
+    // As deployed: the loop on the last CPU, everything else off it (SCHED_FIFO
+    // where allowed; a refusal is a warning, not a failure).
+    assert_eq!(v["lowlatency"], true);
+    let rt = &v["loop"]["realtime"];
+    let n = std::thread::available_parallelism().unwrap().get().min(16);
+    assert_eq!(rt["loop_cpu"], n - 1, "{rt}");
+    if n > 1 {
+        assert!(rt["other_cpus"].as_array().unwrap().iter().all(|c| c.as_u64() != Some(n as u64 - 1)), "{rt}");
+    }
+    assert!(rt["fifo_priority"] == 80 || !rt["warnings"].as_array().unwrap().is_empty(), "{rt}");
 }
 
 /// The operator over Zenoh, the third input: `teleop serve` with only
@@ -300,7 +311,9 @@ fn serve_follows_an_operator_over_zenoh_and_refuses_a_second_one() {
 /// `arm-1`, `arm-2`, each listening on its own port), one perception process
 /// feeding both, an operator for `arm-1` only. No cross-talk: `arm-1`
 /// tracks, `arm-2` never sees an operator message, and each gets its own
-/// obstacles (none refused as another robot's).
+/// obstacles (none refused as another robot's). The controllers and the
+/// perception process use Zenoh's low-latency transport, the test's operator
+/// session the default one.
 #[test]
 fn two_controllers_one_perception_process_no_cross_talk() {
     let _one = one_at_a_time();
@@ -316,7 +329,7 @@ fn two_controllers_one_perception_process_no_cross_talk() {
                  [realtime]\nwatchdog_stall_periods = 1000\n\
                  [operator]\nsource = \"live\"\nzmq = \"\"\nhttp = \"\"\nzenoh = true\n\
                  [perception]\nsource = \"zenoh\"\n\
-                 [zenoh]\nrobot_id = \"{id}\"\nlisten = [\"tcp/127.0.0.1:{port}\"]\n\
+                 [zenoh]\nrobot_id = \"{id}\"\nlisten = [\"tcp/127.0.0.1:{port}\"]\nlowlatency = true\n\
                  [core.supervisor]\nstate_timeout_ns = 200000000\nvr_hold_timeout_ns = 300000000\n"
             ),
         )
@@ -331,7 +344,7 @@ fn two_controllers_one_perception_process_no_cross_talk() {
     let (s1, s2) = (serve("arm-1", ports[0]), serve("arm-2", ports[1]));
     let mut p = Command::new(env!("CARGO_BIN_EXE_teleop"))
         .args(["perceive", "--robot", "fr3", "--publish", "zenoh", "--scenario", "a", "--duration-s", "30"])
-        .args(["--robot-id", "arm-1", "--robot-id", "arm-2"])
+        .args(["--robot-id", "arm-1", "--robot-id", "arm-2", "--zenoh-lowlatency"])
         .args(["--connect", &format!("tcp/127.0.0.1:{}", ports[0])])
         .args(["--connect", &format!("tcp/127.0.0.1:{}", ports[1])])
         .stdout(Stdio::null())

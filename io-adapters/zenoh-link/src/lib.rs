@@ -56,6 +56,13 @@ pub struct ZenohConfig {
     /// Zenoh's multicast scouting (off by default: nothing leaves the
     /// machine unless configured).
     pub multicast_scouting: bool,
+    /// Zenoh's low-latency transport (`transport/unicast/lowlatency`, with
+    /// QoS off, as Zenoh requires): no batching and no priority queues, one
+    /// message per write. Set it in every process of the network: a peer
+    /// that does not still connects and exchanges messages (Zenoh negotiates
+    /// each link; tried with eclipse-zenoh 1.10.2), without the gain. Off by
+    /// default, as in other Zenoh tools.
+    pub lowlatency: bool,
 }
 
 impl ZenohConfig {
@@ -67,6 +74,7 @@ impl ZenohConfig {
             connect: Vec::new(),
             listen: Vec::new(),
             multicast_scouting: false,
+            lowlatency: false,
         }
     }
 
@@ -117,6 +125,10 @@ impl ZenohConfig {
         // start before the controller, and either may restart).
         set(&mut c, "connect/timeout_ms", "-1".into())?;
         set(&mut c, "connect/exit_on_failure", "false".into())?;
+        if self.lowlatency {
+            set(&mut c, "transport/unicast/lowlatency", "true".into())?;
+            set(&mut c, "transport/unicast/qos/enabled", "false".into())?;
+        }
         zenoh::open(c).wait().map_err(|e| format!("zenoh: cannot open the session: {e}"))
     }
 }

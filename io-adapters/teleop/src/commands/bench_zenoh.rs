@@ -10,10 +10,19 @@
 //! mode, 8 knots, by default; `--single-step`) on its own thread while the
 //! publisher alternates one second of messages with one second of silence.
 //!
-//! Prints `{"messages", "obstacles", "payload_bytes", "rate_hz",
+//! With `--realtime`, as a deployment runs it (`docs/deployment-rt.md`):
+//! the loop thread SCHED_FIFO 80 on the last CPU, memory locked, and every
+//! other thread (Zenoh's, the publisher's) on the other CPUs; where a setting
+//! cannot be applied the run goes on and `loop.realtime.warnings` says why.
+//! With `--lowlatency`, both sessions use Zenoh's low-latency transport
+//! (`zenoh.lowlatency`). Zenoh's own thread counts come from its
+//! `ZENOH_RUNTIME` environment variable (docs/deployment-rt.md, 7a).
+//!
+//! Prints `{"messages", "obstacles", "payload_bytes", "rate_hz", "lowlatency",
 //! "zenoh": {"received", "p50_us", "p99_us", "p999_us", "max_us"},
 //! "in_process": {...same...}, "loop": {"horizon", "with_traffic":
-//! {"cycles", "p50_us", "p99_us", "p999_us"}, "without_traffic": {...}}}`.
+//! {"cycles", "p50_us", "p99_us", "p999_us"}, "without_traffic": {...},
+//! "realtime": null or {"fifo_priority", "loop_cpu", "other_cpus", "warnings"}}}`.
 //! Not real-time.
 
 use super::CliError;
@@ -50,9 +59,45 @@ pub struct ZenohBenchArgs {
     /// The control loop in single-step mode.
     #[arg(long, conflicts_with = "horizon")]
     single_step: bool,
+    /// Run the loop as deployed: SCHED_FIFO 80 on the last CPU, memory
+    /// locked, every other thread on the other CPUs.
+    #[arg(long)]
+    realtime: bool,
+    /// Both sessions on Zenoh's low-latency transport (`zenoh.lowlatency`).
+    #[arg(long)]
+    lowlatency: bool,
     /// Print JSON.
     #[arg(long)]
     json: bool,
+}
+
+/// `--realtime`'s split of the CPUs: the loop's and everyone else's.
+struct RtSplit {
+    loop_cpu: usize,
+    others: rt_core::rt_setup::CpuList,
+    warnings: Vec<String>,
+}
+
+impl RtSplit {
+    /// Pin the calling thread (and so every thread it starts from now on,
+    /// Zenoh's runtime included) off the loop's CPU. Not real-time.
+    fn pin_others() -> Self {
+        use rt_core::rt_setup::{apply, CpuList, RtPolicy, RtSettings, MAX_CPUS};
+        let n = std::thread::available_parallelism().map_or(1, |n| n.get()).min(MAX_CPUS);
+        let loop_cpu = n - 1;
+        let mut others = CpuList::new();
+        for c in 0..loop_cpu.max(1) {
+            let _ = others.push(c);
+        }
+        let mut warnings = Vec::new();
+        if n < 2 {
+            warnings.push("one CPU: the loop shares it with every other thread".to_string());
+        } else {
+            let s = RtSettings { cpus: Some(others.clone()), policy: RtPolicy::Warn, ..RtSettings::none() };
+            warnings.extend(apply(&s).map(|r| r.warnings).unwrap_or_else(|e| vec![e.to_string()]));
+        }
+        RtSplit { loop_cpu, others, warnings }
+    }
 }
 
 fn figures(p: &Percentiles, n: usize) -> serde_json::Value {
@@ -72,6 +117,16 @@ pub fn run(a: &ZenohBenchArgs) -> Result<(), CliError> {
     q0[..7].copy_from_slice(&READY_Q);
     let scene = obstacle_scene(&model, &q0, a.obstacles, 6.min(a.obstacles - 1), 42);
     let payload_bytes = teleop_zenoh::codec::encode_obstacles("bench", 1, 1, 1, &scene).len();
+    // Before any Zenoh thread exists: they inherit this thread's CPUs.
+    let split = a.realtime.then(RtSplit::pin_others);
+    let loop_rt = split.as_ref().map(|s| {
+        let mut cpus = rt_core::rt_setup::CpuList::new();
+        let _ = cpus.push(s.loop_cpu);
+        rt_core::rt_setup::RtSettings {
+            cpus: Some(cpus),
+            ..rt_core::rt_setup::RtSettings::realtime(80, rt_core::rt_setup::RtPolicy::Warn)
+        }
+    });
 
     // The controller's side and the publisher's, over loopback TCP.
     let port = std::net::TcpListener::bind("127.0.0.1:0")
@@ -79,8 +134,8 @@ pub fn run(a: &ZenohBenchArgs) -> Result<(), CliError> {
         .map_err(|e| CliError::runtime(format!("no free loopback port: {e}")))?
         .port();
     let ep = format!("tcp/127.0.0.1:{port}");
-    let sub_cfg = ZenohConfig { listen: vec![ep.clone()], ..ZenohConfig::loopback("bench") };
-    let pub_cfg = ZenohConfig { connect: vec![ep], ..ZenohConfig::loopback("bench") };
+    let sub_cfg = ZenohConfig { listen: vec![ep.clone()], lowlatency: a.lowlatency, ..ZenohConfig::loopback("bench") };
+    let pub_cfg = ZenohConfig { connect: vec![ep], lowlatency: a.lowlatency, ..ZenohConfig::loopback("bench") };
     let sub = ObstacleSubscriber::open(&sub_cfg, StampClock::default()).map_err(CliError::runtime)?;
     let slot: &'static Slot<ObstacleBuffer> = Box::leak(Box::new(Slot::new(ObstacleBuffer::new())));
     let (tx, rx) = crossbeam_channel::bounded::<ObstacleBuffer>(256);
@@ -117,6 +172,11 @@ pub fn run(a: &ZenohBenchArgs) -> Result<(), CliError> {
     let traffic = Arc::new(AtomicBool::new(false));
     let (stop2, traffic2, model2, scene2) = (stop.clone(), traffic.clone(), model.clone(), scene);
     let control = std::thread::spawn(move || {
+        // (the SCHED_FIFO priority obtained, the warnings)
+        let rt_applied = loop_rt.map(|rt| match rt_core::rt_setup::apply(&rt) {
+            Ok(r) => (r.fifo_priority, r.warnings),
+            Err(e) => (None, vec![e.to_string()]),
+        });
         let mut kin = Kinematics::new();
         forward_kinematics(&model2, &q0, &mut kin);
         let start = kin.world_t_tip;
@@ -145,7 +205,7 @@ pub fn run(a: &ZenohBenchArgs) -> Result<(), CliError> {
                 next += period;
             }
         }
-        (with, without)
+        (with, without, rt_applied)
     });
 
     // Zenoh: one second of messages, one second of silence, until done.
@@ -197,7 +257,8 @@ pub fn run(a: &ZenohBenchArgs) -> Result<(), CliError> {
     drop(tx2);
     let _ = drain2.join();
     stop.store(true, Ordering::Relaxed);
-    let (with, without) = control.join().map_err(|_| CliError::runtime("the control loop thread panicked"))?;
+    let (with, without, rt_applied) =
+        control.join().map_err(|_| CliError::runtime("the control loop thread panicked"))?;
     let counters = sub.intake().counters();
     drop(sub);
     let _ = drain.join();
@@ -210,6 +271,7 @@ pub fn run(a: &ZenohBenchArgs) -> Result<(), CliError> {
         "obstacles": a.obstacles,
         "payload_bytes": payload_bytes,
         "rate_hz": a.rate_hz,
+        "lowlatency": a.lowlatency,
         "zenoh": figures(&z, zenoh_ns.len()),
         "in_process": figures(&l, local_ns.len()),
         "refused": counters.received - counters.accepted,
@@ -217,6 +279,16 @@ pub fn run(a: &ZenohBenchArgs) -> Result<(), CliError> {
             "horizon": horizon.unwrap_or(0),
             "with_traffic": loop_fig(&lw, with.len()),
             "without_traffic": loop_fig(&lo, without.len()),
+            "realtime": split.map(|s| {
+                let (fifo, loop_warnings) = rt_applied.unwrap_or_default();
+                let warnings: Vec<String> = s.warnings.into_iter().chain(loop_warnings).collect();
+                serde_json::json!({
+                    "fifo_priority": fifo,
+                    "loop_cpu": s.loop_cpu,
+                    "other_cpus": s.others.as_slice(),
+                    "warnings": warnings,
+                })
+            }),
         },
     });
     if a.json {

@@ -78,6 +78,10 @@ pub struct DemoArgs {
     /// With --live: the Zenoh endpoint to listen on.
     #[arg(long, value_name = "tcp/HOST:PORT", default_value = teleop_zenoh::DEFAULT_LISTEN)]
     zenoh_listen: String,
+    /// With --live: Zenoh's low-latency transport (`zenoh.lowlatency`; the
+    /// perception process must set it too: `teleop perceive --zenoh-lowlatency`).
+    #[arg(long)]
+    zenoh_lowlatency: bool,
     /// With --live: the keys' robot id (`teleop/ID/...`).
     #[arg(long, value_name = "ID", default_value = "fr3")]
     robot_id: String,
@@ -158,6 +162,7 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
     let zenoh = if args.live || args.perception_link.is_some() {
         let zc = teleop_zenoh::ZenohConfig {
             listen: vec![args.zenoh_listen.clone()],
+            lowlatency: args.zenoh_lowlatency,
             ..teleop_zenoh::ZenohConfig::loopback(&args.robot_id)
         };
         zc.validate().map_err(|e| CliError::usage(format!("--live: {e}")))?;

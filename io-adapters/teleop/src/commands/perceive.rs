@@ -107,6 +107,10 @@ pub struct PerceiveArgs {
     /// With --publish: Zenoh endpoints to listen on (default none).
     #[arg(long, value_name = "tcp/HOST:PORT", requires = "publish")]
     listen: Vec<String>,
+    /// With --publish: Zenoh's low-latency transport (`zenoh.lowlatency`;
+    /// the controller must set it too).
+    #[arg(long, requires = "publish")]
+    zenoh_lowlatency: bool,
     /// With --publish --scenario: updates per second.
     #[arg(long, value_name = "HZ", default_value_t = 30.0, requires = "scenario")]
     rate_hz: f64,
@@ -128,6 +132,7 @@ fn zenoh_configs(args: &PerceiveArgs, robot_name: &str) -> Result<Vec<teleop_zen
         let c = teleop_zenoh::ZenohConfig {
             connect: connect.clone(),
             listen: args.listen.clone(),
+            lowlatency: args.zenoh_lowlatency,
             ..teleop_zenoh::ZenohConfig::loopback(&id)
         };
         c.validate().map_err(|e| CliError::usage(format!("--{}", e.replacen("robot_id", "robot-id", 1))))?;

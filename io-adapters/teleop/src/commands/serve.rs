@@ -147,6 +147,7 @@ impl ServeConfig {
                 }
             }),
             multicast_scouting: z.multicast_scouting,
+            lowlatency: z.lowlatency,
         };
         c.validate().map_err(|e| format!("zenoh.{e}"))?;
         if let Some(hz) = z.telemetry_hz {
@@ -456,6 +457,9 @@ pub struct ZenohSection {
     /// Zenoh's multicast scouting (default off).
     #[serde(default)]
     pub multicast_scouting: bool,
+    /// Zenoh's low-latency transport (default off; every peer alike).
+    #[serde(default)]
+    pub lowlatency: bool,
     /// Publish telemetry (`state`, `scene`; default true).
     pub telemetry: Option<bool>,
     /// The `state` rate, Hz (default 100).
