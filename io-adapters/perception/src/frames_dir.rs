@@ -282,19 +282,32 @@ pub fn write_depth_png(
     if depth_m.len() != width * height {
         return Err(format!("{}: {} depth values for {width}x{height}", path.display(), depth_m.len()));
     }
-    let file = std::fs::File::create(path).map_err(|e| format!("{}: cannot create: {e}", path.display()))?;
-    let mut enc = png::Encoder::new(BufWriter::new(file), width as u32, height as u32);
-    enc.set_color(png::ColorType::Grayscale);
-    enc.set_depth(png::BitDepth::Sixteen);
-    enc.set_compression(png::Compression::Fast);
-    let mut w = enc.write_header().map_err(|e| format!("{}: {e}", path.display()))?;
     let mut bytes = Vec::with_capacity(2 * depth_m.len());
     for &d in depth_m {
         let v = (d as f64 * depth_scale).round();
         let v = if d > 0.0 && v.is_finite() && v <= u16::MAX as f64 { v as u16 } else { 0 };
         bytes.extend_from_slice(&v.to_be_bytes());
     }
-    w.write_image_data(&bytes).map_err(|e| format!("{}: {e}", path.display()))?;
+    write_png(path, width, height, png::ColorType::Grayscale, png::BitDepth::Sixteen, &bytes)
+}
+
+/// Write `data` (rows of `colour` pixels at `depth`, big-endian samples) as
+/// a PNG with fast compression; errors name the file.
+fn write_png(
+    path: &Path,
+    width: usize,
+    height: usize,
+    colour: png::ColorType,
+    depth: png::BitDepth,
+    data: &[u8],
+) -> Result<(), String> {
+    let file = std::fs::File::create(path).map_err(|e| format!("{}: cannot create: {e}", path.display()))?;
+    let mut enc = png::Encoder::new(BufWriter::new(file), width as u32, height as u32);
+    enc.set_color(colour);
+    enc.set_depth(depth);
+    enc.set_compression(png::Compression::Fast);
+    let mut w = enc.write_header().map_err(|e| format!("{}: {e}", path.display()))?;
+    w.write_image_data(data).map_err(|e| format!("{}: {e}", path.display()))?;
     w.finish().map_err(|e| format!("{}: {e}", path.display()))
 }
 
@@ -326,14 +339,7 @@ pub fn write_rgb_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Re
     if rgb.len() != 3 * width * height {
         return Err(format!("{}: {} bytes of RGB for {width}x{height}", path.display(), rgb.len()));
     }
-    let file = std::fs::File::create(path).map_err(|e| format!("{}: cannot create: {e}", path.display()))?;
-    let mut enc = png::Encoder::new(BufWriter::new(file), width as u32, height as u32);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    enc.set_compression(png::Compression::Fast);
-    let mut w = enc.write_header().map_err(|e| format!("{}: {e}", path.display()))?;
-    w.write_image_data(rgb).map_err(|e| format!("{}: {e}", path.display()))?;
-    w.finish().map_err(|e| format!("{}: {e}", path.display()))
+    write_png(path, width, height, png::ColorType::Rgb, png::BitDepth::Eight, rgb)
 }
 
 /// Read a whole frames directory (every image), validating as
